@@ -1,0 +1,1 @@
+//! dqdmp-arm (placeholder header, replaced by the crate's work).

@@ -1,0 +1,1 @@
+//! dqdmp-filter (placeholder header, replaced by the crate's work).

@@ -1,0 +1,1 @@
+//! dqdmp-gateway (placeholder header, replaced by the crate's work).

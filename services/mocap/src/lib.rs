@@ -1,0 +1,1 @@
+//! dqdmp-mocap (placeholder header, replaced by the crate's work).

@@ -1,0 +1,1 @@
+//! dqdmp-skills (placeholder header, replaced by the crate's work).

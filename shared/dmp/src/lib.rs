@@ -1,0 +1,1 @@
+//! dqdmp-dmp (placeholder header, replaced by the crate's work).

@@ -1,0 +1,492 @@
+use crate::{DqError, DqLog, ScrewParams, Twist};
+use nalgebra::{
+    Isometry3, Matrix3, Matrix4, Point3, Quaternion, Rotation3, Translation3, UnitDualQuaternion,
+    UnitQuaternion, Vector3,
+};
+use serde::{Deserialize, Serialize};
+use std::ops::{Mul, MulAssign};
+
+/// Default tolerance on `| |r| − 1 |` and `|r · d|` when a UDQ is built from outside data.
+/// Values inside it are renormalised; values outside it are rejected.
+pub const UNIT_TOLERANCE: f64 = 1e-6;
+
+/// Below this |sin(θ/2)| the log uses series forms (see the crate docs).
+const LOG_SERIES_S: f64 = 1e-2;
+/// At or below this |v| with w < 0 the raw log is undefined (see [`Udq::log_raw`]).
+const RAW_LOG_MIN_S: f64 = 8.0 * f64::EPSILON;
+/// Below this |θ/2| the exponential uses series forms.
+const EXP_SERIES_PHI: f64 = 1e-2;
+
+/// A unit dual quaternion `r + ε d` with `|r| = 1` and `r · d = 0`: a rigid transform.
+///
+/// Every constructor keeps that invariant, so [`Udq::log`] is total. `x` and `−x` are the same
+/// pose; operations that care (log, ScLERP, error twists) pick the `w ≥ 0` representative.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(into = "[f64; 8]", try_from = "[f64; 8]")]
+pub struct Udq {
+    real: Quaternion<f64>,
+    dual: Quaternion<f64>,
+}
+
+fn quat_from_vec(v: &Vector3<f64>) -> Quaternion<f64> {
+    Quaternion::new(0.0, v.x, v.y, v.z)
+}
+
+fn quat_dot(a: &Quaternion<f64>, b: &Quaternion<f64>) -> f64 {
+    a.w * b.w + a.i * b.i + a.j * b.j + a.k * b.k
+}
+
+/// `v + 2 w (u × v) + 2 u × (u × v)`: rotation of v by the unit quaternion (w, u).
+fn rotate(q: &Quaternion<f64>, v: &Vector3<f64>) -> Vector3<f64> {
+    let u = q.imag();
+    let uv = u.cross(v);
+    v + uv * (2.0 * q.w) + u.cross(&uv) * 2.0
+}
+
+impl Udq {
+    /// The identity transform.
+    pub fn identity() -> Self {
+        Self {
+            real: Quaternion::identity(),
+            dual: Quaternion::new(0.0, 0.0, 0.0, 0.0),
+        }
+    }
+
+    /// From a rotation and a translation (rotation first, then translation: `p' = R p + t`).
+    pub fn from_rt(r: &UnitQuaternion<f64>, t: &Vector3<f64>) -> Self {
+        let real = *r.quaternion();
+        Self {
+            real,
+            dual: quat_from_vec(t) * real * 0.5,
+        }
+    }
+
+    /// A pure translation.
+    pub fn from_translation(t: &Vector3<f64>) -> Self {
+        Self::from_rt(&UnitQuaternion::identity(), t)
+    }
+
+    /// A pure rotation.
+    pub fn from_rotation(r: &UnitQuaternion<f64>) -> Self {
+        Self::from_rt(r, &Vector3::zeros())
+    }
+
+    /// From the parts, trusting the caller that they already form a UDQ. Internal helper for
+    /// values produced by our own exact formulas.
+    fn from_parts_raw(real: Quaternion<f64>, dual: Quaternion<f64>) -> Self {
+        Self { real, dual }
+    }
+
+    /// From `[rw rx ry rz dw dx dy dz]`, checked against [`UNIT_TOLERANCE`] and renormalised.
+    pub fn try_from_array(a: [f64; 8]) -> Result<Self, DqError> {
+        Self::try_from_array_tol(a, UNIT_TOLERANCE)
+    }
+
+    /// As [`Udq::try_from_array`] with a caller-chosen tolerance (mocap data uses 1e-3).
+    pub fn try_from_array_tol(a: [f64; 8], tolerance: f64) -> Result<Self, DqError> {
+        if a.iter().any(|c| !c.is_finite()) {
+            return Err(DqError::NonFinite);
+        }
+        let real = Quaternion::new(a[0], a[1], a[2], a[3]);
+        let dual = Quaternion::new(a[4], a[5], a[6], a[7]);
+        let norm = real.norm();
+        if !((norm - 1.0).abs() <= tolerance) {
+            return Err(DqError::NonUnitReal { norm, tolerance });
+        }
+        let dot = quat_dot(&real, &dual);
+        // The dual part scales with translation; compare the dot relative to its size.
+        let scale = dual.norm().max(1.0);
+        if !(dot.abs() <= tolerance * scale) {
+            return Err(DqError::NonOrthogonalDual { dot, tolerance });
+        }
+        Ok(Self { real, dual }.renormalize())
+    }
+
+    /// From a rotation quaternion `[w x y z]` and translation `[x y z]`, rejecting a rotation
+    /// whose norm is off by more than `tolerance` and renormalising otherwise.
+    pub fn try_from_pose(q_wxyz: [f64; 4], t: [f64; 3], tolerance: f64) -> Result<Self, DqError> {
+        if q_wxyz.iter().chain(t.iter()).any(|c| !c.is_finite()) {
+            return Err(DqError::NonFinite);
+        }
+        let q = Quaternion::new(q_wxyz[0], q_wxyz[1], q_wxyz[2], q_wxyz[3]);
+        let norm = q.norm();
+        if !((norm - 1.0).abs() <= tolerance) {
+            return Err(DqError::NonUnitReal { norm, tolerance });
+        }
+        Ok(Self::from_rt(
+            &UnitQuaternion::new_unchecked(q / norm),
+            &Vector3::from(t),
+        ))
+    }
+
+    /// `[rw rx ry rz dw dx dy dz]`.
+    pub fn to_array(&self) -> [f64; 8] {
+        let (r, d) = (&self.real, &self.dual);
+        [r.w, r.i, r.j, r.k, d.w, d.i, d.j, d.k]
+    }
+
+    /// The real (rotation) quaternion.
+    pub fn real(&self) -> &Quaternion<f64> {
+        &self.real
+    }
+
+    /// The dual quaternion `½ t r`.
+    pub fn dual(&self) -> &Quaternion<f64> {
+        &self.dual
+    }
+
+    /// The rotation as a unit quaternion (this representative's sign).
+    pub fn rotation(&self) -> UnitQuaternion<f64> {
+        UnitQuaternion::new_unchecked(self.real)
+    }
+
+    /// The rotation matrix.
+    pub fn rotation_matrix(&self) -> Matrix3<f64> {
+        self.rotation().to_rotation_matrix().into_inner()
+    }
+
+    /// The translation `t = 2 vec(d r*)`.
+    pub fn translation(&self) -> Vector3<f64> {
+        (self.dual * self.real.conjugate()).imag() * 2.0
+    }
+
+    /// Makes the real part unit and removes the dual part's component along it. Both parts are
+    /// divided by |r| so the translation is unchanged.
+    pub fn renormalize(&self) -> Self {
+        let n = self.real.norm();
+        let real = self.real / n;
+        let dual = self.dual / n;
+        let dual = dual - real * quat_dot(&real, &dual);
+        Self { real, dual }
+    }
+
+    /// The other representative `−x` of the same pose.
+    pub fn negated(&self) -> Self {
+        Self {
+            real: -self.real,
+            dual: -self.dual,
+        }
+    }
+
+    /// The `w ≥ 0` representative (at `w = 0` exactly, `self`).
+    pub fn canonical(&self) -> Self {
+        if self.real.w < 0.0 {
+            self.negated()
+        } else {
+            *self
+        }
+    }
+
+    /// The classical conjugate `r* + ε d*`, which is the inverse.
+    pub fn conj(&self) -> Self {
+        Self {
+            real: self.real.conjugate(),
+            dual: self.dual.conjugate(),
+        }
+    }
+
+    /// The inverse transform (the conjugate).
+    pub fn inverse(&self) -> Self {
+        self.conj()
+    }
+
+    /// `R p + t`.
+    pub fn transform_point(&self, p: &Vector3<f64>) -> Vector3<f64> {
+        rotate(&self.real, p) + self.translation()
+    }
+
+    /// `R v` (free vectors are not translated).
+    pub fn transform_vector(&self, v: &Vector3<f64>) -> Vector3<f64> {
+        rotate(&self.real, v)
+    }
+
+    /// Adjoint: a twist in this frame's (body) coordinates to the reference (spatial) frame,
+    /// `(R ω, R v + t × R ω)`, which equals `x ξ x*` on pure dual quaternions.
+    pub fn adjoint(&self, body: &Twist) -> Twist {
+        let w = rotate(&self.real, &body.w);
+        let v = rotate(&self.real, &body.v) + self.translation().cross(&w);
+        Twist::new(w, v)
+    }
+
+    /// Inverse adjoint: a spatial twist to this frame's body coordinates.
+    pub fn adjoint_inv(&self, spatial: &Twist) -> Twist {
+        let rc = self.real.conjugate();
+        let t = self.translation();
+        let w = rotate(&rc, &spatial.w);
+        let v = rotate(&rc, &(spatial.v - t.cross(&spatial.w)));
+        Twist::new(w, v)
+    }
+
+    /// Principal screw logarithm of the `w ≥ 0` representative. Total: every UDQ has one.
+    pub fn log(&self) -> DqLog {
+        let c = self.canonical();
+        // Only w = −1 has no log, and the canonical representative has w ≥ 0.
+        log_unit(&c.real, &c.translation()).unwrap_or_default()
+    }
+
+    /// Logarithm of this representative exactly as given (θ ∈ [0, 2π)), so that
+    /// `exp(log_raw(x)) == x` including the sign. Undefined for `−1 + ε(…)`, and for real
+    /// parts within a few ulps of −1 (|v| ≤ 8 ε), whose axis is rounding noise.
+    pub fn log_raw(&self) -> Result<DqLog, DqError> {
+        log_unit(&self.real, &self.translation())
+    }
+
+    /// The twist `2 ln x = (θ l, d l + θ m)` (exponential coordinates).
+    pub fn to_twist(&self) -> Twist {
+        self.log().to_twist()
+    }
+
+    /// Exponential of a pure dual quaternion (paper eq. 3); inverse of [`Udq::log`] for θ < π.
+    pub fn exp(log: &DqLog) -> Self {
+        let (a, b) = (&log.a, &log.b);
+        let phi2 = a.norm_squared();
+        let phi = phi2.sqrt();
+        let (sinc, h) = if phi < EXP_SERIES_PHI {
+            // sin φ/φ and (2φ − sin 2φ)/(2φ³) by Taylor series: no division by φ.
+            let x2 = 4.0 * phi2;
+            (
+                1.0 - phi2 / 6.0 * (1.0 - phi2 / 20.0 * (1.0 - phi2 / 42.0)),
+                4.0 * (1.0 / 6.0 - x2 / 120.0 + x2 * x2 / 5040.0 - x2 * x2 * x2 / 362_880.0),
+            )
+        } else {
+            (
+                phi.sin() / phi,
+                (2.0 * phi - (2.0 * phi).sin()) / (2.0 * phi2 * phi),
+            )
+        };
+        let real = Quaternion::from_parts(phi.cos(), a * sinc);
+        // t = 2 J_l(2a) b: the left Jacobian of SO(3) maps the log's dual part to translation.
+        let ab = a.cross(b);
+        let t = (b + ab * (sinc * sinc) + a.cross(&ab) * h) * 2.0;
+        Self::from_parts_raw(real, quat_from_vec(&t) * real * 0.5)
+    }
+
+    /// Exponential of a twist: `exp(ξ / 2)`.
+    pub fn from_twist(xi: &Twist) -> Self {
+        Self::exp(&xi.to_log())
+    }
+
+    /// `x^u = exp(u ln x)` with the principal log (the short way).
+    pub fn powf(&self, u: f64) -> Self {
+        Self::exp(&self.log().scale(u))
+    }
+
+    /// `exp(u log_raw x)`: the power of this representative as given.
+    pub fn powf_raw(&self, u: f64) -> Result<Self, DqError> {
+        Ok(Self::exp(&self.log_raw()?.scale(u)))
+    }
+
+    /// ScLERP `x_a (x_a* x_b)^u` along the shortest path; `u = 0` gives `self`, `u = 1` gives
+    /// `other` (up to sign).
+    pub fn sclerp(&self, other: &Self, u: f64) -> Self {
+        *self * (self.conj() * *other).powf(u)
+    }
+
+    /// The paper's ScLERP with no sign fix: the long way round when `x_a · x_b < 0`.
+    pub fn sclerp_raw(&self, other: &Self, u: f64) -> Result<Self, DqError> {
+        Ok(*self * (self.conj() * *other).powf_raw(u)?)
+    }
+
+    /// The error twist `2 ln(x* y)` from `self` to `target`, in `self`'s (body) frame, with the
+    /// q/−q sign made canonical so that it always describes the short way.
+    pub fn error_twist(&self, target: &Self) -> Twist {
+        (self.conj() * *target).to_twist()
+    }
+
+    /// Screw parameters (θ, d, l, m, point, pitch) of the `w ≥ 0` representative.
+    pub fn screw(&self) -> ScrewParams {
+        let c = self.canonical();
+        let (w, v) = (c.real.w, c.real.imag());
+        let t = c.translation();
+        let s = v.norm();
+        if s == 0.0 {
+            let tn = t.norm();
+            return ScrewParams {
+                theta: 0.0,
+                d: tn,
+                l: (tn > 0.0).then(|| t / tn),
+                m: Vector3::zeros(),
+                point: Vector3::zeros(),
+                pitch: None,
+            };
+        }
+        let theta = 2.0 * s.atan2(w);
+        let l = v / s;
+        let d = t.dot(&l);
+        // Chasles: the axis point closest to the origin is ½ (t⊥ + cot(θ/2) l × t).
+        let t_perp = t - l * d;
+        let point = (t_perp + l.cross(&t) * (w / s)) * 0.5;
+        let m = point.cross(&l);
+        ScrewParams {
+            theta,
+            d,
+            l: Some(l),
+            m,
+            point: l.cross(&m),
+            pitch: Some(d / theta),
+        }
+    }
+
+    /// The UDQ of screw parameters (paper eq. 3). A missing axis is the identity.
+    pub fn from_screw(sp: &ScrewParams) -> Self {
+        let Some(l) = sp.l else {
+            return Self::identity();
+        };
+        let (s, c) = (0.5 * sp.theta).sin_cos();
+        let hd = 0.5 * sp.d;
+        let real = Quaternion::from_parts(c, l * s);
+        let dual = Quaternion::from_parts(-hd * s, l * (hd * c) + sp.m * s);
+        Self::from_parts_raw(real, dual)
+    }
+
+    /// The 4x4 homogeneous matrix.
+    pub fn to_matrix(&self) -> Matrix4<f64> {
+        let mut m = Matrix4::identity();
+        m.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&self.rotation_matrix());
+        m.fixed_view_mut::<3, 1>(0, 3)
+            .copy_from(&self.translation());
+        m
+    }
+
+    /// From a 4x4 homogeneous matrix, checking that it is rigid (tolerance 1e-6); the result has
+    /// `w ≥ 0`.
+    pub fn try_from_matrix(m: &Matrix4<f64>) -> Result<Self, DqError> {
+        if m.iter().any(|c| !c.is_finite()) {
+            return Err(DqError::NonFinite);
+        }
+        let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+        let ortho = (r.transpose() * r - Matrix3::identity()).abs().max();
+        let row = (m[(3, 0)].abs())
+            .max(m[(3, 1)].abs())
+            .max(m[(3, 2)].abs())
+            .max((m[(3, 3)] - 1.0).abs());
+        let error = ortho.max(row);
+        if !(error <= 1e-6) || r.determinant() <= 0.0 {
+            return Err(DqError::NotRigid { error });
+        }
+        let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+        let t = Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]);
+        Ok(Self::from_rt(&q, &t).canonical())
+    }
+
+    /// As an nalgebra isometry.
+    pub fn to_isometry(&self) -> Isometry3<f64> {
+        Isometry3::from_parts(Translation3::from(self.translation()), self.rotation())
+    }
+
+    /// Largest componentwise distance to `other`, treating `x` and `−x` as equal.
+    pub fn dist_up_to_sign(&self, other: &Self) -> f64 {
+        let a = self.to_array();
+        let b = other.to_array();
+        let plus = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        let minus = a.iter().zip(&b).map(|(x, y)| (x + y).abs()).fold(0.0, f64::max);
+        plus.min(minus)
+    }
+
+    /// Every component finite.
+    pub fn is_finite(&self) -> bool {
+        self.to_array().iter().all(|c| c.is_finite())
+    }
+
+    /// Applies `self` to a point given as nalgebra `Point3`.
+    pub fn transform_point3(&self, p: &Point3<f64>) -> Point3<f64> {
+        Point3::from(self.transform_point(&p.coords))
+    }
+}
+
+/// The log of a unit real part `r` (either sign) with translation `t`:
+/// `a = φ l`, `b = ½ J_l⁻¹(2a) t = ½ (t − φ l×t + (1 − φ cot φ) l×(l×t))`, φ = atan2(|v|, w).
+fn log_unit(r: &Quaternion<f64>, t: &Vector3<f64>) -> Result<DqLog, DqError> {
+    let w = r.w;
+    let v = r.imag();
+    let s2 = v.norm_squared();
+    let s = s2.sqrt();
+    // f = φ/s and g = (1 − φ cot φ)/s², both written on v rather than l = v/s.
+    let (f, g) = if s < LOG_SERIES_S && w > 0.0 {
+        let x = s / w;
+        let x2 = x * x;
+        let f = (1.0 - x2 / 3.0 + x2 * x2 / 5.0 - x2 * x2 * x2 / 7.0) / w;
+        let phi = s.atan2(w);
+        let p2 = phi * phi;
+        let g = 1.0 / 3.0 + p2 * (2.0 / 15.0 + p2 * (2.0 / 63.0 + p2 * (4.0 / 675.0)));
+        (f, g)
+    } else if s <= RAW_LOG_MIN_S {
+        // w ≈ −1: a 2π turn. Its axis is undefined, and below a few ulps |v| is only the
+        // rounding noise of the product that made it, so no axis can be trusted either.
+        return Err(DqError::NoLog);
+    } else {
+        let phi = s.atan2(w);
+        (phi / s, (1.0 - phi * w / s) / s2)
+    };
+    let vt = v.cross(t);
+    let b = (t - vt * f + v.cross(&vt) * g) * 0.5;
+    Ok(DqLog { a: v * f, b })
+}
+
+impl Mul for Udq {
+    type Output = Self;
+    /// Hamilton product: `self` then `rhs` as transforms, `T(self) · T(rhs)`.
+    fn mul(self, rhs: Self) -> Self {
+        Self {
+            real: self.real * rhs.real,
+            dual: self.real * rhs.dual + self.dual * rhs.real,
+        }
+    }
+}
+
+impl MulAssign for Udq {
+    fn mul_assign(&mut self, rhs: Self) {
+        *self = *self * rhs;
+    }
+}
+
+impl Default for Udq {
+    fn default() -> Self {
+        Self::identity()
+    }
+}
+
+impl From<Udq> for [f64; 8] {
+    fn from(x: Udq) -> Self {
+        x.to_array()
+    }
+}
+
+impl TryFrom<[f64; 8]> for Udq {
+    type Error = DqError;
+    fn try_from(a: [f64; 8]) -> Result<Self, DqError> {
+        Self::try_from_array(a)
+    }
+}
+
+impl From<&Isometry3<f64>> for Udq {
+    fn from(iso: &Isometry3<f64>) -> Self {
+        Self::from_rt(&iso.rotation, &iso.translation.vector)
+    }
+}
+
+impl From<Udq> for Isometry3<f64> {
+    fn from(x: Udq) -> Self {
+        x.to_isometry()
+    }
+}
+
+impl From<&UnitDualQuaternion<f64>> for Udq {
+    fn from(x: &UnitDualQuaternion<f64>) -> Self {
+        let dq = x.dual_quaternion();
+        Self {
+            real: dq.real,
+            dual: dq.dual,
+        }
+        .renormalize()
+    }
+}
+
+impl From<Udq> for UnitDualQuaternion<f64> {
+    fn from(x: Udq) -> Self {
+        UnitDualQuaternion::new_unchecked(nalgebra::DualQuaternion::from_real_and_dual(
+            x.real, x.dual,
+        ))
+    }
+}

@@ -1,0 +1,1 @@
+//! dqdmp-msgs (placeholder header, replaced by the crate's work).

@@ -1,0 +1,1 @@
+//! dqdmp-runtime (placeholder header, replaced by the crate's work).
