@@ -34,7 +34,7 @@ pub mod vectors;
 pub use error::DqError;
 pub use screw::ScrewParams;
 pub use twist::{DqLog, Twist};
-pub use udq::{Udq, UNIT_TOLERANCE};
+pub use udq::{UNIT_TOLERANCE, Udq};
 
 /// Re-exported so that users name exactly the nalgebra this crate was built with.
 pub use nalgebra;

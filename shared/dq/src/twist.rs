@@ -37,9 +37,7 @@ impl Twist {
 
     /// As `[ωx, ωy, ωz, vx, vy, vz]`.
     pub fn to_array(&self) -> [f64; 6] {
-        [
-            self.w.x, self.w.y, self.w.z, self.v.x, self.v.y, self.v.z,
-        ]
+        [self.w.x, self.w.y, self.w.z, self.v.x, self.v.y, self.v.z]
     }
 
     /// As an nalgebra 6-vector `(ω; v)`.

@@ -379,8 +379,16 @@ impl Udq {
     pub fn dist_up_to_sign(&self, other: &Self) -> f64 {
         let a = self.to_array();
         let b = other.to_array();
-        let plus = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
-        let minus = a.iter().zip(&b).map(|(x, y)| (x + y).abs()).fold(0.0, f64::max);
+        let plus = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max);
+        let minus = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x + y).abs())
+            .fold(0.0, f64::max);
         plus.min(minus)
     }
 

@@ -79,7 +79,11 @@ impl Ctx<'_> {
         let err = if err.is_nan() { f64::INFINITY } else { err };
         let scaled = err / self.scale;
         let tol = if self.ill { TOL_ILL } else { TOL_WELL };
-        let st = self.report.quantities.entry(quantity.to_owned()).or_default();
+        let st = self
+            .report
+            .quantities
+            .entry(quantity.to_owned())
+            .or_default();
         st.n += 1;
         if self.ill {
             st.max_err_ill = st.max_err_ill.max(scaled);

@@ -18,10 +18,24 @@ fn every_quantity_matches_the_oracle() {
     assert_eq!(report.cases + report.skipped, 200);
     assert_eq!(report.skipped, 1, "only the ambiguous case is skipped");
     for name in [
-        "matrix", "screw", "exp_coords", "log", "log_raw", "conj", "power", "power_raw",
-        "product", "diff.log", "diff.log_raw", "sclerp", "sclerp_raw",
+        "matrix",
+        "screw",
+        "exp_coords",
+        "log",
+        "log_raw",
+        "conj",
+        "power",
+        "power_raw",
+        "product",
+        "diff.log",
+        "diff.log_raw",
+        "sclerp",
+        "sclerp_raw",
     ] {
-        let s = report.quantities.get(name).unwrap_or_else(|| panic!("{name} not compared"));
+        let s = report
+            .quantities
+            .get(name)
+            .unwrap_or_else(|| panic!("{name} not compared"));
         assert!(s.n > 0);
         assert!(s.max_err_well <= TOL_WELL, "{name}: {}", s.max_err_well);
         assert!(s.max_err_ill <= TOL_ILL, "{name}: {}", s.max_err_ill);
