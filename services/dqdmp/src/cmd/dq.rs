@@ -52,7 +52,10 @@ pub fn run(cmd: DqCmd) -> anyhow::Result<ExitCode> {
                     "{} cases ({} skipped as ambiguous); tolerances {TOL_WELL:e} well-conditioned, {TOL_ILL:e} ill-conditioned",
                     report.cases, report.skipped
                 );
-                println!("{:<14} {:>6} {:>12} {:>12} {:>8}", "quantity", "n", "max_err_well", "max_err_ill", "failures");
+                println!(
+                    "{:<14} {:>6} {:>12} {:>12} {:>8}",
+                    "quantity", "n", "max_err_well", "max_err_ill", "failures"
+                );
                 for (k, q) in &report.quantities {
                     println!(
                         "{k:<14} {:>6} {:>12.3e} {:>12.3e} {:>8}",
@@ -64,7 +67,11 @@ pub fn run(cmd: DqCmd) -> anyhow::Result<ExitCode> {
                 }
                 println!("{}", if report.pass { "PASS" } else { "FAIL" });
             }
-            Ok(if report.pass { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+            Ok(if report.pass {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::FAILURE
+            })
         }
     }
 }
