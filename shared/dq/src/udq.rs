@@ -241,20 +241,18 @@ impl Udq {
         let (a, b) = (&log.a, &log.b);
         let phi2 = a.norm_squared();
         let phi = phi2.sqrt();
+        let (sin, cos) = phi.sin_cos();
         let (sinc, h) = if phi < EXP_SERIES_PHI {
-            // sin φ/φ and (2φ − sin 2φ)/(2φ³) by Taylor series: no division by φ.
+            // sin φ/φ and (φ − sin φ cos φ)/φ³ by Taylor series: no division by φ.
             let x2 = 4.0 * phi2;
             (
                 1.0 - phi2 / 6.0 * (1.0 - phi2 / 20.0 * (1.0 - phi2 / 42.0)),
                 4.0 * (1.0 / 6.0 - x2 / 120.0 + x2 * x2 / 5040.0 - x2 * x2 * x2 / 362_880.0),
             )
         } else {
-            (
-                phi.sin() / phi,
-                (2.0 * phi - (2.0 * phi).sin()) / (2.0 * phi2 * phi),
-            )
+            (sin / phi, (phi - sin * cos) / (phi2 * phi))
         };
-        let real = Quaternion::from_parts(phi.cos(), a * sinc);
+        let real = Quaternion::from_parts(cos, a * sinc);
         // t = 2 J_l(2a) b: the left Jacobian of SO(3) maps the log's dual part to translation.
         let ab = a.cross(b);
         let t = (b + ab * (sinc * sinc) + a.cross(&ab) * h) * 2.0;
