@@ -1,0 +1,958 @@
+//! Skills: coupled DQ-DMPs and the decoupled baseline, learned from demonstrations of one or
+//! more arms, stored as serde values and replayed open-loop or step by step.
+//!
+//! # The coupled DQ-DMP (paper eq. 10-12)
+//! The state of each arm is the screw displacement to its goal,
+//!
+//! ```text
+//! ϑ = 2 ln(x_g* x) = (θ l, d l + θ m)        (goal frame; angular part first),
+//! ```
+//!
+//! driven to 0 by a 6-D copy of eq. 5 (goal 0, start ϑ0 = 2 ln(x_g* x0)), and mapped back to
+//! a pose by `x = x_g exp(ϑ/2)` ([`Udq::from_twist`]). The goal frame is fixed during a
+//! movement, so ϑ lives in one vector space, eq. 5 is exactly linear in it, and learning
+//! (which differentiates the demonstrated ϑ) and rollout (which integrates it) use the same
+//! representation: a demonstration is reproduced up to the basis-function fit.
+//!
+//! Relation to the paper's `ϑ_p = ln(x_t* x_g)` (eq. 12): since `x_g* x_t = (x_t* x_g)⁻¹` and
+//! the screw logarithm of an inverse is the negated logarithm, `ϑ = −2 ϑ_p` *as pure dual
+//! quaternions*: the same screw axis (a screw leaves its own axis invariant, so its Plücker
+//! coordinates read the same in the current and in the goal frame), the same angle and
+//! translation, opposite direction, and the factor 2 of the twist convention. The term
+//! `K(g − x)` of eq. 5 is therefore `K (0 − ϑ) = 2K ϑ_p`, which is eq. 10. The difference
+//! between the two is in the dynamics: the paper's displacement is re-expressed in the moving
+//! current frame, ours in the fixed goal frame; for a motion about a fixed axis both describe
+//! the same screw at every instant, and for general motions ours is the one whose time
+//! derivative is a plain vector derivative.
+//!
+//! The logarithm is taken continuously along the demonstration (the sign of `x_g* x` is kept
+//! continuous, starting from the goal, and the raw logarithm of that representative is used),
+//! so a demonstration that turns by more than π relative to its goal is learned as shown.
+//!
+//! # The decoupled baseline
+//! Three position DMPs (eq. 5 on x, y, z) and the quaternion DMP of Ude et al. (2014) on
+//! `e = 2 log(g ∘ q̄)` ([`QuaternionSystem`]), with the same K, D, N and α_s, so that a
+//! comparison of the two is fair. Gains are always given as 6-vectors ordered angular (or
+//! rotation) first, then linear (position): `[ωx ωy ωz vx vy vz]`.
+//!
+//! # Learning
+//! Times are taken relative to each arm's first sample; the skill's duration T is the
+//! longest arm's, and one canonical system and one basis serve all arms. Derivatives come
+//! from [`crate::demo::derivatives`]; the target forcing term at τ = 1 is
+//! `f = (ẍ + D ẋ)/K + (x − g) + (g − x0) s` per dimension (eq. 5 solved for f). Weights are
+//! fitted by [`Fit::LeastSquares`] (the default) or [`Fit::Lwr`].
+//!
+//! Regularised least squares is the default because it minimises the error of the forcing
+//! term the rollout actually uses, the *normalised* mixture `Σψθs/Σψ`, so it reproduces a
+//! demonstration best, most visibly at small N. Locally weighted regression fits each
+//! kernel on its own and ignores their overlap (it is the incremental, classic choice, kept
+//! for comparison). The ridge term `λ · mean(diag ΦᵀΦ)` (λ = 1e-8 by default) only keeps
+//! kernels with no samples under them (sparse or short demonstrations) at zero weight.
+//! The normal equations are banded ([`crate::basis::PSI_CUTOFF`]), so learning costs
+//! O(samples) and a 500 s demonstration costs 100 times a 5 s one.
+//!
+//! # Rollout
+//! [`Runner`] integrates all arms under one canonical system with an allocation-free
+//! [`Runner::step`]; [`Skill::rollout`] runs it open loop over a time grid. Temporal scaling
+//! τ (τ = 2: twice as long, same path), new starts and new goals are options; the forcing
+//! term keeps its shape in the goal frame (coupled) or in world axes (decoupled). Moving both
+//! starts and goals of a coupled skill by one rigid transform T moves every arm's trajectory
+//! by exactly T (the paper's *moveStart*), because ϑ0 = 2 ln((T x_g)* T x0) = 2 ln(x_g* x0).
+//! Rollouts start at rest.
+
+use crate::DmpError;
+use crate::basis::{Basis, CanonicalSystem, check_positive};
+use crate::demo::{Demonstration, derivatives};
+use crate::transform::{
+    Gains, QuaternionSystem, TransformationSystem, drive, quat_exp2, quat_log2,
+};
+use dqdmp_dq::nalgebra::{DMatrix, Quaternion, SVector, UnitQuaternion, Vector3, Vector4, Vector6};
+use dqdmp_dq::{Twist, Udq};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::str::FromStr;
+
+/// Current version of the [`Skill`] format.
+pub const SKILL_FORMAT_VERSION: u32 = 1;
+
+/// Default ridge factor of [`Fit::LeastSquares`].
+pub const DEFAULT_LAMBDA: f64 = 1e-8;
+
+/// Which movement primitive a skill uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// The coupled DQ-DMP on the screw displacement (the paper's method).
+    Coupled,
+    /// Position DMP + quaternion DMP (the conventional baseline).
+    Decoupled,
+}
+
+impl fmt::Display for Method {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::Coupled => "coupled",
+            Self::Decoupled => "decoupled",
+        })
+    }
+}
+
+impl FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "coupled" => Ok(Self::Coupled),
+            "decoupled" => Ok(Self::Decoupled),
+            other => Err(format!(
+                "unknown method {other:?} (expected coupled|decoupled)"
+            )),
+        }
+    }
+}
+
+/// How the basis-function weights are estimated.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Fit {
+    /// Regularised least squares on the normalised mixture (default; see the module docs).
+    LeastSquares {
+        /// Ridge factor relative to the mean diagonal of ΦᵀΦ.
+        lambda: f64,
+    },
+    /// Locally weighted regression, one kernel at a time.
+    Lwr,
+}
+
+impl Default for Fit {
+    fn default() -> Self {
+        Self::LeastSquares {
+            lambda: DEFAULT_LAMBDA,
+        }
+    }
+}
+
+/// What to learn and how.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LearnConfig {
+    /// Coupled or decoupled.
+    pub method: Method,
+    /// Number of basis functions N (≥ 1).
+    pub basis: usize,
+    /// Stiffness per dimension, `[angular ×3, linear ×3]`.
+    pub k: [f64; 6],
+    /// Damping per dimension; `None`: critical, `2√K`.
+    pub d: Option<[f64; 6]>,
+    /// Phase decay α_s; `None`: `ln(100) / T`, so the phase ends at 0.01 whatever the
+    /// demonstration's length T.
+    pub alpha_s: Option<f64>,
+    /// Weight estimation.
+    pub fit: Fit,
+}
+
+impl Default for LearnConfig {
+    fn default() -> Self {
+        Self {
+            method: Method::Coupled,
+            basis: 50,
+            k: [100.0; 6],
+            d: None,
+            alpha_s: None,
+            fit: Fit::default(),
+        }
+    }
+}
+
+impl LearnConfig {
+    /// The same stiffness in all six dimensions.
+    pub fn with_k(mut self, k: f64) -> Self {
+        self.k = [k; 6];
+        self
+    }
+
+    fn gains(&self) -> Result<Gains<6>, DmpError> {
+        let k = Vector6::from(self.k);
+        match self.d {
+            Some(d) => Gains::new(k, Vector6::from(d)),
+            None => Gains::from_stiffness(k),
+        }
+    }
+}
+
+/// How well a skill reproduces its demonstration (open-loop rollout at τ = 1, compared at
+/// the demonstration's own sample times).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TrainingError {
+    /// Largest position error (m).
+    pub max_pos_err_m: f64,
+    /// Largest orientation error (rad).
+    pub max_rot_err_rad: f64,
+    /// RMS error of the fitted forcing term over all samples and dimensions.
+    pub forcing_rms: f64,
+}
+
+/// One arm of a skill.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ArmSkill {
+    /// Arm name (`arm`, or `left`/`right` for two arms).
+    pub name: String,
+    /// Demonstrated start pose.
+    pub start: Udq,
+    /// Demonstrated goal pose.
+    pub goal: Udq,
+    /// The learned start displacement: ϑ0 (coupled) or `[e0, x0 − g]` (decoupled). It fixes
+    /// which way round a rotation goes when a new start or goal is given.
+    pub start_error: [f64; 6],
+    /// Weights θ_i, one row of six per basis function (same order as the gains).
+    pub weights: Vec<[f64; 6]>,
+    /// Reproduction error of the demonstration.
+    pub training_error: TrainingError,
+}
+
+/// A learned skill: everything needed to replay it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Skill {
+    /// Format version ([`SKILL_FORMAT_VERSION`]).
+    pub version: u32,
+    /// Coupled or decoupled.
+    pub method: Method,
+    /// How the weights were fitted.
+    pub fit: Fit,
+    /// Stiffness per dimension `[angular ×3, linear ×3]`.
+    pub k: [f64; 6],
+    /// Damping per dimension.
+    pub d: [f64; 6],
+    /// Phase decay α_s (1/s at τ = 1).
+    pub alpha_s: f64,
+    /// Basis functions shared by all arms.
+    pub basis: Basis,
+    /// Demonstrated duration T (s); a rollout at τ lasts τ T.
+    pub duration: f64,
+    /// Per-arm data; all arms share one canonical system.
+    pub arms: Vec<ArmSkill>,
+}
+
+/// Options of a rollout.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RolloutOptions {
+    /// Temporal scaling τ (1: as demonstrated, 2: twice as long).
+    pub tau: f64,
+    /// Time step (s).
+    pub dt: f64,
+    /// New start per arm (`None`: the demonstrated starts).
+    pub starts: Option<Vec<Udq>>,
+    /// New goal per arm (`None`: the demonstrated goals).
+    pub goals: Option<Vec<Udq>>,
+    /// Length of the rollout (s); `None`: τ T.
+    pub duration: Option<f64>,
+}
+
+impl Default for RolloutOptions {
+    fn default() -> Self {
+        Self {
+            tau: 1.0,
+            dt: 1e-3,
+            starts: None,
+            goals: None,
+            duration: None,
+        }
+    }
+}
+
+/// An open-loop rollout: poses per arm on a time grid.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trajectory {
+    /// Times from 0 (s).
+    pub t: Vec<f64>,
+    /// `arms[a][n]`: arm `a`'s pose at `t[n]`.
+    pub arms: Vec<Vec<Udq>>,
+}
+
+struct ArmTargets {
+    s: Vec<f64>,
+    f: Vec<Vector6<f64>>,
+    start_error: Vector6<f64>,
+}
+
+fn check_fit(fit: &Fit) -> Result<(), DmpError> {
+    if let Fit::LeastSquares { lambda } = *fit {
+        if !(lambda.is_finite() && lambda >= 0.0) {
+            return Err(DmpError::InvalidParameter {
+                name: "lambda",
+                value: lambda,
+                reason: "must be finite and >= 0",
+            });
+        }
+    }
+    Ok(())
+}
+
+fn default_names(n: usize) -> Vec<String> {
+    match n {
+        1 => vec!["arm".into()],
+        2 => vec!["left".into(), "right".into()],
+        _ => (0..n).map(|i| format!("arm{i}")).collect(),
+    }
+}
+
+/// The sign of `p` continuous with `reference` (same pose, nearer representative).
+fn continuous(p: Udq, reference: &Quaternion<f64>) -> Udq {
+    if p.real().dot(reference) < 0.0 {
+        p.negated()
+    } else {
+        p
+    }
+}
+
+/// `2 ln p` of this representative (θ in [0, 2π)); the principal log where that is undefined.
+fn twist_raw(p: &Udq) -> Vector6<f64> {
+    p.log_raw()
+        .map(|l| l.to_twist())
+        .unwrap_or_else(|_| p.to_twist())
+        .to_vector6()
+}
+
+fn phases(demo: &Demonstration, cs: &CanonicalSystem) -> (Vec<f64>, Vec<f64>) {
+    let t0 = demo.times()[0];
+    let t: Vec<f64> = demo.times().iter().map(|t| t - t0).collect();
+    let s = t.iter().map(|&t| cs.phase(t, 1.0)).collect();
+    (t, s)
+}
+
+fn coupled_targets(demo: &Demonstration, gains: &Gains<6>, cs: &CanonicalSystem) -> ArmTargets {
+    let poses = demo.poses();
+    let n = poses.len();
+    let gc = demo.goal().conj();
+    let mut theta = vec![Vector6::zeros(); n];
+    let mut reference = Quaternion::identity();
+    for i in (0..n).rev() {
+        let p = continuous(gc * poses[i], &reference);
+        theta[i] = twist_raw(&p);
+        reference = *p.real();
+    }
+    let (t, s) = phases(demo, cs);
+    let (v, a) = derivatives(&t, &theta);
+    let th0 = theta[0];
+    let f = (0..n)
+        .map(|i| {
+            (a[i] + gains.d.component_mul(&v[i])).component_div(&gains.k) + theta[i] - th0 * s[i]
+        })
+        .collect();
+    ArmTargets {
+        s,
+        f,
+        start_error: th0,
+    }
+}
+
+fn quat_vec4(q: &Quaternion<f64>) -> Vector4<f64> {
+    Vector4::new(q.w, q.i, q.j, q.k)
+}
+
+fn vec4_quat(v: &Vector4<f64>) -> Quaternion<f64> {
+    Quaternion::new(v[0], v[1], v[2], v[3])
+}
+
+fn decoupled_targets(demo: &Demonstration, gains: &Gains<6>, cs: &CanonicalSystem) -> ArmTargets {
+    let poses = demo.poses();
+    let n = poses.len();
+    let pos: Vec<Vector3<f64>> = poses.iter().map(Udq::translation).collect();
+    // Orientations with a continuous sign, anchored at the goal, so e ends at exactly 0.
+    let mut quats = vec![Vector4::zeros(); n];
+    let mut reference = *poses[n - 1].real();
+    for i in (0..n).rev() {
+        let mut q = *poses[i].real();
+        if q.dot(&reference) < 0.0 {
+            q = -q;
+        }
+        quats[i] = quat_vec4(&q);
+        reference = q;
+    }
+    let g = vec4_quat(&quats[n - 1]);
+    let (t, s) = phases(demo, cs);
+    let (qd, qdd) = derivatives(&t, &quats);
+    let (pd, pdd) = derivatives(&t, &pos);
+    let e: Vec<Vector3<f64>> = quats
+        .iter()
+        .map(|q| quat_log2(&(g * vec4_quat(q).conjugate())))
+        .collect();
+    let (e0, p0, pg) = (e[0], pos[0], pos[n - 1]);
+    let (kr, dr) = (gains.k.fixed_rows::<3>(0), gains.d.fixed_rows::<3>(0));
+    let (kp, dp) = (gains.k.fixed_rows::<3>(3), gains.d.fixed_rows::<3>(3));
+    let f = (0..n)
+        .map(|i| {
+            let q = vec4_quat(&quats[i]);
+            let q1 = vec4_quat(&qd[i]);
+            let q2 = vec4_quat(&qdd[i]);
+            // q̇ = ½ ω q  ⇒  ω = 2 q̇ q̄ and ω̇ = 2 (q̈ q̄ + q̇ q̄̇).
+            let w = (q1 * q.conjugate()).imag() * 2.0;
+            let wd = (q2 * q.conjugate() + q1 * q1.conjugate()).imag() * 2.0;
+            let fr = (wd + dr.component_mul(&w)).component_div(&kr) - e[i] + e0 * s[i];
+            let fp = (pdd[i] + dp.component_mul(&pd[i])).component_div(&kp) + pos[i] - pg
+                + (pg - p0) * s[i];
+            Vector6::new(fr.x, fr.y, fr.z, fp.x, fp.y, fp.z)
+        })
+        .collect();
+    let se = p0 - pg;
+    ArmTargets {
+        s,
+        f,
+        start_error: Vector6::new(e0.x, e0.y, e0.z, se.x, se.y, se.z),
+    }
+}
+
+/// Weights and the forcing RMS of one arm.
+fn fit_weights(
+    basis: &Basis,
+    targets: &ArmTargets,
+    fit: &Fit,
+) -> Result<(Vec<[f64; 6]>, f64), DmpError> {
+    let nb = basis.len();
+    let mut phi = vec![0.0; nb];
+    let mut weights = vec![[0.0; 6]; nb];
+    match *fit {
+        Fit::LeastSquares { lambda } => {
+            // Normal equations (ΦᵀΦ + λ̄ I) W = Φᵀ F, accumulated on the band each sample touches.
+            let mut ata = vec![0.0; nb * nb];
+            let mut atb = vec![0.0; nb * 6];
+            for (s, f) in targets.s.iter().zip(&targets.f) {
+                let r = basis.regressors(*s, &mut phi);
+                for i in r.clone() {
+                    let pi = phi[i];
+                    let row = &mut ata[i * nb..(i + 1) * nb];
+                    for j in i..r.end {
+                        row[j] += pi * phi[j];
+                    }
+                    let b = &mut atb[i * 6..(i + 1) * 6];
+                    for d in 0..6 {
+                        b[d] += pi * f[d];
+                    }
+                }
+            }
+            let mut a = DMatrix::from_fn(nb, nb, |i, j| {
+                if i <= j {
+                    ata[i * nb + j]
+                } else {
+                    ata[j * nb + i]
+                }
+            });
+            let mean_diag = a.diagonal().mean();
+            let ridge = lambda * mean_diag.max(f64::MIN_POSITIVE);
+            for i in 0..nb {
+                a[(i, i)] += ridge;
+            }
+            let b = DMatrix::from_row_slice(nb, 6, &atb);
+            let chol = a.cholesky().ok_or(DmpError::Regression)?;
+            let w = chol.solve(&b);
+            for (i, row) in weights.iter_mut().enumerate() {
+                for d in 0..6 {
+                    row[d] = w[(i, d)];
+                }
+            }
+        }
+        Fit::Lwr => {
+            let mut num = vec![[0.0; 6]; nb];
+            let mut den = vec![0.0; nb];
+            for (s, f) in targets.s.iter().zip(&targets.f) {
+                let r = basis.kernels(*s, &mut phi);
+                for i in r {
+                    let ws = phi[i] * s;
+                    den[i] += ws * s;
+                    for d in 0..6 {
+                        num[i][d] += ws * f[d];
+                    }
+                }
+            }
+            let mut empty = 0;
+            for i in 0..nb {
+                if den[i] > f64::MIN_POSITIVE {
+                    for d in 0..6 {
+                        weights[i][d] = num[i][d] / den[i];
+                    }
+                } else {
+                    empty += 1;
+                }
+            }
+            if empty > 0 {
+                tracing::warn!(
+                    empty,
+                    "LWR: basis functions without samples keep zero weight"
+                );
+            }
+        }
+    }
+    if weights.iter().flatten().any(|w| !w.is_finite()) {
+        return Err(DmpError::Regression);
+    }
+    let mut sq = 0.0;
+    for (s, f) in targets.s.iter().zip(&targets.f) {
+        let range = basis.regressors(*s, &mut phi);
+        let fhat = forcing(&weights, &phi, range);
+        sq += (fhat - f).norm_squared();
+    }
+    let rms = (sq / (6 * targets.s.len()) as f64).sqrt();
+    Ok((weights, rms))
+}
+
+/// `Σ_{i ∈ range} φ_i θ_i`.
+#[inline]
+fn forcing(weights: &[[f64; 6]], phi: &[f64], range: std::ops::Range<usize>) -> Vector6<f64> {
+    let mut f = [0.0; 6];
+    for i in range {
+        let (p, w) = (phi[i], &weights[i]);
+        for d in 0..6 {
+            f[d] += p * w[d];
+        }
+    }
+    Vector6::from(f)
+}
+
+impl Skill {
+    /// Learns a skill from one demonstration per arm (one canonical system for all).
+    pub fn learn(demos: &[Demonstration], config: &LearnConfig) -> Result<Self, DmpError> {
+        if demos.is_empty() {
+            return Err(DmpError::ArmCount {
+                what: "demonstrations",
+                expected: 1,
+                got: 0,
+            });
+        }
+        if config.basis == 0 {
+            return Err(DmpError::NoBasisFunctions);
+        }
+        let gains = config.gains()?;
+        check_fit(&config.fit)?;
+        let duration = demos
+            .iter()
+            .map(Demonstration::duration)
+            .fold(0.0, f64::max);
+        let shortest = demos
+            .iter()
+            .map(Demonstration::duration)
+            .fold(f64::INFINITY, f64::min);
+        if shortest < 0.99 * duration {
+            tracing::warn!(
+                shortest,
+                longest = duration,
+                "arm demonstrations differ in length; all share one phase of the longest"
+            );
+        }
+        let alpha_s = match config.alpha_s {
+            Some(a) => a,
+            None => 100f64.ln() / duration,
+        };
+        let cs = CanonicalSystem::new(alpha_s)?;
+        let basis = Basis::new(config.basis, &cs, duration)?;
+        let names = default_names(demos.len());
+        let mut arms = Vec::with_capacity(demos.len());
+        for (demo, name) in demos.iter().zip(names) {
+            let targets = match config.method {
+                Method::Coupled => coupled_targets(demo, &gains, &cs),
+                Method::Decoupled => decoupled_targets(demo, &gains, &cs),
+            };
+            let (weights, forcing_rms) = fit_weights(&basis, &targets, &config.fit)?;
+            arms.push(ArmSkill {
+                name,
+                start: demo.start(),
+                goal: demo.goal(),
+                start_error: targets.start_error.into(),
+                weights,
+                training_error: TrainingError {
+                    forcing_rms,
+                    ..TrainingError::default()
+                },
+            });
+        }
+        let mut skill = Self {
+            version: SKILL_FORMAT_VERSION,
+            method: config.method,
+            fit: config.fit,
+            k: gains.k.into(),
+            d: gains.d.into(),
+            alpha_s,
+            basis,
+            duration,
+            arms,
+        };
+        let errors = skill.reproduction_error(demos)?;
+        for (arm, (pos, rot)) in skill.arms.iter_mut().zip(errors) {
+            arm.training_error.max_pos_err_m = pos;
+            arm.training_error.max_rot_err_rad = rot;
+        }
+        Ok(skill)
+    }
+
+    /// Checks internal consistency (after loading from outside).
+    pub fn validate(&self) -> Result<(), DmpError> {
+        if self.version != SKILL_FORMAT_VERSION {
+            return Err(DmpError::InvalidSkill(format!(
+                "format version {} (this build reads {SKILL_FORMAT_VERSION})",
+                self.version
+            )));
+        }
+        if self.arms.is_empty() {
+            return Err(DmpError::InvalidSkill("no arms".into()));
+        }
+        Gains::new(Vector6::from(self.k), Vector6::from(self.d))?;
+        check_positive("alpha_s", self.alpha_s)?;
+        check_positive("duration", self.duration)?;
+        check_fit(&self.fit)?;
+        for arm in &self.arms {
+            if arm.weights.len() != self.basis.len() {
+                return Err(DmpError::InvalidSkill(format!(
+                    "arm {:?} has {} weight rows for {} basis functions",
+                    arm.name,
+                    arm.weights.len(),
+                    self.basis.len()
+                )));
+            }
+            if arm
+                .weights
+                .iter()
+                .flatten()
+                .chain(&arm.start_error)
+                .any(|w| !w.is_finite())
+            {
+                return Err(DmpError::InvalidSkill(format!(
+                    "arm {:?} has non-finite weights",
+                    arm.name
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// The stiffness/damping as gains.
+    pub fn gains(&self) -> Result<Gains<6>, DmpError> {
+        Gains::new(Vector6::from(self.k), Vector6::from(self.d))
+    }
+
+    /// The canonical system.
+    pub fn canonical(&self) -> CanonicalSystem {
+        CanonicalSystem {
+            alpha_s: self.alpha_s,
+        }
+    }
+
+    /// An online runner at the demonstrated starts and goals.
+    pub fn runner(&self, tau: f64) -> Result<Runner, DmpError> {
+        Runner::new(self, tau, None, None)
+    }
+
+    /// Open-loop rollout on the grid `0, dt, 2dt, …` up to the duration (the last step is
+    /// shortened to land on it).
+    pub fn rollout(&self, opts: &RolloutOptions) -> Result<Trajectory, DmpError> {
+        check_positive("dt", opts.dt)?;
+        let mut runner = Runner::new(
+            self,
+            opts.tau,
+            opts.starts.as_deref(),
+            opts.goals.as_deref(),
+        )?;
+        let duration = opts.duration.unwrap_or(self.duration * opts.tau);
+        check_positive("duration", duration)?;
+        let full = (duration / opts.dt * (1.0 + 1e-12)).floor() as usize;
+        let n = if (full as f64 * opts.dt - duration).abs() < 1e-9 * opts.dt.max(duration) {
+            full + 1
+        } else {
+            full + 2
+        };
+        let mut t = Vec::with_capacity(n);
+        let mut arms: Vec<Vec<Udq>> = (0..self.arms.len())
+            .map(|_| Vec::with_capacity(n))
+            .collect();
+        let mut push = |runner: &Runner, t: &mut Vec<f64>| {
+            t.push(runner.time());
+            for (a, p) in arms.iter_mut().zip(runner.poses()) {
+                a.push(*p);
+            }
+        };
+        push(&runner, &mut t);
+        for k in 1..n {
+            let target = (k as f64 * opts.dt).min(duration);
+            runner.step(target - runner.time());
+            push(&runner, &mut t);
+        }
+        Ok(Trajectory { t, arms })
+    }
+
+    /// Per arm, the largest position (m) and orientation (rad) error of an open-loop rollout
+    /// at τ = 1 against `demos`, compared at each demonstration's own sample times (relative
+    /// to its first), integrating with steps of at most 1 ms in between.
+    pub fn reproduction_error(&self, demos: &[Demonstration]) -> Result<Vec<(f64, f64)>, DmpError> {
+        if demos.len() != self.arms.len() {
+            return Err(DmpError::ArmCount {
+                what: "demonstrations",
+                expected: self.arms.len(),
+                got: demos.len(),
+            });
+        }
+        let mut runner = self.runner(1.0)?;
+        // Every arm's sample times, merged, so one runner serves all arms.
+        let mut events: Vec<(f64, usize, usize)> = demos
+            .iter()
+            .enumerate()
+            .flat_map(|(a, d)| {
+                let t0 = d.times()[0];
+                d.times()
+                    .iter()
+                    .enumerate()
+                    .map(move |(i, t)| (t - t0, a, i))
+            })
+            .collect();
+        events.sort_by(|x, y| x.0.total_cmp(&y.0));
+        let mut err = vec![(0.0f64, 0.0f64); demos.len()];
+        for (t, a, i) in events {
+            let gap = t - runner.time();
+            if gap > 0.0 {
+                let steps = (gap / 1e-3).ceil().max(1.0);
+                let h = gap / steps;
+                for _ in 0..steps as usize {
+                    runner.step(h);
+                }
+            }
+            let (pos, rot) = pose_error(&runner.poses()[a], &demos[a].poses()[i]);
+            err[a].0 = err[a].0.max(pos);
+            err[a].1 = err[a].1.max(rot);
+        }
+        Ok(err)
+    }
+}
+
+/// Position distance (m) and rotation angle (rad) between two poses.
+pub fn pose_error(a: &Udq, b: &Udq) -> (f64, f64) {
+    let pos = (a.translation() - b.translation()).norm();
+    let q = a.real() * b.real().conjugate();
+    let rot = 2.0 * q.imag().norm().atan2(q.w.abs());
+    (pos, rot)
+}
+
+#[derive(Clone, Debug)]
+enum ArmState {
+    Coupled {
+        ts: TransformationSystem<6>,
+        goal: Udq,
+        start_error: Vector6<f64>,
+        r: Vector6<f64>,
+    },
+    Decoupled {
+        pos: TransformationSystem<3>,
+        rot: QuaternionSystem,
+        goal_p: Vector3<f64>,
+        goal_q: UnitQuaternion<f64>,
+        start_error: Vector6<f64>,
+        r_pos: Vector3<f64>,
+        c_rot: Vector3<f64>,
+    },
+}
+
+impl ArmState {
+    fn new(method: Method, gains: &Gains<6>, arm: &ArmSkill, start: &Udq, goal: &Udq) -> Self {
+        let learned = Vector6::from(arm.start_error);
+        match method {
+            Method::Coupled => {
+                // Take the way round that the demonstration took.
+                let reference = *Udq::from_twist(&Twist::from_vector6(&learned)).real();
+                let th0 = twist_raw(&continuous(goal.conj() * *start, &reference));
+                Self::Coupled {
+                    ts: TransformationSystem::at_rest(*gains, th0),
+                    goal: *goal,
+                    start_error: th0,
+                    r: Vector6::zeros(),
+                }
+            }
+            Method::Decoupled => {
+                let split = |v: &SVector<f64, 6>, o: usize| Vector3::new(v[o], v[o + 1], v[o + 2]);
+                let g3 = |o| Gains::<3> {
+                    k: split(&gains.k, o),
+                    d: split(&gains.d, o),
+                };
+                let (q0, qg) = (start.rotation(), goal.rotation());
+                let reference = *quat_exp2(&split(&learned, 0)).quaternion();
+                let mut err = qg.quaternion() * q0.quaternion().conjugate();
+                if err.dot(&reference) < 0.0 {
+                    err = -err;
+                }
+                let e0 = quat_log2(&err);
+                let (p0, pg) = (start.translation(), goal.translation());
+                let se = p0 - pg;
+                Self::Decoupled {
+                    pos: TransformationSystem::at_rest(g3(3), p0),
+                    rot: QuaternionSystem::with_reference(g3(0), q0, err),
+                    goal_p: pg,
+                    goal_q: qg,
+                    start_error: Vector6::new(e0.x, e0.y, e0.z, se.x, se.y, se.z),
+                    r_pos: Vector3::zeros(),
+                    c_rot: Vector3::zeros(),
+                }
+            }
+        }
+    }
+
+    /// The drive at phase `s` with forcing `f`.
+    fn drive_at(&self, s: f64, f: &Vector6<f64>) -> (Vector6<f64>, Vector3<f64>, Vector3<f64>) {
+        match self {
+            Self::Coupled { start_error, .. } => (
+                drive(&Vector6::zeros(), start_error, s, f),
+                Vector3::zeros(),
+                Vector3::zeros(),
+            ),
+            Self::Decoupled {
+                goal_p,
+                start_error,
+                ..
+            } => {
+                let e0 = Vector3::new(start_error[0], start_error[1], start_error[2]);
+                let p0 = goal_p + Vector3::new(start_error[3], start_error[4], start_error[5]);
+                let fr = Vector3::new(f[0], f[1], f[2]);
+                let fp = Vector3::new(f[3], f[4], f[5]);
+                (Vector6::zeros(), drive(goal_p, &p0, s, &fp), -e0 * s + fr)
+            }
+        }
+    }
+
+    fn set_drive(&mut self, s: f64, f: &Vector6<f64>) {
+        let (r6, rp, cr) = self.drive_at(s, f);
+        match self {
+            Self::Coupled { r, .. } => *r = r6,
+            Self::Decoupled { r_pos, c_rot, .. } => {
+                *r_pos = rp;
+                *c_rot = cr;
+            }
+        }
+    }
+
+    fn step(&mut self, s1: f64, f1: &Vector6<f64>, tau: f64, dt: f64) -> Udq {
+        let (r6, rp, cr) = self.drive_at(s1, f1);
+        match self {
+            Self::Coupled { ts, goal, r, .. } => {
+                ts.step(r, &r6, tau, dt);
+                *r = r6;
+                *goal * Udq::from_twist(&Twist::from_vector6(&ts.x))
+            }
+            Self::Decoupled {
+                pos,
+                rot,
+                goal_q,
+                r_pos,
+                c_rot,
+                ..
+            } => {
+                pos.step(r_pos, &rp, tau, dt);
+                rot.step(goal_q, c_rot, &cr, tau, dt);
+                *r_pos = rp;
+                *c_rot = cr;
+                Udq::from_rt(&rot.q, &pos.x)
+            }
+        }
+    }
+}
+
+/// Online execution of a skill: all arms under one canonical system.
+///
+/// [`Runner::step`] is allocation-free: one kernel evaluation serves every arm.
+#[derive(Clone, Debug)]
+pub struct Runner {
+    canonical: CanonicalSystem,
+    basis: Basis,
+    tau: f64,
+    t: f64,
+    s: f64,
+    phi: Vec<f64>,
+    weights: Vec<Vec<[f64; 6]>>,
+    arms: Vec<ArmState>,
+    poses: Vec<Udq>,
+}
+
+impl Runner {
+    /// At rest at the starts (demonstrated or given), heading for the goals, time 0.
+    pub fn new(
+        skill: &Skill,
+        tau: f64,
+        starts: Option<&[Udq]>,
+        goals: Option<&[Udq]>,
+    ) -> Result<Self, DmpError> {
+        skill.validate()?;
+        check_positive("tau", tau)?;
+        let n = skill.arms.len();
+        for (what, list) in [("starts", starts), ("goals", goals)] {
+            if let Some(l) = list {
+                if l.len() != n {
+                    return Err(DmpError::ArmCount {
+                        what,
+                        expected: n,
+                        got: l.len(),
+                    });
+                }
+                if let Some(i) = l.iter().position(|p| !p.is_finite()) {
+                    return Err(DmpError::NonFinite { index: i, what });
+                }
+            }
+        }
+        let gains = skill.gains()?;
+        let mut arms = Vec::with_capacity(n);
+        for (i, arm) in skill.arms.iter().enumerate() {
+            let start = starts.map_or(arm.start, |s| s[i]);
+            let goal = goals.map_or(arm.goal, |g| g[i]);
+            arms.push(ArmState::new(skill.method, &gains, arm, &start, &goal));
+        }
+        let poses = skill
+            .arms
+            .iter()
+            .enumerate()
+            .map(|(i, a)| starts.map_or(a.start, |s| s[i]))
+            .collect();
+        let mut runner = Self {
+            canonical: skill.canonical(),
+            basis: skill.basis.clone(),
+            tau,
+            t: 0.0,
+            s: 1.0,
+            phi: vec![0.0; skill.basis.len()],
+            weights: skill.arms.iter().map(|a| a.weights.clone()).collect(),
+            arms,
+            poses,
+        };
+        let range = runner.basis.regressors(1.0, &mut runner.phi);
+        for (arm, w) in runner.arms.iter_mut().zip(&runner.weights) {
+            let f = forcing(w, &runner.phi, range.clone());
+            arm.set_drive(1.0, &f);
+        }
+        Ok(runner)
+    }
+
+    /// Advances every arm by `dt` seconds (any `dt > 0`; non-positive or non-finite `dt` is
+    /// ignored). Allocation-free.
+    pub fn step(&mut self, dt: f64) {
+        if !(dt > 0.0 && dt.is_finite()) {
+            return;
+        }
+        let s1 = self.s * self.canonical.decay(dt, self.tau);
+        let range = self.basis.regressors(s1, &mut self.phi);
+        for ((arm, w), pose) in self.arms.iter_mut().zip(&self.weights).zip(&mut self.poses) {
+            let f = forcing(w, &self.phi, range.clone());
+            *pose = arm.step(s1, &f, self.tau, dt);
+        }
+        self.s = s1;
+        self.t += dt;
+    }
+
+    /// Current poses, one per arm.
+    pub fn poses(&self) -> &[Udq] {
+        &self.poses
+    }
+
+    /// Time since the start (s).
+    pub fn time(&self) -> f64 {
+        self.t
+    }
+
+    /// Current phase s.
+    pub fn phase(&self) -> f64 {
+        self.s
+    }
+
+    /// Temporal scaling τ.
+    pub fn tau(&self) -> f64 {
+        self.tau
+    }
+}
