@@ -28,15 +28,37 @@ pub struct Udq {
     dual: Quaternion<f64>,
 }
 
+#[inline]
 fn quat_from_vec(v: &Vector3<f64>) -> Quaternion<f64> {
     Quaternion::new(0.0, v.x, v.y, v.z)
 }
 
+#[inline]
 fn quat_dot(a: &Quaternion<f64>, b: &Quaternion<f64>) -> f64 {
     a.w * b.w + a.i * b.i + a.j * b.j + a.k * b.k
 }
 
+/// Hamilton product on plain components: nalgebra's generic one costs about twice the
+/// instructions here, and the product dominates ScLERP and the DMP loops.
+#[inline(always)]
+fn qmul(a: &Quaternion<f64>, b: &Quaternion<f64>) -> Quaternion<f64> {
+    let (aw, ax, ay, az) = (a.w, a.i, a.j, a.k);
+    let (bw, bx, by, bz) = (b.w, b.i, b.j, b.k);
+    Quaternion::new(
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+}
+
+#[inline(always)]
+fn qadd(a: &Quaternion<f64>, b: &Quaternion<f64>) -> Quaternion<f64> {
+    Quaternion::new(a.w + b.w, a.i + b.i, a.j + b.j, a.k + b.k)
+}
+
 /// `v + 2 w (u × v) + 2 u × (u × v)`: rotation of v by the unit quaternion (w, u).
+#[inline]
 fn rotate(q: &Quaternion<f64>, v: &Vector3<f64>) -> Vector3<f64> {
     let u = q.imag();
     let uv = u.cross(v);
@@ -53,6 +75,7 @@ impl Udq {
     }
 
     /// From a rotation and a translation (rotation first, then translation: `p' = R p + t`).
+    #[inline]
     pub fn from_rt(r: &UnitQuaternion<f64>, t: &Vector3<f64>) -> Self {
         let real = *r.quaternion();
         Self {
@@ -73,6 +96,7 @@ impl Udq {
 
     /// From the parts, trusting the caller that they already form a UDQ. Internal helper for
     /// values produced by our own exact formulas.
+    #[inline]
     fn from_parts_raw(real: Quaternion<f64>, dual: Quaternion<f64>) -> Self {
         Self { real, dual }
     }
@@ -120,22 +144,26 @@ impl Udq {
     }
 
     /// `[rw rx ry rz dw dx dy dz]`.
+    #[inline]
     pub fn to_array(&self) -> [f64; 8] {
         let (r, d) = (&self.real, &self.dual);
         [r.w, r.i, r.j, r.k, d.w, d.i, d.j, d.k]
     }
 
     /// The real (rotation) quaternion.
+    #[inline]
     pub fn real(&self) -> &Quaternion<f64> {
         &self.real
     }
 
     /// The dual quaternion `½ t r`.
+    #[inline]
     pub fn dual(&self) -> &Quaternion<f64> {
         &self.dual
     }
 
     /// The rotation as a unit quaternion (this representative's sign).
+    #[inline]
     pub fn rotation(&self) -> UnitQuaternion<f64> {
         UnitQuaternion::new_unchecked(self.real)
     }
@@ -146,6 +174,7 @@ impl Udq {
     }
 
     /// The translation `t = 2 vec(d r*)`.
+    #[inline]
     pub fn translation(&self) -> Vector3<f64> {
         (self.dual * self.real.conjugate()).imag() * 2.0
     }
@@ -161,6 +190,7 @@ impl Udq {
     }
 
     /// The other representative `−x` of the same pose.
+    #[inline]
     pub fn negated(&self) -> Self {
         Self {
             real: -self.real,
@@ -169,6 +199,7 @@ impl Udq {
     }
 
     /// The `w ≥ 0` representative (at `w = 0` exactly, `self`).
+    #[inline]
     pub fn canonical(&self) -> Self {
         if self.real.w < 0.0 {
             self.negated()
@@ -178,6 +209,7 @@ impl Udq {
     }
 
     /// The classical conjugate `r* + ε d*`, which is the inverse.
+    #[inline]
     pub fn conj(&self) -> Self {
         Self {
             real: self.real.conjugate(),
@@ -191,17 +223,20 @@ impl Udq {
     }
 
     /// `R p + t`.
+    #[inline]
     pub fn transform_point(&self, p: &Vector3<f64>) -> Vector3<f64> {
         rotate(&self.real, p) + self.translation()
     }
 
     /// `R v` (free vectors are not translated).
+    #[inline]
     pub fn transform_vector(&self, v: &Vector3<f64>) -> Vector3<f64> {
         rotate(&self.real, v)
     }
 
     /// Adjoint: a twist in this frame's (body) coordinates to the reference (spatial) frame,
     /// `(R ω, R v + t × R ω)`, which equals `x ξ x*` on pure dual quaternions.
+    #[inline]
     pub fn adjoint(&self, body: &Twist) -> Twist {
         let w = rotate(&self.real, &body.w);
         let v = rotate(&self.real, &body.v) + self.translation().cross(&w);
@@ -209,6 +244,7 @@ impl Udq {
     }
 
     /// Inverse adjoint: a spatial twist to this frame's body coordinates.
+    #[inline]
     pub fn adjoint_inv(&self, spatial: &Twist) -> Twist {
         let rc = self.real.conjugate();
         let t = self.translation();
@@ -218,53 +254,60 @@ impl Udq {
     }
 
     /// Principal screw logarithm of the `w ≥ 0` representative. Total: every UDQ has one.
+    #[inline]
     pub fn log(&self) -> DqLog {
         let c = self.canonical();
         // Only w = −1 has no log, and the canonical representative has w ≥ 0.
-        log_unit(&c.real, &c.translation()).unwrap_or_default()
+        log_unit(&c.real, &c.dual).unwrap_or_default()
     }
 
     /// Logarithm of this representative exactly as given (θ ∈ [0, 2π)), so that
     /// `exp(log_raw(x)) == x` including the sign. Undefined for `−1 + ε(…)`, and for real
     /// parts within a few ulps of −1 (|v| ≤ 8 ε), whose axis is rounding noise.
+    #[inline]
     pub fn log_raw(&self) -> Result<DqLog, DqError> {
-        log_unit(&self.real, &self.translation())
+        log_unit(&self.real, &self.dual)
     }
 
     /// The twist `2 ln x = (θ l, d l + θ m)` (exponential coordinates).
+    #[inline]
     pub fn to_twist(&self) -> Twist {
         self.log().to_twist()
     }
 
     /// Exponential of a pure dual quaternion (paper eq. 3); inverse of [`Udq::log`] for θ < π.
+    #[inline]
     pub fn exp(log: &DqLog) -> Self {
         let (a, b) = (&log.a, &log.b);
         let phi2 = a.norm_squared();
         let phi = phi2.sqrt();
         let (sin, cos) = phi.sin_cos();
-        let (sinc, h) = if phi < EXP_SERIES_PHI {
-            // sin φ/φ and (φ − sin φ cos φ)/φ³ by Taylor series: no division by φ.
-            let x2 = 4.0 * phi2;
+        // sin φ/φ and c = (cos φ − sin φ/φ)/φ², by Taylor series near 0: no division by φ.
+        let (sinc, c) = if phi < EXP_SERIES_PHI {
             (
                 1.0 - phi2 / 6.0 * (1.0 - phi2 / 20.0 * (1.0 - phi2 / 42.0)),
-                4.0 * (1.0 / 6.0 - x2 / 120.0 + x2 * x2 / 5040.0 - x2 * x2 * x2 / 362_880.0),
+                -1.0 / 3.0 + phi2 * (1.0 / 30.0 - phi2 * (1.0 / 840.0 - phi2 / 45_360.0)),
             )
         } else {
-            (sin / phi, (phi - sin * cos) / (phi2 * phi))
+            let sinc = sin / phi;
+            (sinc, (cos - sinc) / phi2)
         };
+        // The dual part is the derivative of the quaternion exponential at a along b (see
+        // `log_unit`): d = (−sinc (a·b), sinc b + c (a·b) a).
+        let ab = a.dot(b);
         let real = Quaternion::from_parts(cos, a * sinc);
-        // t = 2 J_l(2a) b: the left Jacobian of SO(3) maps the log's dual part to translation.
-        let ab = a.cross(b);
-        let t = (b + ab * (sinc * sinc) + a.cross(&ab) * h) * 2.0;
-        Self::from_parts_raw(real, quat_from_vec(&t) * real * 0.5)
+        let dual = Quaternion::from_parts(-sinc * ab, b * sinc + a * (c * ab));
+        Self::from_parts_raw(real, dual)
     }
 
     /// Exponential of a twist: `exp(ξ / 2)`.
+    #[inline]
     pub fn from_twist(xi: &Twist) -> Self {
         Self::exp(&xi.to_log())
     }
 
     /// `x^u = exp(u ln x)` with the principal log (the short way).
+    #[inline]
     pub fn powf(&self, u: f64) -> Self {
         Self::exp(&self.log().scale(u))
     }
@@ -276,6 +319,7 @@ impl Udq {
 
     /// ScLERP `x_a (x_a* x_b)^u` along the shortest path; `u = 0` gives `self`, `u = 1` gives
     /// `other` (up to sign).
+    #[inline]
     pub fn sclerp(&self, other: &Self, u: f64) -> Self {
         *self * (self.conj() * *other).powf(u)
     }
@@ -287,6 +331,7 @@ impl Udq {
 
     /// The error twist `2 ln(x* y)` from `self` to `target`, in `self`'s (body) frame, with the
     /// q/−q sign made canonical so that it always describes the short way.
+    #[inline]
     pub fn error_twist(&self, target: &Self) -> Twist {
         (self.conj() * *target).to_twist()
     }
@@ -401,42 +446,61 @@ impl Udq {
     }
 }
 
-/// The log of a unit real part `r` (either sign) with translation `t`:
-/// `a = φ l`, `b = ½ J_l⁻¹(2a) t = ½ (t − φ l×t + (1 − φ cot φ) l×(l×t))`, φ = atan2(|v|, w).
-fn log_unit(r: &Quaternion<f64>, t: &Vector3<f64>) -> Result<DqLog, DqError> {
+/// `atan2(s, w)` for `s > 0`, evaluated as `atan(s/w)` on each half-plane: the same angle to
+/// within an ulp, and about 2.4× fewer instructions than glibc's `atan2`. Never `acos`, which loses half the digits near w = ±1.
+#[inline]
+fn half_angle(s: f64, w: f64) -> f64 {
+    if w > 0.0 {
+        (s / w).atan()
+    } else if w < 0.0 {
+        std::f64::consts::PI - (s / -w).atan()
+    } else {
+        std::f64::consts::FRAC_PI_2
+    }
+}
+
+/// The log of a unit dual quaternion `r + ε d` (either sign of `r`), read off the dual part
+/// directly, without forming the translation or the moment.
+///
+/// With `r = (cos φ, sin φ l)` and `ln = a + ε b`, the dual part is the derivative of the
+/// quaternion exponential at `a` along `b`: `d = (−sin φ (l·b), cos φ (l·b) l + (sin φ/φ) b⊥)`.
+/// Inverting it: `l·b = cos φ (l·d_v) − sin φ d_0` and `b⊥ = (φ/sin φ) d_v⊥`, i.e.
+/// `b = f d_v + k (d_v·v) v − d_0 v` with `v = sin φ l`, `f = φ/sin φ`, `k = (cos φ − f)/sin²φ`.
+/// Both coefficients stay bounded as φ → 0 (series there), so nothing huge is ever formed;
+/// this equals `½ J_l⁻¹(θ l) t` (checked by the property tests).
+#[inline]
+fn log_unit(r: &Quaternion<f64>, d: &Quaternion<f64>) -> Result<DqLog, DqError> {
     let w = r.w;
     let v = r.imag();
     let s2 = v.norm_squared();
     let s = s2.sqrt();
-    // f = φ/s and g = (1 − φ cot φ)/s², both written on v rather than l = v/s.
-    let (f, g) = if s < LOG_SERIES_S && w > 0.0 {
-        let x = s / w;
-        let x2 = x * x;
+    let (f, k) = if s < LOG_SERIES_S && w > 0.0 {
+        // atan(x)/x with x = s/w, and k by its Taylor series in s = sin φ (truncation below
+        // 1e-13 relative, on a term that is itself O(s²)).
+        let x2 = s2 / (w * w);
         let f = (1.0 - x2 / 3.0 + x2 * x2 / 5.0 - x2 * x2 * x2 / 7.0) / w;
-        let phi = s.atan2(w);
-        let p2 = phi * phi;
-        let g = 1.0 / 3.0 + p2 * (2.0 / 15.0 + p2 * (2.0 / 63.0 + p2 * (4.0 / 675.0)));
-        (f, g)
+        (f, -2.0 / 3.0 - s2 * (1.0 / 5.0 + s2 * (3.0 / 28.0)))
     } else if s <= RAW_LOG_MIN_S {
         // w ≈ −1: a 2π turn. Its axis is undefined, and below a few ulps |v| is only the
         // rounding noise of the product that made it, so no axis can be trusted either.
         return Err(DqError::NoLog);
     } else {
-        let phi = s.atan2(w);
-        (phi / s, (1.0 - phi * w / s) / s2)
+        let f = half_angle(s, w) / s;
+        (f, (w - f) / s2)
     };
-    let vt = v.cross(t);
-    let b = (t - vt * f + v.cross(&vt) * g) * 0.5;
+    let dv = d.imag();
+    let b = dv * f + v * (k * dv.dot(&v) - d.w);
     Ok(DqLog { a: v * f, b })
 }
 
 impl Mul for Udq {
     type Output = Self;
     /// Hamilton product: `self` then `rhs` as transforms, `T(self) · T(rhs)`.
+    #[inline]
     fn mul(self, rhs: Self) -> Self {
         Self {
-            real: self.real * rhs.real,
-            dual: self.real * rhs.dual + self.dual * rhs.real,
+            real: qmul(&self.real, &rhs.real),
+            dual: qadd(&qmul(&self.real, &rhs.dual), &qmul(&self.dual, &rhs.real)),
         }
     }
 }

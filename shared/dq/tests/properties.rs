@@ -59,6 +59,28 @@ proptest! {
     }
 
     #[test]
+    fn log_dual_part_equals_half_inverse_left_jacobian_times_t(x in pose()) {
+        // Second method: b = ½ J_l⁻¹(θ l) t = ½ (t − (θ/2) l×t + (1 − (θ/2) cot(θ/2)) l×(l×t)).
+        let c = x.canonical();
+        let t = c.translation();
+        let (w, v) = (c.real().w, c.real().imag());
+        let s = v.norm();
+        prop_assume!(s > 1e-3);
+        let half = s.atan2(w);
+        let l = v / s;
+        let want = (t - l.cross(&t) * half + l.cross(&l.cross(&t)) * (1.0 - half * w / s)) * 0.5;
+        prop_assert!((x.log().b - want).norm() < 1e-12 * (1.0 + t.norm()));
+        prop_assert!((x.log().a - l * half).norm() < 1e-15);
+        // And exp's translation is 2 J_l(θ l) b.
+        let l2 = x.log();
+        let phi = l2.a.norm();
+        let ab = l2.a.cross(&l2.b);
+        let h = (2.0 * phi - (2.0 * phi).sin()) / (2.0 * phi.powi(3));
+        let t2 = (l2.b + ab * (phi.sin() / phi).powi(2) + l2.a.cross(&ab) * h) * 2.0;
+        prop_assert!((Udq::exp(&l2).translation() - t2).norm() < 1e-12 * (1.0 + t.norm()));
+    }
+
+    #[test]
     fn log_of_exp_is_identity_below_pi(l in small_log()) {
         let back = Udq::exp(&l).log();
         prop_assert!((back.a - l.a).norm() < 1e-12);
