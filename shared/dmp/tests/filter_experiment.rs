@@ -1,0 +1,101 @@
+//! The paper's filter experiment (Sec. VII-A, Fig. 5-6) on the real TUM recording
+//! (`tests/data/freiburg1_xyz-groundtruth.txt`, CC BY 4.0, see `tests/data/NOTICE.md`).
+
+use dqdmp_dmp::filter::Method;
+use dqdmp_dmp::filter::experiment::{self, Experiment, ExperimentConfig, Stage};
+use dqdmp_dmp::io;
+
+fn recording() -> Vec<io::Sample> {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/freiburg1_xyz-groundtruth.txt"
+    );
+    let rec = io::read(std::path::Path::new(path), io::Format::Tum).expect("read recording");
+    rec.first_track().expect("track").samples()
+}
+
+fn run(samples: &[io::Sample], rate_hz: f64) -> Experiment {
+    let cfg = ExperimentConfig {
+        rate_hz,
+        trace_every: 0,
+        ..Default::default()
+    };
+    experiment::run(samples, &cfg).expect("experiment")
+}
+
+/// The expectations, for any rate.
+fn check(e: &Experiment, expected_samples: u64) {
+    let r = &e.report;
+    assert_eq!((r.v_max, r.w_max), (0.5, 0.5));
+    assert_eq!(r.rows.len(), 4);
+    for row in &r.rows {
+        assert!(row.max_lin_speed <= r.v_max * (1.0 + 1e-9), "{row:?}");
+        assert!(row.max_ang_speed <= r.w_max * (1.0 + 1e-9), "{row:?}");
+        assert_eq!(row.samples, expected_samples);
+        assert_eq!(row.samples_rejected, 0);
+        assert!(row.rms_pos_err_m.is_finite() && row.rms_rot_err_rad.is_finite());
+    }
+    for method in [Method::Coupled, Method::Decoupled] {
+        let get = |stage| {
+            r.rows
+                .iter()
+                .find(|x| x.method == method && x.stage == stage)
+                .expect("row")
+        };
+        let (sc, fl) = (get(Stage::Sclerp), get(Stage::Filtered));
+        // The human moves faster than 0.5 m/s or rad/s somewhere: the limit is active.
+        assert!(sc.max_lin_speed > 0.45 || sc.max_ang_speed > 0.45, "{sc:?}");
+        // At least 20x smoother per step than the interpolation alone.
+        assert!(
+            fl.max_lin_dv_per_step * 20.0 <= sc.max_lin_dv_per_step,
+            "{method:?} {fl:?} {sc:?}"
+        );
+        assert!(
+            fl.max_ang_dv_per_step * 20.0 <= sc.max_ang_dv_per_step,
+            "{method:?} {fl:?} {sc:?}"
+        );
+        let run = e.runs.iter().find(|x| x.method == method).expect("run");
+        // Every step, reported and finite-difference twist, interpolated and filtered.
+        assert!(run.max_ratio_sclerp <= 1.0 + 1e-9, "{run:?}");
+        assert!(run.max_ratio_filtered <= 1.0 + 1e-9, "{run:?}");
+        // The reported velocity is the one the poses move with.
+        assert!(run.max_vel_mismatch < 1e-6, "{}", run.max_vel_mismatch);
+        // On real data the DMP stays under the limit on its own.
+        assert_eq!(run.stats.projections, 0);
+        assert!(run.final_speed.0 < 1e-6 && run.final_speed.1 < 1e-6);
+    }
+}
+
+#[test]
+fn two_hz_as_in_the_paper() {
+    let samples = recording();
+    let e = run(&samples, 2.0);
+    // 30 s at 2 Hz: one sample every 0.5 s from the first.
+    let want = experiment::downsample(&samples, 2.0).len() as u64;
+    assert!((60..=62).contains(&want), "{want}");
+    check(&e, want);
+    // The interpolation reaches the samples; the filter lags it by about D/K = 0.28 s of
+    // motion, so its error is larger but bounded.
+    for row in &e.report.rows {
+        assert!(
+            row.rms_pos_err_m < 0.3 && row.rms_rot_err_rad < 0.3,
+            "{row:?}"
+        );
+    }
+}
+
+#[test]
+fn fifty_and_hundred_hz() {
+    // The first 8 s keep the debug-build test short; the CLI runs the whole recording.
+    let samples: Vec<io::Sample> = recording().into_iter().take(800).collect();
+    for rate in [50.0, 100.0] {
+        let e = run(&samples, rate);
+        let want = experiment::downsample(&samples, rate).len() as u64;
+        assert!(want as f64 >= 7.9 * rate, "{rate}: {want}");
+        check(&e, want);
+        // Dense samples: the interpolation follows the recording closely.
+        for row in e.report.rows.iter().filter(|r| r.stage == Stage::Sclerp) {
+            assert!(row.rms_pos_err_m < 0.05, "{row:?}");
+        }
+    }
+}

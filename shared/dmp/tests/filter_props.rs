@@ -1,0 +1,174 @@
+//! Property tests: no output step of either filter ever exceeds the twist limit.
+
+use dqdmp_dmp::filter::{Filter, FilterConfig, FilterOutput, Method, TwistLimit};
+use dqdmp_dq::nalgebra::{UnitQuaternion, Vector3};
+use dqdmp_dq::{Twist, Udq};
+use proptest::prelude::*;
+
+const REL_TOL: f64 = 1e-9;
+
+/// The finite-difference twist of one step, in the method's limit convention: what the robot
+/// sees between two set-points, independent of the reported velocity.
+fn fd_twist(method: Method, a: &Udq, b: &Udq, dt: f64) -> Twist {
+    match method {
+        Method::Coupled => a.error_twist(b) * (1.0 / dt),
+        Method::Decoupled => {
+            let w = Udq::from_rotation(&a.rotation())
+                .error_twist(&Udq::from_rotation(&b.rotation()))
+                .w;
+            Twist::new(w / dt, (b.translation() - a.translation()) / dt)
+        }
+    }
+}
+
+fn simulate(
+    method: Method,
+    cfg: FilterConfig,
+    samples: &[(f64, Udq)],
+    settle: f64,
+) -> (Vec<FilterOutput>, Filter) {
+    let mut f = Filter::new(method, cfg).expect("config");
+    let dt = cfg.dt();
+    let end = samples.last().map_or(0.0, |s| s.0) + settle;
+    let mut out = Vec::new();
+    let mut next = 0;
+    loop {
+        let now = f.now().unwrap_or(samples[0].0);
+        while next < samples.len() && samples[next].0 <= now + 0.5 * dt {
+            f.push_sample(samples[next].0, &samples[next].1)
+                .expect("accepted");
+            next += 1;
+        }
+        if now >= end {
+            return (out, f);
+        }
+        out.push(f.step().expect("initialised"));
+    }
+}
+
+/// Every reported twist (filtered and interpolated) and every finite-difference twist is under
+/// the limit; returns the largest ratio seen.
+fn check_limit(
+    method: Method,
+    lim: &TwistLimit,
+    out: &[FilterOutput],
+    dt: f64,
+) -> Result<f64, TestCaseError> {
+    let mut worst: f64 = 0.0;
+    for (k, o) in out.iter().enumerate() {
+        let mut ratios = vec![
+            lim.ratio(&method.limited_twist(&o.pose, &o.vel)),
+            lim.ratio(&method.limited_twist(&o.reference, &o.reference_vel)),
+        ];
+        if k > 0 {
+            ratios.push(lim.ratio(&fd_twist(method, &out[k - 1].pose, &o.pose, dt)));
+            ratios.push(lim.ratio(&fd_twist(method, &out[k - 1].reference, &o.reference, dt)));
+        }
+        for r in ratios {
+            prop_assert!(
+                r <= 1.0 + REL_TOL,
+                "{method:?} step {k} at t {}: ratio {r}",
+                o.t
+            );
+            worst = worst.max(r);
+        }
+    }
+    Ok(worst)
+}
+
+fn arb_pose(max_t: f64, max_angle: f64) -> impl Strategy<Value = Udq> {
+    (
+        prop::array::uniform3(-1.0f64..1.0),
+        0.0..max_angle,
+        prop::array::uniform3(-max_t..max_t),
+    )
+        .prop_map(|(axis, angle, t)| {
+            let a = Vector3::from(axis);
+            let r = if a.norm() > 1e-3 {
+                UnitQuaternion::from_scaled_axis(a.normalize() * angle)
+            } else {
+                UnitQuaternion::identity()
+            };
+            Udq::from_rt(&r, &Vector3::from(t))
+        })
+}
+
+/// Irregular sample times at 2-140 Hz.
+fn times(n: usize) -> impl Strategy<Value = Vec<f64>> {
+    prop::collection::vec(1.0 / 140.0..0.5f64, n).prop_map(|dts| {
+        let mut t = 100.0;
+        dts.iter()
+            .map(|dt| {
+                t += dt;
+                t
+            })
+            .collect()
+    })
+}
+
+fn arb_limit() -> impl Strategy<Value = TwistLimit> {
+    prop_oneof![
+        (0.1..2.0f64, 0.1..2.0f64).prop_map(|(w, v)| TwistLimit::norm(w, v)),
+        prop::array::uniform6(0.1..2.0f64).prop_map(|max| TwistLimit::PerComponent { max }),
+    ]
+}
+
+fn arb_method() -> impl Strategy<Value = Method> {
+    prop_oneof![Just(Method::Coupled), Just(Method::Decoupled)]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 40, ..ProptestConfig::default() })]
+
+    /// General inputs (large rotations, jumps, flips of sign) under norm and per-component
+    /// limits, any stiffness: the invariant holds at every step.
+    #[test]
+    fn no_step_exceeds_the_limit(
+        method in arb_method(),
+        limit in arb_limit(),
+        k in 10.0..200.0f64,
+        poses in prop::collection::vec(arb_pose(1.0, 3.1), 8),
+        flips in prop::collection::vec(any::<bool>(), 8),
+        ts in times(8),
+    ) {
+        let samples: Vec<(f64, Udq)> = ts.iter().zip(&poses).zip(&flips)
+            .map(|((t, x), f)| (*t, if *f { x.negated() } else { *x }))
+            .collect();
+        let cfg = FilterConfig { limit, stiffness: k, ..Default::default() };
+        let (out, _) = simulate(method, cfg, &samples, 1.0);
+        check_limit(method, &limit, &out, cfg.dt())?;
+    }
+
+    /// Where the follower is linear (pure translation, or motion along one fixed screw for the
+    /// coupled filter) its velocity is a convex combination of the reference's, so the bound
+    /// holds by itself: the safety projection never acts.
+    #[test]
+    fn the_linear_follower_needs_no_projection(
+        method in arb_method(),
+        w_max in 0.1..2.0f64,
+        v_max in 0.1..2.0f64,
+        k in 10.0..200.0f64,
+        offsets in prop::collection::vec(prop::array::uniform3(-1.0..1.0f64), 8),
+        along in prop::collection::vec(-2.0..2.0f64, 8),
+        screw in prop::array::uniform6(-1.0..1.0f64),
+        ts in times(8),
+        on_screw in any::<bool>(),
+    ) {
+        let x0 = Udq::from_rt(&UnitQuaternion::from_scaled_axis(Vector3::new(0.3, -0.2, 0.5)), &Vector3::new(0.5, 0.0, 1.0));
+        let xi = Twist::from_array(screw);
+        let coupled_screw = on_screw && method == Method::Coupled;
+        let samples: Vec<(f64, Udq)> = ts.iter().enumerate().map(|(i, t)| {
+            let x = if coupled_screw {
+                x0 * Udq::from_twist(&(xi * along[i]))
+            } else {
+                Udq::from_translation(&Vector3::from(offsets[i])) * x0
+            };
+            (*t, x)
+        }).collect();
+        let limit = TwistLimit::norm(w_max, v_max);
+        let cfg = FilterConfig { limit, stiffness: k, ..Default::default() };
+        let (out, f) = simulate(method, cfg, &samples, 1.0);
+        check_limit(method, &limit, &out, cfg.dt())?;
+        prop_assert_eq!(f.stats().projections, 0);
+    }
+}
