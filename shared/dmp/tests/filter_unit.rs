@@ -57,7 +57,7 @@ fn constant_twist_input_reproduces_a_screw_motion() {
         ..Default::default()
     };
     let out = run(
-        &mut Filter::new(Method::Coupled, cfg).unwrap(),
+        &mut Filter::new(Method::Coupled, cfg).expect("ok"),
         &samples,
         6.0,
     );
@@ -114,7 +114,7 @@ fn step_input_gives_the_critically_damped_response_without_overshoot() {
         timeout_s: 100.0,
         ..Default::default()
     };
-    let mut f = Filter::new(Method::Coupled, cfg).unwrap();
+    let mut f = Filter::new(Method::Coupled, cfg).expect("ok");
     let out = run(&mut f, &[(0.0, x0), (0.001, x1)], 3.0);
     let w = cfg.stiffness.sqrt();
     let mut prev_s = 0.0;
@@ -155,7 +155,7 @@ fn a_speed_limited_ramp_is_followed_without_velocity_overshoot() {
             timeout_s: 100.0,
             ..Default::default()
         };
-        let mut f = Filter::new(method, cfg).unwrap();
+        let mut f = Filter::new(method, cfg).expect("ok");
         let out = run(&mut f, &[(0.0, x0), (0.01, x1)], 7.0);
         let lim = cfg.limit;
         let ref_ratio = out
@@ -186,7 +186,7 @@ fn a_speed_limited_ramp_is_followed_without_velocity_overshoot() {
             f.stats().projections == 0,
             "{method:?}: linear case needs no projection"
         );
-        let last = out.last().unwrap();
+        let last = out.last().expect("ok");
         assert!(last.vel.w.norm() + last.vel.v.norm() < 1e-6);
         assert!(dist(&last.pose, &x1) < 1e-6);
     }
@@ -201,7 +201,7 @@ fn a_timeout_stops_the_reference_and_brings_the_output_to_rest_smoothly() {
         timeout_s: 0.5,
         ..Default::default()
     };
-    let mut f = Filter::new(Method::Coupled, cfg).unwrap();
+    let mut f = Filter::new(Method::Coupled, cfg).expect("ok");
     let out = run(&mut f, &[(0.0, x0), (0.01, x1)], 4.0);
     assert_eq!(f.stats().holds, 1);
     let first_hold = out.iter().position(|o| o.holding).expect("holds");
@@ -227,12 +227,12 @@ fn a_timeout_stops_the_reference_and_brings_the_output_to_rest_smoothly() {
     }
     // Continuous: the per-step change is the DMP's, not the reference's 0.5 m/s stop.
     assert!(max_dv < 0.005, "{max_dv}");
-    let last = out.last().unwrap();
+    let last = out.last().expect("ok");
     assert!(last.vel.v.norm() < 1e-6 && (last.pose.translation().x - frozen).abs() < 1e-6);
     // A new sample resumes.
-    let t = f.now().unwrap();
+    let t = f.now().expect("ok");
     f.push_sample(t, &x1).expect("accepted after the hold");
-    let o = f.step().unwrap();
+    let o = f.step().expect("ok");
     assert!(!o.holding && o.reference_vel.v.x > 0.49);
 }
 
@@ -259,8 +259,8 @@ fn sign_flipped_samples_give_the_same_output() {
             .map(|(i, (t, x))| (*t, if i % 2 == 1 { x.negated() } else { *x }))
             .collect();
         let cfg = FilterConfig::default();
-        let a = run(&mut Filter::new(method, cfg).unwrap(), &samples, 3.0);
-        let b = run(&mut Filter::new(method, cfg).unwrap(), &flipped, 3.0);
+        let a = run(&mut Filter::new(method, cfg).expect("ok"), &samples, 3.0);
+        let b = run(&mut Filter::new(method, cfg).expect("ok"), &flipped, 3.0);
         assert_eq!(a.len(), b.len());
         for (x, y) in a.iter().zip(&b) {
             assert!(x.pose.dist_up_to_sign(&y.pose) < 1e-12);
@@ -288,14 +288,14 @@ fn sign_flipped_samples_give_the_same_output() {
 #[test]
 fn bad_samples_are_rejected_with_a_reason_and_change_nothing() {
     let cfg = FilterConfig::default();
-    let mut f = CoupledFilter::new(cfg).unwrap();
-    let mut clean = CoupledFilter::new(cfg).unwrap();
+    let mut f = CoupledFilter::new(cfg).expect("ok");
+    let mut clean = CoupledFilter::new(cfg).expect("ok");
     assert!(f.step().is_none(), "no output before the first sample");
     let x0 = pose([0.0, 0.0, 1.0], 0.1, [0.0, 0.0, 0.0]);
     let x1 = pose([0.0, 0.0, 1.0], 0.3, [0.1, 0.0, 0.0]);
     for g in [&mut f, &mut clean] {
-        assert!(g.push_sample(1.0, &x0).unwrap().initialised);
-        g.push_sample(1.01, &x1).unwrap();
+        assert!(g.push_sample(1.0, &x0).expect("ok").initialised);
+        g.push_sample(1.01, &x1).expect("ok");
     }
     let mut nan = x1.to_array();
     nan[5] = f64::NAN;
@@ -326,7 +326,7 @@ fn bad_samples_are_rejected_with_a_reason_and_change_nothing() {
         (5, 2, 2, 7)
     );
     for _ in 0..2000 {
-        let (a, b) = (f.step().unwrap(), clean.step().unwrap());
+        let (a, b) = (f.step().expect("ok"), clean.step().expect("ok"));
         assert_eq!(a, b, "rejected samples must not change the output");
     }
     // Older than the timeout behind the clock (now 3.0 s, timeout 1 s): stale.
