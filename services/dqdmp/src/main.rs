@@ -8,7 +8,11 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 #[derive(Debug, Parser)]
-#[command(name = "dqdmp", version, about = "Dual quaternion DMPs: learn from demonstration, replay safely")]
+#[command(
+    name = "dqdmp",
+    version,
+    about = "Dual quaternion DMPs: learn from demonstration, replay safely"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -19,6 +23,8 @@ enum Command {
     /// Unit dual quaternion tools.
     #[command(subcommand)]
     Dq(cmd::dq::DqCmd),
+    /// The arm service (simulated dual Panda); `arm check-fk FILE` checks the kinematics.
+    Arm(cmd::arm::ArmArgs),
 }
 
 fn main() -> ExitCode {
@@ -26,6 +32,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Dq(c) => cmd::dq::run(c),
+        Command::Arm(a) => cmd::arm::run(a),
     };
     match result {
         Ok(code) => code,
