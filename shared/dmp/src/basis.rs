@@ -4,14 +4,112 @@ use crate::DmpError;
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
 
-/// `ψ_i` is treated as exactly 0 once `h_i (s − c_i)² > PSI_CUTOFF` (ψ < 4e-18).
+/// `ψ_i` is treated as exactly 0 once `h_i (s − c_i)² > PSI_CUTOFF` (ψ < 1.4e-11).
 ///
-/// Why: each phase then touches only the dozen basis functions around it, which makes the
-/// normal equations banded (learning linear in the number of samples) and an online step
-/// cost a dozen `exp` calls instead of N. The neighbouring centre is always within one
-/// spacing (ψ ≥ e⁻¹), so the dropped terms change the normalised mixture by < 1e-17 relative.
-/// Learning and rollout use the same evaluation, so they agree exactly.
-pub const PSI_CUTOFF: f64 = 40.0;
+/// Why: each phase then touches only the ten basis functions around it (five spacings either
+/// way), which makes the normal equations banded (learning linear in the number of samples)
+/// and an online step cost ten `exp` calls instead of N. The nearest centre is always within
+/// one spacing (ψ ≥ e⁻¹), so the dropped terms change the normalised mixture by < 4e-11 of
+/// a weight: far below any fit error, and learning and rollout use the same evaluation, so
+/// they agree exactly.
+pub const PSI_CUTOFF: f64 = 25.0;
+
+/// `2^(j/64)`, j = 0..64, correctly rounded (generated with 50-digit decimal arithmetic).
+#[allow(
+    clippy::excessive_precision,
+    clippy::unreadable_literal,
+    clippy::approx_constant
+)]
+const EXP2_64THS: [f64; 64] = [
+    1.0,
+    1.0108892860517005,
+    1.0218971486541166,
+    1.0330248790212284,
+    1.0442737824274138,
+    1.0556451783605572,
+    1.0671404006768237,
+    1.0787607977571199,
+    1.0905077326652577,
+    1.102382583307841,
+    1.1143867425958924,
+    1.1265216186082418,
+    1.1387886347566916,
+    1.1511892299529827,
+    1.1637248587775775,
+    1.1763969916502812,
+    1.189207115002721,
+    1.202156731452703,
+    1.215247359980469,
+    1.22848053610687,
+    1.241857812073484,
+    1.255380757024691,
+    1.2690509571917332,
+    1.2828700160787783,
+    1.2968395546510096,
+    1.3109612115247644,
+    1.3252366431597413,
+    1.339667524053303,
+    1.3542555469368927,
+    1.3690024229745905,
+    1.383909881963832,
+    1.3989796725383112,
+    1.4142135623730951,
+    1.42961333839197,
+    1.4451808069770467,
+    1.460917794180647,
+    1.4768261459394993,
+    1.4929077282912648,
+    1.5091644275934228,
+    1.5255981507445384,
+    1.5422108254079407,
+    1.559004400237837,
+    1.5759808451078865,
+    1.593142151342267,
+    1.6104903319492543,
+    1.6280274218573478,
+    1.645755478153965,
+    1.6636765803267364,
+    1.681792830507429,
+    1.7001063537185235,
+    1.718619298122478,
+    1.7373338352737062,
+    1.7562521603732995,
+    1.7753764925265212,
+    1.7947090750031072,
+    1.8142521755003989,
+    1.8340080864093424,
+    1.8539791250833855,
+    1.8741676341103,
+    1.8945759815869656,
+    1.9152065613971474,
+    1.9360617934922943,
+    1.9571441241754002,
+    1.978456026387951,
+];
+
+/// `exp(−a)` for `a ≥ 0`, inlined: the libm call dominated kernel evaluation.
+///
+/// `−a = (64k + j) ln2/64 + r` with `|r| ≤ ln2/128`, so `exp(−a) = 2^k · 2^(j/64) · e^r`,
+/// with a degree-5 Taylor polynomial for `e^r` (truncation < 4e-17 relative) and the
+/// table above: within 2 ulp of `f64::exp`, and a short dependency chain.
+#[inline]
+pub(crate) fn exp_neg(a: f64) -> f64 {
+    const LN2_64_HI: f64 = 6.931_471_803_691_238e-1 / 64.0;
+    const LN2_64_LO: f64 = 1.908_214_929_270_587_7e-10 / 64.0;
+    const INV_LN2_64: f64 = 64.0 * std::f64::consts::LOG2_E;
+    // Adding and removing 1.5·2^52 rounds to the nearest integer without a libm call.
+    const ROUND: f64 = 6_755_399_441_055_744.0;
+    let x = -a.clamp(0.0, 700.0);
+    let nf = (x * INV_LN2_64 + ROUND) - ROUND;
+    let r = (x - nf * LN2_64_HI) - nf * LN2_64_LO;
+    let r2 = r * r;
+    // Estrin-style grouping: (1 + r) + r²(½ + r/6) + r⁴(1/24 + r/120).
+    let p = (1.0 + r) + r2 * (0.5 + r * (1.0 / 6.0)) + (r2 * r2) * (1.0 / 24.0 + r * (1.0 / 120.0));
+    let n = nf as i64;
+    let (k, j) = (n.div_euclid(64), n.rem_euclid(64) as usize);
+    // k ∈ [−1010, 0]: 2^k is a normal number, built from its exponent bits.
+    p * EXP2_64THS[j] * f64::from_bits(((k + 1023) as u64) << 52)
+}
 
 /// The canonical system `τ ṡ = −α_s s`: the phase decays from 1 towards 0.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -159,21 +257,33 @@ impl Basis {
     /// outside the returned range are not written). Empty range: every kernel is negligible.
     pub fn kernels(&self, s: f64, out: &mut [f64]) -> Range<usize> {
         let n = self.centres.len().min(out.len());
-        let (mut lo, mut hi) = (n, 0);
-        for i in 0..n {
+        let arg = |i: usize| {
             let d = s - self.centres[i];
-            let arg = self.widths[i] * d * d;
-            if arg <= PSI_CUTOFF {
-                out[i] = (-arg).exp();
-                lo = lo.min(i);
-                hi = i + 1;
-            } else if hi > 0 {
-                // Kernels are unimodal in i around s: past the active window, the rest are
-                // further away still.
+            self.widths[i] * d * d
+        };
+        // Centres decrease: the first index whose centre is at or below s, then outwards
+        // while within the cutoff. Kernels are unimodal in i around s (the spacing and the
+        // width scale together), so the active window is contiguous.
+        let k = self.centres[..n].partition_point(|&c| c > s);
+        let mut hi = k;
+        while hi < n {
+            let a = arg(hi);
+            if a > PSI_CUTOFF {
                 break;
             }
+            out[hi] = exp_neg(a);
+            hi += 1;
         }
-        if hi == 0 { 0..0 } else { lo..hi }
+        let mut lo = k;
+        while lo > 0 {
+            let a = arg(lo - 1);
+            if a > PSI_CUTOFF {
+                break;
+            }
+            out[lo - 1] = exp_neg(a);
+            lo -= 1;
+        }
+        if lo == hi { 0..0 } else { lo..hi }
     }
 
     /// The regressors `φ_i(s) = ψ_i(s) s / Σ_j ψ_j(s)` of the forcing term
@@ -215,6 +325,7 @@ impl Basis {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
@@ -258,13 +369,27 @@ mod tests {
             let sum: f64 = psi.iter().sum();
             for i in 0..50 {
                 let exact = psi[i] * s / sum;
+                // Equal up to the truncated tails (each ψ < e^-25, the sum ≥ e^-1).
                 assert!(
-                    (out[i] - exact).abs() <= 1e-15 * s,
+                    (out[i] - exact).abs() <= 1e-10 * s,
                     "s={s} i={i} {} vs {exact}",
                     out[i]
                 );
             }
         }
+    }
+
+    #[test]
+    fn inline_exp_matches_libm() {
+        let mut worst: f64 = 0.0;
+        for i in 0..=100_000 {
+            let a = 30.0 * i as f64 / 100_000.0;
+            let rel = (exp_neg(a) - (-a).exp()).abs() / (-a).exp();
+            worst = worst.max(rel);
+        }
+        assert!(worst < 5e-16, "relative error {worst}");
+        assert!((exp_neg(700.0) / (-700f64).exp() - 1.0).abs() < 1e-15);
+        assert_eq!(exp_neg(0.0), 1.0);
     }
 
     #[test]

@@ -184,6 +184,7 @@ pub fn derivatives<const N: usize>(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use dqdmp_dq::nalgebra::Vector1;

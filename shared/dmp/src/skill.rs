@@ -147,6 +147,10 @@ pub struct LearnConfig {
     pub alpha_s: Option<f64>,
     /// Weight estimation.
     pub fit: Fit,
+    /// Measure the reproduction error (an open-loop rollout at the demonstration's sample
+    /// times, about as costly as the fit itself) into [`TrainingError`]; when false its
+    /// position and orientation fields are NaN.
+    pub evaluate: bool,
 }
 
 impl Default for LearnConfig {
@@ -158,6 +162,7 @@ impl Default for LearnConfig {
             d: None,
             alpha_s: None,
             fit: Fit::default(),
+            evaluate: true,
         }
     }
 }
@@ -400,31 +405,77 @@ fn decoupled_targets(demo: &Demonstration, gains: &Gains<6>, cs: &CanonicalSyste
     }
 }
 
-/// Weights and the forcing RMS of one arm.
+/// One arm's weights (a row of six per basis function) and its forcing RMS.
+type FittedArm = (Vec<[f64; 6]>, f64);
+
+/// Regressors of every sample, computed once: `values[offsets[n]..offsets[n+1]]` are
+/// `φ_i(s_n)` for `i` from `first[n]`.
+struct RegressorCache {
+    first: Vec<usize>,
+    offsets: Vec<usize>,
+    values: Vec<f64>,
+}
+
+impl RegressorCache {
+    fn new(basis: &Basis, s: &[f64]) -> Self {
+        let mut phi = vec![0.0; basis.len()];
+        let mut first = Vec::with_capacity(s.len());
+        let mut offsets = Vec::with_capacity(s.len() + 1);
+        let mut values = Vec::with_capacity(s.len() * 12);
+        offsets.push(0);
+        for &sn in s {
+            let r = basis.regressors(sn, &mut phi);
+            first.push(r.start);
+            values.extend_from_slice(&phi[r]);
+            offsets.push(values.len());
+        }
+        Self {
+            first,
+            offsets,
+            values,
+        }
+    }
+
+    fn row(&self, n: usize) -> (usize, &[f64]) {
+        (
+            self.first[n],
+            &self.values[self.offsets[n]..self.offsets[n + 1]],
+        )
+    }
+}
+
+/// Weights and the forcing RMS of each arm in a group of arms sampled at the same times
+/// (so they share the regressors and, for least squares, the normal matrix).
 fn fit_weights(
     basis: &Basis,
-    targets: &ArmTargets,
+    s: &[f64],
+    targets: &[&[Vector6<f64>]],
     fit: &Fit,
-) -> Result<(Vec<[f64; 6]>, f64), DmpError> {
+) -> Result<Vec<FittedArm>, DmpError> {
     let nb = basis.len();
-    let mut phi = vec![0.0; nb];
-    let mut weights = vec![[0.0; 6]; nb];
+    let na = targets.len();
+    let cache = RegressorCache::new(basis, s);
+    let mut weights = vec![vec![[0.0; 6]; nb]; na];
     match *fit {
         Fit::LeastSquares { lambda } => {
-            // Normal equations (ΦᵀΦ + λ̄ I) W = Φᵀ F, accumulated on the band each sample touches.
+            // Normal equations (ΦᵀΦ + λ̄ I) W = Φᵀ F, accumulated on the band each sample
+            // touches; one matrix for all arms, one right-hand side column per arm dimension.
+            let cols = 6 * na;
             let mut ata = vec![0.0; nb * nb];
-            let mut atb = vec![0.0; nb * 6];
-            for (s, f) in targets.s.iter().zip(&targets.f) {
-                let r = basis.regressors(*s, &mut phi);
-                for i in r.clone() {
-                    let pi = phi[i];
-                    let row = &mut ata[i * nb..(i + 1) * nb];
-                    for j in i..r.end {
-                        row[j] += pi * phi[j];
+            let mut atb = vec![0.0; nb * cols];
+            for n in 0..s.len() {
+                let (lo, phi) = cache.row(n);
+                for (a, pa) in phi.iter().enumerate() {
+                    let i = lo + a;
+                    let row = &mut ata[i * nb + i..i * nb + lo + phi.len()];
+                    for (r, pb) in row.iter_mut().zip(&phi[a..]) {
+                        *r += pa * pb;
                     }
-                    let b = &mut atb[i * 6..(i + 1) * 6];
-                    for d in 0..6 {
-                        b[d] += pi * f[d];
+                    let b = &mut atb[i * cols..(i + 1) * cols];
+                    for (arm, f) in targets.iter().enumerate() {
+                        for d in 0..6 {
+                            b[6 * arm + d] += pa * f[n][d];
+                        }
                     }
                 }
             }
@@ -440,65 +491,72 @@ fn fit_weights(
             for i in 0..nb {
                 a[(i, i)] += ridge;
             }
-            let b = DMatrix::from_row_slice(nb, 6, &atb);
+            let b = DMatrix::from_row_slice(nb, cols, &atb);
             let chol = a.cholesky().ok_or(DmpError::Regression)?;
             let w = chol.solve(&b);
-            for (i, row) in weights.iter_mut().enumerate() {
-                for d in 0..6 {
-                    row[d] = w[(i, d)];
+            for (arm, wa) in weights.iter_mut().enumerate() {
+                for (i, row) in wa.iter_mut().enumerate() {
+                    for d in 0..6 {
+                        row[d] = w[(i, 6 * arm + d)];
+                    }
                 }
             }
         }
         Fit::Lwr => {
-            let mut num = vec![[0.0; 6]; nb];
+            let mut psi = vec![0.0; nb];
+            let mut num = vec![vec![[0.0; 6]; nb]; na];
             let mut den = vec![0.0; nb];
-            for (s, f) in targets.s.iter().zip(&targets.f) {
-                let r = basis.kernels(*s, &mut phi);
-                for i in r {
-                    let ws = phi[i] * s;
-                    den[i] += ws * s;
-                    for d in 0..6 {
-                        num[i][d] += ws * f[d];
+            for (n, &sn) in s.iter().enumerate() {
+                for i in basis.kernels(sn, &mut psi) {
+                    let ws = psi[i] * sn;
+                    den[i] += ws * sn;
+                    for (arm, f) in targets.iter().enumerate() {
+                        for d in 0..6 {
+                            num[arm][i][d] += ws * f[n][d];
+                        }
                     }
                 }
             }
-            let mut empty = 0;
-            for i in 0..nb {
-                if den[i] > f64::MIN_POSITIVE {
-                    for d in 0..6 {
-                        weights[i][d] = num[i][d] / den[i];
-                    }
-                } else {
-                    empty += 1;
-                }
-            }
+            let empty = den.iter().filter(|&&d| d <= f64::MIN_POSITIVE).count();
             if empty > 0 {
                 tracing::warn!(
                     empty,
                     "LWR: basis functions without samples keep zero weight"
                 );
             }
+            for (wa, na) in weights.iter_mut().zip(&num) {
+                for i in 0..nb {
+                    if den[i] > f64::MIN_POSITIVE {
+                        for d in 0..6 {
+                            wa[i][d] = na[i][d] / den[i];
+                        }
+                    }
+                }
+            }
         }
     }
-    if weights.iter().flatten().any(|w| !w.is_finite()) {
-        return Err(DmpError::Regression);
+    let mut out = Vec::with_capacity(na);
+    for (wa, f) in weights.into_iter().zip(targets) {
+        if wa.iter().flatten().any(|w| !w.is_finite()) {
+            return Err(DmpError::Regression);
+        }
+        let mut sq = 0.0;
+        for (n, fnn) in f.iter().enumerate() {
+            let (lo, phi) = cache.row(n);
+            let fhat = forcing(&wa, phi, lo);
+            sq += (fhat - fnn).norm_squared();
+        }
+        let rms = (sq / (6 * f.len()) as f64).sqrt();
+        out.push((wa, rms));
     }
-    let mut sq = 0.0;
-    for (s, f) in targets.s.iter().zip(&targets.f) {
-        let range = basis.regressors(*s, &mut phi);
-        let fhat = forcing(&weights, &phi, range);
-        sq += (fhat - f).norm_squared();
-    }
-    let rms = (sq / (6 * targets.s.len()) as f64).sqrt();
-    Ok((weights, rms))
+    Ok(out)
 }
 
-/// `Σ_{i ∈ range} φ_i θ_i`.
+/// `Σ_a φ_a θ_{lo + a}` over an active window `phi` starting at basis index `lo`.
 #[inline]
-fn forcing(weights: &[[f64; 6]], phi: &[f64], range: std::ops::Range<usize>) -> Vector6<f64> {
+fn forcing(weights: &[[f64; 6]], phi: &[f64], lo: usize) -> Vector6<f64> {
     let mut f = [0.0; 6];
-    for i in range {
-        let (p, w) = (phi[i], &weights[i]);
+    for (p, w) in phi.iter().zip(&weights[lo..]) {
         for d in 0..6 {
             f[d] += p * w[d];
         }
@@ -542,19 +600,38 @@ impl Skill {
         };
         let cs = CanonicalSystem::new(alpha_s)?;
         let basis = Basis::new(config.basis, &cs, duration)?;
-        let names = default_names(demos.len());
-        let mut arms = Vec::with_capacity(demos.len());
-        for (demo, name) in demos.iter().zip(names) {
-            let targets = match config.method {
+        let targets: Vec<ArmTargets> = demos
+            .iter()
+            .map(|demo| match config.method {
                 Method::Coupled => coupled_targets(demo, &gains, &cs),
                 Method::Decoupled => decoupled_targets(demo, &gains, &cs),
-            };
-            let (weights, forcing_rms) = fit_weights(&basis, &targets, &config.fit)?;
+            })
+            .collect();
+        // Arms recorded together (one QTM file, one filter clock) share sample times, hence
+        // regressors and normal matrix: fit them as one group.
+        let mut fitted: Vec<Option<FittedArm>> = vec![None; demos.len()];
+        for a in 0..demos.len() {
+            if fitted[a].is_some() {
+                continue;
+            }
+            let group: Vec<usize> = (a..demos.len())
+                .filter(|&b| fitted[b].is_none() && demos[b].times() == demos[a].times())
+                .collect();
+            let fs: Vec<&[Vector6<f64>]> = group.iter().map(|&b| targets[b].f.as_slice()).collect();
+            let results = fit_weights(&basis, &targets[a].s, &fs, &config.fit)?;
+            for (b, r) in group.into_iter().zip(results) {
+                fitted[b] = Some(r);
+            }
+        }
+        let names = default_names(demos.len());
+        let mut arms = Vec::with_capacity(demos.len());
+        for ((demo, name), (t, fit)) in demos.iter().zip(names).zip(targets.iter().zip(fitted)) {
+            let (weights, forcing_rms) = fit.ok_or(DmpError::Regression)?;
             arms.push(ArmSkill {
                 name,
                 start: demo.start(),
                 goal: demo.goal(),
-                start_error: targets.start_error.into(),
+                start_error: t.start_error.into(),
                 weights,
                 training_error: TrainingError {
                     forcing_rms,
@@ -573,7 +650,11 @@ impl Skill {
             duration,
             arms,
         };
-        let errors = skill.reproduction_error(demos)?;
+        let errors = if config.evaluate {
+            skill.reproduction_error(demos)?
+        } else {
+            vec![(f64::NAN, f64::NAN); demos.len()]
+        };
         for (arm, (pos, rot)) in skill.arms.iter_mut().zip(errors) {
             arm.training_error.max_pos_err_m = pos;
             arm.training_error.max_rot_err_rad = rot;
@@ -699,7 +780,10 @@ impl Skill {
                     .map(move |(i, t)| (t - t0, a, i))
             })
             .collect();
-        events.sort_by(|x, y| x.0.total_cmp(&y.0));
+        if demos.len() > 1 {
+            // Stable: arms with equal times keep their order, already sorted ones stay put.
+            events.sort_by(|x, y| x.0.total_cmp(&y.0));
+        }
         let mut err = vec![(0.0f64, 0.0f64); demos.len()];
         for (t, a, i) in events {
             let gap = t - runner.time();
@@ -914,7 +998,7 @@ impl Runner {
         };
         let range = runner.basis.regressors(1.0, &mut runner.phi);
         for (arm, w) in runner.arms.iter_mut().zip(&runner.weights) {
-            let f = forcing(w, &runner.phi, range.clone());
+            let f = forcing(w, &runner.phi[range.clone()], range.start);
             arm.set_drive(1.0, &f);
         }
         Ok(runner)
@@ -929,7 +1013,7 @@ impl Runner {
         let s1 = self.s * self.canonical.decay(dt, self.tau);
         let range = self.basis.regressors(s1, &mut self.phi);
         for ((arm, w), pose) in self.arms.iter_mut().zip(&self.weights).zip(&mut self.poses) {
-            let f = forcing(w, &self.phi, range.clone());
+            let f = forcing(w, &self.phi[range.clone()], range.start);
             *pose = arm.step(s1, &f, self.tau, dt);
         }
         self.s = s1;

@@ -117,9 +117,9 @@ impl<const N: usize> TransformationSystem<N> {
             // (I − aA) z1 = (I + aA) z0 + a b, with A = [[0, 1], [−K, −D]], b = [0, K(r0+r1)].
             let b1 = x + a * y;
             let b2 = y - a * (k * x + d * y) + a * k * (r0[j] + r1[j]);
-            let det = 1.0 + a * d + a * a * k;
-            self.x[j] = ((1.0 + a * d) * b1 + a * b2) / det;
-            self.y[j] = (b2 - a * k * b1) / det;
+            let inv_det = 1.0 / (1.0 + a * d + a * a * k);
+            self.x[j] = ((1.0 + a * d) * b1 + a * b2) * inv_det;
+            self.y[j] = (b2 - a * k * b1) * inv_det;
         }
     }
 
@@ -318,6 +318,7 @@ impl QuaternionSystem {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use dqdmp_dq::nalgebra::Vector1;

@@ -1,6 +1,8 @@
 //! The scissors experiment: the coupled DQ-DMP keeps the hinge fixed, the decoupled one
 //! does not, and the coupled one reproduces the motion at least about as well.
 
+#![allow(clippy::unwrap_used)]
+
 use dqdmp_dmp::Method;
 use dqdmp_dmp::scissors::{
     self, BASIS_SIZES, FINAL_ANGLE, HINGE_AXIS, HINGE_POINT, ScissorsConfig, hinge_drift,

@@ -1,6 +1,8 @@
 //! Learning and replaying skills, checked against the analytic demonstrations they were
 //! learned from (closed forms), not against stored numbers.
 
+#![allow(clippy::unwrap_used)]
+
 use dqdmp_dmp::skill::{Fit, LearnConfig, Method, RolloutOptions, Skill, pose_error};
 use dqdmp_dmp::{Demonstration, DmpError};
 use dqdmp_dq::Udq;
