@@ -86,12 +86,11 @@ fn two_hz_as_in_the_paper() {
 
 #[test]
 fn fifty_and_hundred_hz() {
-    // The first 8 s keep the debug-build test short; the CLI runs the whole recording.
-    let samples: Vec<io::Sample> = recording().into_iter().take(800).collect();
+    let samples = recording();
     for rate in [50.0, 100.0] {
         let e = run(&samples, rate);
         let want = experiment::downsample(&samples, rate).len() as u64;
-        assert!(want as f64 >= 7.9 * rate, "{rate}: {want}");
+        assert!(want as f64 >= 29.9 * rate, "{rate}: {want}");
         check(&e, want);
         // Dense samples: the interpolation follows the recording closely.
         for row in e.report.rows.iter().filter(|r| r.stage == Stage::Sclerp) {

@@ -118,7 +118,7 @@ fn arb_method() -> impl Strategy<Value = Method> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 40, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 128, ..ProptestConfig::default() })]
 
     /// General inputs (large rotations, jumps, flips of sign) under norm and per-component
     /// limits, any stiffness: the invariant holds at every step.

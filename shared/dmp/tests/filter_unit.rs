@@ -335,6 +335,14 @@ fn bad_samples_are_rejected_with_a_reason_and_change_nothing() {
         Err(Rejected::Stale { .. })
     ));
     assert_eq!(f.stats().stale, 1);
+    // A tracker clock jump ahead is refused too, or every later sample would be "old".
+    assert!(matches!(
+        f.push_sample(4.5, &x0),
+        Err(Rejected::Future { .. })
+    ));
+    assert_eq!(f.stats().future, 1);
+    assert!("sideways".parse::<Method>().is_err());
+    assert_eq!("decoupled".parse::<Method>(), Ok(Method::Decoupled));
     // Within 1e-3 of unit: renormalised and used.
     let mut near = x1.to_array();
     for c in &mut near {

@@ -116,6 +116,14 @@ impl Core {
                 timeout: self.timeout,
             });
         }
+        if -age > self.timeout {
+            self.stats.future += 1;
+            return Err(Rejected::Future {
+                t,
+                ahead: -age,
+                timeout: self.timeout,
+            });
+        }
         // After a hold the interval since the last sample says nothing about the tracker rate.
         let measured = if self.holding {
             0.0

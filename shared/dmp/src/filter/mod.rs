@@ -42,7 +42,9 @@
 //!
 //! # Robustness
 //! A sample not later than the previous one is dropped ([`Rejected::OutOfOrder`]); one older
-//! than the timeout behind the filter clock is [`Rejected::Stale`]; non-finite values and
+//! than the timeout behind the filter clock is [`Rejected::Stale`], one more than the timeout
+//! ahead of it [`Rejected::Future`] (samples and steps share one clock: a service whose tracker
+//! runs on another machine stamps samples on arrival or synchronises clocks); non-finite values and
 //! rotations off unit by more than 1e-3 are rejected with a reason. When no sample has arrived
 //! for longer than the timeout the reference stops where it is and the DMP brings the output to
 //! rest smoothly (no jump, no overshoot). All times are seconds on one clock.
@@ -116,8 +118,10 @@ fn positive(name: &'static str, value: f64) -> Result<(), DmpError> {
 }
 
 impl FilterConfig {
-    /// Checks every parameter, including that the discrete follower keeps its non-negative
-    /// impulse response (`dt √K / τ < 1`, i.e. the trapezoidal eigenvalue stays positive).
+    /// Checks every parameter, including `dt √K / τ < 1`: the discrete follower's double
+    /// eigenvalue `(1 − a/2) / (1 + a/2)`, `a = dt √K / τ`, stays well positive (it needs
+    /// `a < 2`), which keeps its impulse response non-negative and the response close to the
+    /// continuous one.
     pub fn validate(&self) -> Result<(), DmpError> {
         self.limit.validate()?;
         positive("stiffness", self.stiffness)?;
@@ -175,15 +179,18 @@ impl Method {
     }
 }
 
+/// A method name other than `coupled` or `decoupled`.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("unknown filter method {0:?} (expected coupled or decoupled)")]
+pub struct UnknownMethod(pub String);
+
 impl FromStr for Method {
-    type Err = DmpError;
-    fn from_str(s: &str) -> Result<Self, DmpError> {
+    type Err = UnknownMethod;
+    fn from_str(s: &str) -> Result<Self, UnknownMethod> {
         match s {
             "coupled" => Ok(Self::Coupled),
             "decoupled" => Ok(Self::Decoupled),
-            _ => Err(DmpError::InvalidSkill(format!(
-                "unknown filter method {s:?} (expected coupled or decoupled)"
-            ))),
+            _ => Err(UnknownMethod(s.to_owned())),
         }
     }
 }
@@ -207,6 +214,17 @@ pub enum Rejected {
         t: f64,
         /// Filter clock minus sample time.
         age: f64,
+        /// The configured timeout.
+        timeout: f64,
+    },
+    /// More than the timeout ahead of the filter clock (a tracker clock jump; accepting it
+    /// would make every later, correctly stamped sample look out of order).
+    #[error("sample at t = {t} s is {ahead:.3} s ahead of the filter clock (timeout {timeout} s)")]
+    Future {
+        /// The sample's time.
+        t: f64,
+        /// Sample time minus filter clock.
+        ahead: f64,
         /// The configured timeout.
         timeout: f64,
     },
@@ -271,6 +289,8 @@ pub struct FilterStats {
     pub out_of_order: u64,
     /// Samples dropped because they were older than the timeout.
     pub stale: u64,
+    /// Samples dropped because they were more than the timeout ahead of the filter clock.
+    pub future: u64,
     /// Samples rejected as non-finite or non-unit.
     pub invalid: u64,
     /// Times the filter stopped the reference after a timeout.
@@ -282,9 +302,9 @@ pub struct FilterStats {
 }
 
 impl FilterStats {
-    /// All samples not used: out of order, stale or invalid.
+    /// All samples not used: out of order, stale, from the future or invalid.
     pub fn rejected(&self) -> u64 {
-        self.out_of_order + self.stale + self.invalid
+        self.out_of_order + self.stale + self.future + self.invalid
     }
 }
 
