@@ -1,0 +1,359 @@
+use super::*;
+use dqdmp_dq::nalgebra::{UnitQuaternion, Vector3};
+use dqdmp_dq::{DqError, Udq};
+use proptest::prelude::*;
+
+/// A pose whose components are exact in binary and exactly unit, so that the decoder's
+/// renormalisation leaves it bit-identical and round trips can compare with `==`.
+fn pose() -> Udq {
+    let q = UnitQuaternion::new_unchecked(dqdmp_dq::nalgebra::Quaternion::new(0.5, 0.5, -0.5, 0.5));
+    Udq::from_rt(&q, &Vector3::new(0.25, -0.5, 1.25))
+}
+
+fn pose_sample() -> PoseSample {
+    PoseSample {
+        sequence: 300,
+        source_time: 12.5,
+        publish_time_ns: 1_700_000_000_123_456_789,
+        frame: "world".into(),
+        pose: Some(pose()),
+        residual: Some(0.0004),
+    }
+}
+
+fn arm_state() -> ArmState {
+    ArmState {
+        sequence: 7,
+        time_ns: 42,
+        pose: pose(),
+        q: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785],
+        dq: [0.0; 7],
+        tracking_error_m: 1e-4,
+        tracking_error_rad: 2e-4,
+        status: ArmStatus::Error,
+        error: Some("cartesian_motion_generator_velocity_limits_violation".into()),
+        owner: Some("teleop/filter.host1".into()),
+        refused_commands: 3,
+    }
+}
+
+fn set_point() -> SetPoint {
+    SetPoint {
+        sequence: 1000,
+        time: 1.0,
+        publish_time_ns: 5,
+        frame: "world".into(),
+        pose: pose(),
+        velocity: [0.1, 0.2, 0.3, -0.1, -0.2, -0.3],
+        acceleration: [1.0, 2.0, 3.0, 4.0, 5.0, 6.0],
+        status: SetPointStatus::Holding,
+        source: Some(SourceRef {
+            sequence: 9,
+            publish_time_ns: 3,
+            receive_time_ns: 4,
+        }),
+    }
+}
+
+fn roundtrip<T: Payload + PartialEq + std::fmt::Debug>(v: &T) {
+    let bytes = encode(v).expect("encodes");
+    assert_eq!(bytes[0], T::VERSION);
+    let back: T = decode(&bytes).expect("decodes");
+    assert_eq!(&back, v);
+}
+
+#[test]
+fn every_type_round_trips() {
+    roundtrip(&pose_sample());
+    roundtrip(&PoseSample {
+        pose: None,
+        residual: None,
+        ..pose_sample()
+    });
+    roundtrip(&set_point());
+    roundtrip(&ArmCommand {
+        owner: "skill/exec-1".into(),
+        sequence: 1,
+        time_ns: 2,
+        pose: pose(),
+        velocity: Some([0.0, 0.0, 0.1, 0.2, 0.0, 0.0]),
+    });
+    roundtrip(&arm_state());
+    roundtrip(&ArmControlReply::State(Box::new(arm_state())));
+    roundtrip(&ArmControlReply::Accepted {
+        message: "reset".into(),
+    });
+    roundtrip(&MoveToJoints {
+        q: [0.1; 7],
+        speed_scale: 0.5,
+    });
+    roundtrip(&ErrorReply {
+        code: "not_found".into(),
+        message: "no skill \"x\"".into(),
+    });
+    let summary = SkillSummary {
+        name: "foam".into(),
+        version: 2,
+        method: LearnMethod::Coupled,
+        arms: vec!["left".into(), "right".into()],
+        basis: 50,
+        k: 25.0,
+        alpha_s: 0.1,
+        duration_s: 8.0,
+        demonstration: "d-1".into(),
+        created_unix_ms: 1,
+        training_errors: vec![TrainingError {
+            arm: "left".into(),
+            position_rms_m: 1e-4,
+            position_max_m: 3e-4,
+            rotation_rms_rad: 1e-3,
+            rotation_max_rad: 2e-3,
+        }],
+    };
+    roundtrip(&summary);
+    roundtrip(&LearnRequest {
+        demonstration: "d-1".into(),
+        method: LearnMethod::Decoupled,
+        basis: Some(30),
+        k: None,
+        alpha_s: Some(0.2),
+    });
+    roundtrip(&ExecuteRequest {
+        version: None,
+        tau: Tau::Value(1.5),
+        start: Start::Transform(pose()),
+        goals: vec![ArmGoal {
+            arm: "right".into(),
+            pose: pose(),
+        }],
+    });
+    roundtrip(&ExecutionStatus {
+        id: "e-1".into(),
+        skill: "foam".into(),
+        version: 2,
+        state: ExecutionState::Running,
+        progress: 0.25,
+        message: String::new(),
+        report_json: Some("{\"ok\":true}".into()),
+    });
+    roundtrip(&HealthSummary {
+        service: "filter".into(),
+        instance: "h.1".into(),
+        version: "0.1.0".into(),
+        uptime_s: 3.0,
+        counters: vec![Counter {
+            name: "rejected_samples".into(),
+            value: 2,
+        }],
+    });
+}
+
+fn varint(mut x: u64, out: &mut Vec<u8>) {
+    loop {
+        let b = (x & 0x7f) as u8;
+        x >>= 7;
+        if x == 0 {
+            out.push(b);
+            return;
+        }
+        out.push(b | 0x80);
+    }
+}
+
+/// The README's byte-by-byte layout of a PoseSample, built by hand (independently of serde).
+#[test]
+fn pose_sample_layout_matches_the_documented_bytes() {
+    let s = pose_sample();
+    let mut want = vec![1u8];
+    varint(s.sequence, &mut want);
+    want.extend_from_slice(&s.source_time.to_le_bytes());
+    varint(s.publish_time_ns, &mut want);
+    varint(5, &mut want);
+    want.extend_from_slice(b"world");
+    want.push(1);
+    for c in pose().to_array() {
+        want.extend_from_slice(&c.to_le_bytes());
+    }
+    want.push(1);
+    want.extend_from_slice(&0.0004f64.to_le_bytes());
+    assert_eq!(encode(&s).unwrap(), want);
+    // 300 = 0xac 0x02 as LEB128.
+    assert_eq!(&want[1..3], &[0xac, 0x02]);
+}
+
+#[test]
+fn set_point_layout_matches_the_documented_bytes() {
+    let s = set_point();
+    let mut want = vec![1u8];
+    varint(s.sequence, &mut want);
+    want.extend_from_slice(&s.time.to_le_bytes());
+    varint(s.publish_time_ns, &mut want);
+    varint(5, &mut want);
+    want.extend_from_slice(b"world");
+    for c in pose().to_array() {
+        want.extend_from_slice(&c.to_le_bytes());
+    }
+    for c in s.velocity.iter().chain(&s.acceleration) {
+        want.extend_from_slice(&c.to_le_bytes());
+    }
+    want.push(2); // Holding
+    want.push(1);
+    varint(9, &mut want);
+    varint(3, &mut want);
+    varint(4, &mut want);
+    assert_eq!(encode(&s).unwrap(), want);
+}
+
+#[test]
+fn encoding_names_the_schema() {
+    assert_eq!(
+        encoding::<PoseSample>().to_string(),
+        "application/postcard;dqdmp/Pose/1"
+    );
+    assert_eq!(schema::<SetPoint>(), "dqdmp/SetPoint/1");
+    assert!(encoding_matches::<PoseSample>(&encoding::<PoseSample>()));
+    assert!(encoding_matches::<PoseSample>(
+        &zenoh::bytes::Encoding::default()
+    ));
+    assert!(!encoding_matches::<PoseSample>(&encoding::<SetPoint>()));
+    assert!(!encoding_matches::<PoseSample>(
+        &zenoh::bytes::Encoding::TEXT_PLAIN
+    ));
+}
+
+#[test]
+fn bad_bytes_give_typed_errors() {
+    let good = encode(&pose_sample()).unwrap();
+    assert_eq!(decode::<PoseSample>(&[]), Err(DecodeError::Empty));
+    let mut v2 = good.clone();
+    v2[0] = 2;
+    assert!(matches!(
+        decode::<PoseSample>(&v2),
+        Err(DecodeError::Version {
+            found: 2,
+            expected: 1,
+            ..
+        })
+    ));
+    let mut long = good.clone();
+    long.push(0);
+    assert!(matches!(
+        decode::<PoseSample>(&long),
+        Err(DecodeError::TrailingBytes { count: 1, .. })
+    ));
+    for cut in 1..good.len() {
+        assert!(
+            matches!(
+                decode::<PoseSample>(&good[..cut]),
+                Err(DecodeError::Malformed { .. })
+            ),
+            "cut at {cut}"
+        );
+    }
+    let huge = vec![1u8; MAX_PAYLOAD_LEN + 1];
+    assert!(matches!(
+        decode::<PoseSample>(&huge),
+        Err(DecodeError::TooLarge { .. })
+    ));
+}
+
+/// Offset of the pose's first f64 in `pose_sample()`'s encoding.
+const POSE_AT: usize = 1 + 2 + 8 + 9 + 1 + 5 + 1;
+
+#[test]
+fn invalid_poses_and_values_are_refused() {
+    let good = encode(&pose_sample()).unwrap();
+    let mut nan = good.clone();
+    nan[POSE_AT..POSE_AT + 8].copy_from_slice(&f64::NAN.to_le_bytes());
+    assert_eq!(
+        decode::<PoseSample>(&nan),
+        Err(DecodeError::Pose(DqError::NonFinite))
+    );
+    let mut scaled = good.clone();
+    for i in 0..4 {
+        let at = POSE_AT + 8 * i;
+        let c = f64::from_le_bytes(scaled[at..at + 8].try_into().unwrap());
+        scaled[at..at + 8].copy_from_slice(&(1.5 * c).to_le_bytes());
+    }
+    assert!(matches!(
+        decode::<PoseSample>(&scaled),
+        Err(DecodeError::Pose(DqError::NonUnitReal { .. }))
+    ));
+    let mut t_inf = good.clone();
+    t_inf[3..11].copy_from_slice(&f64::INFINITY.to_le_bytes());
+    assert_eq!(
+        decode::<PoseSample>(&t_inf),
+        Err(DecodeError::Invalid(ValidationError::NonFinite {
+            field: "source_time"
+        }))
+    );
+    let mut frame = good;
+    frame[21] = b'*';
+    assert!(matches!(
+        decode::<PoseSample>(&frame),
+        Err(DecodeError::Invalid(ValidationError::Invalid {
+            field: "frame",
+            ..
+        }))
+    ));
+    // Encoding refuses what decoding would refuse.
+    let bad = SetPoint {
+        velocity: [f64::NAN; 6],
+        ..set_point()
+    };
+    assert!(matches!(encode(&bad), Err(EncodeError::Invalid(_))));
+}
+
+fn try_all(bytes: &[u8]) {
+    // Each decode either fails with a typed error or yields a value that passes validation.
+    fn one<T: Payload>(b: &[u8]) {
+        if let Ok(v) = decode::<T>(b) {
+            assert!(v.validate().is_ok());
+            assert!(encode(&v).is_ok());
+        }
+    }
+    one::<PoseSample>(bytes);
+    one::<SetPoint>(bytes);
+    one::<ArmCommand>(bytes);
+    one::<ArmState>(bytes);
+    one::<ArmControlReply>(bytes);
+    one::<MoveToJoints>(bytes);
+    one::<ErrorReply>(bytes);
+    one::<SkillSummary>(bytes);
+    one::<LearnRequest>(bytes);
+    one::<ExecuteRequest>(bytes);
+    one::<ExecutionStatus>(bytes);
+    one::<HealthSummary>(bytes);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(2000))]
+
+    #[test]
+    fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
+        try_all(&bytes);
+        let mut versioned = vec![1u8];
+        versioned.extend_from_slice(&bytes);
+        try_all(&versioned);
+    }
+
+    #[test]
+    fn mutated_valid_payloads_never_panic(
+        which in 0usize..3,
+        flips in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..6),
+        cut in any::<usize>(),
+    ) {
+        let mut b = match which {
+            0 => encode(&pose_sample()).unwrap(),
+            1 => encode(&set_point()).unwrap(),
+            _ => encode(&arm_state()).unwrap(),
+        };
+        for (at, x) in flips {
+            let n = b.len();
+            b[at % n] ^= x;
+        }
+        let n = b.len();
+        b.truncate(1 + cut % n);
+        try_all(&b);
+    }
+}

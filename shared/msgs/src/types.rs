@@ -1,0 +1,551 @@
+//! The payload types. Field order is part of the protocol (postcard has no field names): add
+//! fields only with a new [`Payload::VERSION`].
+//!
+//! Units: metres, radians, seconds. Twists are `[ωx ωy ωz vx vy vz]` (rad/s, m/s) in **body
+//! coordinates** of the pose they accompany, `v` being the velocity of the frame origin (the
+//! tracked point / TCP) expressed in the body axes: exactly what `dqdmp_dmp::filter` produces,
+//! and frame-independent in norm (`|v|` is the TCP speed).
+//! Wall-clock stamps (`*_ns`) are UNIX nanoseconds (`CLOCK_REALTIME`), so two processes on one
+//! host can subtract them; `0` means unknown.
+
+use crate::codec::{
+    Payload, ValidationError, finite, finite_all, ident, name, non_negative, positive, text,
+    udq_wire, udq_wire_opt,
+};
+use dqdmp_dq::{Twist, Udq};
+use serde::{Deserialize, Serialize};
+
+/// Number of joints of a Franka Panda arm.
+pub const JOINTS: usize = 7;
+
+/// One mocap observation of one body (key `<root>/mocap/<body>/pose`).
+///
+/// A frame where the body was not tracked is still published, with `pose: None`: gaps are
+/// reported, not invented, and a consumer can tell "lost" from "silent".
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PoseSample {
+    /// Per-body counter, +1 per published sample (gaps included), so losses are visible.
+    pub sequence: u64,
+    /// Time of the observation in the source's clock (QTM timestamp, file time), seconds.
+    pub source_time: f64,
+    /// Wall clock when the sample was published, UNIX ns.
+    pub publish_time_ns: u64,
+    /// Frame the pose is expressed in (`mocap` before, `world` after the configured transform).
+    pub frame: String,
+    /// The body's pose, or `None` when the source lost it in this frame.
+    #[serde(with = "udq_wire_opt")]
+    pub pose: Option<Udq>,
+    /// Tracking quality: the mocap fit residual in metres, when the source reports one.
+    pub residual: Option<f64>,
+}
+
+impl Payload for PoseSample {
+    const NAME: &'static str = "Pose";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        finite("source_time", self.source_time)?;
+        name("frame", &self.frame)?;
+        if let Some(r) = self.residual {
+            non_negative("residual", r)?;
+        }
+        Ok(())
+    }
+}
+
+/// What the filter's output currently does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum SetPointStatus {
+    /// No input has arrived yet; the set-point is the configured initial pose, at rest.
+    Waiting,
+    /// Following fresh input.
+    Tracking,
+    /// Input is stale (no sample within the timeout, or the body is lost): converging to and
+    /// holding the last target, velocity decaying smoothly to zero.
+    Holding,
+}
+
+/// Which input sample a set-point reflects, for latency tracing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SourceRef {
+    /// The newest mocap sample's `sequence`.
+    pub sequence: u64,
+    /// Its `publish_time_ns`.
+    pub publish_time_ns: u64,
+    /// When the filter received it, UNIX ns.
+    pub receive_time_ns: u64,
+}
+
+/// One 1 kHz output of the online filter for one arm (key `<root>/teleop/<arm>/setpoint`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SetPoint {
+    /// Per-arm counter, +1 per tick.
+    pub sequence: u64,
+    /// Controller time of this tick, seconds since the filter started (`sequence / rate`).
+    pub time: f64,
+    /// Wall clock when the set-point was published, UNIX ns.
+    pub publish_time_ns: u64,
+    /// Frame of `pose` and the twists.
+    pub frame: String,
+    /// Filtered pose.
+    #[serde(with = "udq_wire")]
+    pub pose: Udq,
+    /// Velocity twist `[ω v]`.
+    pub velocity: [f64; 6],
+    /// Acceleration twist `[ω̇ v̇]`.
+    pub acceleration: [f64; 6],
+    /// Tracking, holding or waiting.
+    pub status: SetPointStatus,
+    /// The newest input absorbed, if any.
+    pub source: Option<SourceRef>,
+}
+
+impl SetPoint {
+    /// [`SetPoint::velocity`] as a [`Twist`].
+    pub fn velocity_twist(&self) -> Twist {
+        Twist::from_array(self.velocity)
+    }
+
+    /// [`SetPoint::acceleration`] as a [`Twist`].
+    pub fn acceleration_twist(&self) -> Twist {
+        Twist::from_array(self.acceleration)
+    }
+}
+
+impl Payload for SetPoint {
+    const NAME: &'static str = "SetPoint";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        non_negative("time", self.time)?;
+        name("frame", &self.frame)?;
+        finite_all("velocity", &self.velocity)?;
+        finite_all("acceleration", &self.acceleration)
+    }
+}
+
+/// A Cartesian pose command for one arm, streamed at the controller rate
+/// (key `<root>/arm/<arm>/command`).
+///
+/// The arm accepts commands from one owner at a time (its lease); `owner` names the source,
+/// e.g. `teleop/filter.host1` or `skill/exec-17`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ArmCommand {
+    /// Lease source id: 1..=128 printable ASCII characters.
+    pub owner: String,
+    /// Per-owner counter, +1 per command.
+    pub sequence: u64,
+    /// Sender's wall clock, UNIX ns.
+    pub time_ns: u64,
+    /// Target TCP pose, in the frame of [`ArmState::pose`] (the robot world frame).
+    #[serde(with = "udq_wire")]
+    pub pose: Udq,
+    /// Optional feed-forward velocity twist `[ω v]` of the target.
+    pub velocity: Option<[f64; 6]>,
+}
+
+impl Payload for ArmCommand {
+    const NAME: &'static str = "ArmCommand";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        ident("owner", &self.owner)?;
+        if let Some(v) = &self.velocity {
+            finite_all("velocity", v)?;
+        }
+        Ok(())
+    }
+}
+
+/// What an arm is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ArmStatus {
+    /// Holding still, no owner.
+    Idle,
+    /// Following an owner's command stream.
+    Following,
+    /// The owner went silent: decelerating within the limits, then holding.
+    Stopping,
+    /// Executing a joint-space move requested through the control queryable.
+    MovingJoints,
+    /// Stopped on a latched error (see [`ArmState::error`]) until reset.
+    Error,
+}
+
+/// The state of one arm (key `<root>/arm/<arm>/state`; also the reply of
+/// `<root>/arm/<arm>/control/state`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ArmState {
+    /// Per-arm counter, +1 per published state.
+    pub sequence: u64,
+    /// Wall clock of the state, UNIX ns.
+    pub time_ns: u64,
+    /// Measured TCP pose in the robot world frame.
+    #[serde(with = "udq_wire")]
+    pub pose: Udq,
+    /// Joint positions, rad.
+    pub q: [f64; JOINTS],
+    /// Joint velocities, rad/s.
+    pub dq: [f64; JOINTS],
+    /// Distance between the commanded and the measured TCP position, m.
+    pub tracking_error_m: f64,
+    /// Angle between the commanded and the measured TCP orientation, rad.
+    pub tracking_error_rad: f64,
+    /// Current activity.
+    pub status: ArmStatus,
+    /// The latched error, named as libfranka names it
+    /// (e.g. `cartesian_motion_generator_velocity_limits_violation`); `None` when clear.
+    pub error: Option<String>,
+    /// The current command owner (lease holder), if any.
+    pub owner: Option<String>,
+    /// Commands refused since start (wrong owner, invalid, while in error).
+    pub refused_commands: u64,
+}
+
+impl Payload for ArmState {
+    const NAME: &'static str = "ArmState";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        finite_all("q", &self.q)?;
+        finite_all("dq", &self.dq)?;
+        non_negative("tracking_error_m", self.tracking_error_m)?;
+        non_negative("tracking_error_rad", self.tracking_error_rad)?;
+        if let Some(e) = &self.error {
+            ident("error", e)?;
+        }
+        if let Some(o) = &self.owner {
+            ident("owner", o)?;
+        }
+        Ok(())
+    }
+}
+
+/// Request payload of `<root>/arm/<arm>/control/move_to_joints`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MoveToJoints {
+    /// Target joint positions, rad.
+    pub q: [f64; JOINTS],
+    /// Fraction of the joint velocity limits to use, in (0, 1].
+    pub speed_scale: f64,
+}
+
+impl Payload for MoveToJoints {
+    const NAME: &'static str = "MoveToJoints";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        finite_all("q", &self.q)?;
+        positive("speed_scale", self.speed_scale)?;
+        if self.speed_scale > 1.0 {
+            return Err(ValidationError::Invalid {
+                field: "speed_scale",
+                reason: format!("{} > 1", self.speed_scale),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Successful reply of the arm control queryable.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum ArmControlReply {
+    /// Reply to `state`.
+    State(Box<ArmState>),
+    /// Reply to `reset` and `move_to_joints`: accepted (a move is then in progress).
+    Accepted {
+        /// Human-readable detail.
+        message: String,
+    },
+}
+
+impl Payload for ArmControlReply {
+    const NAME: &'static str = "ArmControlReply";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        match self {
+            Self::State(s) => s.validate(),
+            Self::Accepted { message } => text("message", message),
+        }
+    }
+}
+
+/// Error reply (`query.reply_err`) of any dqdmp queryable.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ErrorReply {
+    /// Stable machine-readable code, e.g. `not_found`, `invalid_request`, `arm_leased`.
+    pub code: String,
+    /// Human-readable explanation.
+    pub message: String,
+}
+
+impl Payload for ErrorReply {
+    const NAME: &'static str = "Error";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        ident("code", &self.code)?;
+        text("message", &self.message)
+    }
+}
+
+/// How a skill is learned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum LearnMethod {
+    /// Coupled DQ-DMP: one 6-DoF screw-twist system per arm.
+    Coupled,
+    /// Conventional decoupled DMP: position DMP + quaternion log-map DMP.
+    Decoupled,
+}
+
+/// Training error of one arm of a learned skill.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainingError {
+    /// Arm name.
+    pub arm: String,
+    /// RMS position error of the reproduction against the demonstration, m.
+    pub position_rms_m: f64,
+    /// Largest position error, m.
+    pub position_max_m: f64,
+    /// RMS orientation error, rad.
+    pub rotation_rms_rad: f64,
+    /// Largest orientation error, rad.
+    pub rotation_max_rad: f64,
+}
+
+/// A stored skill, without its weights (reply of `<root>/skills/<name>[/version/<n>]` and of
+/// `<root>/skills/<name>/learn`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SkillSummary {
+    /// Skill name.
+    pub name: String,
+    /// Version, starting at 1.
+    pub version: u32,
+    /// Learning method.
+    pub method: LearnMethod,
+    /// Arms the skill moves, e.g. `["left", "right"]`.
+    pub arms: Vec<String>,
+    /// Number of Gaussian basis functions.
+    pub basis: u32,
+    /// Stiffness K of the transformation system.
+    pub k: f64,
+    /// Canonical system decay α_s.
+    pub alpha_s: f64,
+    /// Duration of the demonstration (τ = 1), s.
+    pub duration_s: f64,
+    /// Id of the demonstration it was learned from.
+    pub demonstration: String,
+    /// Creation time, UNIX ms.
+    pub created_unix_ms: u64,
+    /// Per-arm training errors.
+    pub training_errors: Vec<TrainingError>,
+}
+
+impl Payload for SkillSummary {
+    const NAME: &'static str = "SkillSummary";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        name("name", &self.name)?;
+        for a in &self.arms {
+            name("arms", a)?;
+        }
+        positive("k", self.k)?;
+        positive("alpha_s", self.alpha_s)?;
+        non_negative("duration_s", self.duration_s)?;
+        ident("demonstration", &self.demonstration)?;
+        for e in &self.training_errors {
+            name("training_errors.arm", &e.arm)?;
+            non_negative("training_errors.position_rms_m", e.position_rms_m)?;
+            non_negative("training_errors.position_max_m", e.position_max_m)?;
+            non_negative("training_errors.rotation_rms_rad", e.rotation_rms_rad)?;
+            non_negative("training_errors.rotation_max_rad", e.rotation_max_rad)?;
+        }
+        Ok(())
+    }
+}
+
+/// Request payload of `<root>/skills/<name>/learn`. `None` parameters take the service defaults.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LearnRequest {
+    /// Id of a stored demonstration.
+    pub demonstration: String,
+    /// Learning method.
+    pub method: LearnMethod,
+    /// Number of basis functions.
+    pub basis: Option<u32>,
+    /// Stiffness K.
+    pub k: Option<f64>,
+    /// Canonical decay α_s.
+    pub alpha_s: Option<f64>,
+}
+
+impl Payload for LearnRequest {
+    const NAME: &'static str = "LearnRequest";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        ident("demonstration", &self.demonstration)?;
+        if let Some(k) = self.k {
+            positive("k", k)?;
+        }
+        if let Some(a) = self.alpha_s {
+            positive("alpha_s", a)?;
+        }
+        Ok(())
+    }
+}
+
+/// Time scaling of an execution.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum Tau {
+    /// The demonstration's own timing (τ = 1).
+    Default,
+    /// The smallest τ ≥ 1 whose rollout passes the arm limits.
+    Auto,
+    /// An explicit τ (> 0; > 1 is slower).
+    Value(f64),
+}
+
+/// Where an execution starts.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum Start {
+    /// Each arm starts where it currently is.
+    Current,
+    /// The whole skill is moved by a rigid transform (moveStart: relative arm pose kept).
+    Transform(#[serde(with = "udq_wire")] Udq),
+}
+
+/// A goal override for one arm.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ArmGoal {
+    /// Arm name.
+    pub arm: String,
+    /// New goal pose.
+    #[serde(with = "udq_wire")]
+    pub pose: Udq,
+}
+
+/// Request payload of `<root>/skills/<name>/execute`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExecuteRequest {
+    /// Version to execute; `None` = latest.
+    pub version: Option<u32>,
+    /// Time scaling.
+    pub tau: Tau,
+    /// Start option.
+    pub start: Start,
+    /// Goal overrides (empty = the demonstrated goals, moved with the start).
+    pub goals: Vec<ArmGoal>,
+}
+
+impl Payload for ExecuteRequest {
+    const NAME: &'static str = "ExecuteRequest";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        if let Tau::Value(t) = self.tau {
+            positive("tau", t)?;
+        }
+        for g in &self.goals {
+            name("goals.arm", &g.arm)?;
+        }
+        Ok(())
+    }
+}
+
+/// Life cycle of an execution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ExecutionState {
+    /// Accepted, not yet moving.
+    Pending,
+    /// Moving.
+    Running,
+    /// Finished.
+    Succeeded,
+    /// Stopped by an error (see the message).
+    Failed,
+    /// Cancelled by a client.
+    Cancelled,
+}
+
+/// Status of an execution (reply of execute, `<root>/executions/<id>[/cancel]`, and published
+/// on `<root>/executions/<id>` as progress).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExecutionStatus {
+    /// Execution id.
+    pub id: String,
+    /// Skill name.
+    pub skill: String,
+    /// Skill version.
+    pub version: u32,
+    /// Life-cycle state.
+    pub state: ExecutionState,
+    /// Progress in [0, 1].
+    pub progress: f64,
+    /// Human-readable detail (error text when failed).
+    pub message: String,
+    /// The final report as JSON, once finished.
+    pub report_json: Option<String>,
+}
+
+impl Payload for ExecutionStatus {
+    const NAME: &'static str = "ExecutionStatus";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        name("id", &self.id)?;
+        name("skill", &self.skill)?;
+        finite("progress", self.progress)?;
+        if !(0.0..=1.0).contains(&self.progress) {
+            return Err(ValidationError::Invalid {
+                field: "progress",
+                reason: format!("{} outside [0, 1]", self.progress),
+            });
+        }
+        text("message", &self.message)?;
+        if let Some(r) = &self.report_json {
+            text("report_json", r)?;
+        }
+        Ok(())
+    }
+}
+
+/// A named counter in a health summary.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Counter {
+    /// Counter name, e.g. `rejected_samples`.
+    pub name: String,
+    /// Value since start.
+    pub value: u64,
+}
+
+/// Reply of a `get` on `<root>/@health/<service>/<instance>`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HealthSummary {
+    /// Service kind.
+    pub service: String,
+    /// Instance name.
+    pub instance: String,
+    /// Version of the binary (`CARGO_PKG_VERSION`).
+    pub version: String,
+    /// Seconds since the service started.
+    pub uptime_s: f64,
+    /// Counters (samples in, rejected, published, ...).
+    pub counters: Vec<Counter>,
+}
+
+impl HealthSummary {
+    /// The value of a counter, if present.
+    pub fn counter(&self, name: &str) -> Option<u64> {
+        self.counters
+            .iter()
+            .find(|c| c.name == name)
+            .map(|c| c.value)
+    }
+}
+
+impl Payload for HealthSummary {
+    const NAME: &'static str = "Health";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        name("service", &self.service)?;
+        name("instance", &self.instance)?;
+        ident("version", &self.version)?;
+        non_negative("uptime_s", self.uptime_s)?;
+        for c in &self.counters {
+            name("counters.name", &c.name)?;
+        }
+        Ok(())
+    }
+}
