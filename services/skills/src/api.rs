@@ -1,0 +1,224 @@
+//! The skills interface that clients call: [`SkillsApi`], its request types and its errors.
+//!
+//! The gateway serves HTTP from any `SkillsApi`: the in-process service ([`crate::Skills`],
+//! what `dqdmp up` uses) or the Zenoh client ([`crate::client::ZenohSkills`], what a gateway on
+//! another machine uses). The request types here are also the HTTP JSON bodies, so they reject
+//! unknown fields.
+
+use crate::store::DemonstrationInfo;
+use dqdmp_msgs::{ArmState, ExecuteRequest, ExecutionStatus, LearnRequest, SkillSummary};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// What kind of failure an [`ApiError`] is; the gateway maps it to an HTTP status and the
+/// Zenoh queryable sends [`ErrorCode::as_str`] as the `ErrorReply` code.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[non_exhaustive]
+pub enum ErrorCode {
+    /// A malformed or inconsistent request (400).
+    InvalidRequest,
+    /// A demonstration that cannot be learned from: NaN, a single sample, bad file (422).
+    InvalidDemonstration,
+    /// No such skill, version, demonstration, recording or execution (404).
+    NotFound,
+    /// An arm is leased by another execution or command source (409).
+    ArmLeased,
+    /// The planned motion breaks the arm limits (422); the message names the smallest τ.
+    PlanRejected,
+    /// A needed service (arm states, recording source) is not reachable (503).
+    Unavailable,
+    /// A bug or a storage failure (500).
+    Internal,
+}
+
+impl ErrorCode {
+    /// The stable wire name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::InvalidRequest => "invalid_request",
+            Self::InvalidDemonstration => "invalid_demonstration",
+            Self::NotFound => "not_found",
+            Self::ArmLeased => "arm_leased",
+            Self::PlanRejected => "plan_rejected",
+            Self::Unavailable => "unavailable",
+            Self::Internal => "internal",
+        }
+    }
+
+    /// Parses a wire name; unknown codes become [`ErrorCode::Internal`].
+    pub fn parse(s: &str) -> Self {
+        [
+            Self::InvalidRequest,
+            Self::InvalidDemonstration,
+            Self::NotFound,
+            Self::ArmLeased,
+            Self::PlanRejected,
+            Self::Unavailable,
+        ]
+        .into_iter()
+        .find(|c| c.as_str() == s)
+        .unwrap_or(Self::Internal)
+    }
+}
+
+/// A failed skills operation.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{}: {message}", code.as_str())]
+pub struct ApiError {
+    /// The kind.
+    pub code: ErrorCode,
+    /// What went wrong, for a human.
+    pub message: String,
+    /// For [`ErrorCode::PlanRejected`]: the smallest τ that passes, when one was found.
+    pub min_tau: Option<f64>,
+}
+
+impl ApiError {
+    /// An error of `code` with a message.
+    pub fn new(code: ErrorCode, message: impl Into<String>) -> Self {
+        Self {
+            code,
+            message: message.into(),
+            min_tau: None,
+        }
+    }
+
+    /// 400.
+    pub fn invalid(message: impl Into<String>) -> Self {
+        Self::new(ErrorCode::InvalidRequest, message)
+    }
+
+    /// 404.
+    pub fn not_found(message: impl Into<String>) -> Self {
+        Self::new(ErrorCode::NotFound, message)
+    }
+
+    /// 500; the detail is logged by the caller, the message stays generic enough to show.
+    pub fn internal(message: impl Into<String>) -> Self {
+        Self::new(ErrorCode::Internal, message)
+    }
+}
+
+impl From<crate::store::StoreError> for ApiError {
+    fn from(e: crate::store::StoreError) -> Self {
+        tracing::error!(error = %e, "storage failure");
+        Self::internal(format!("storage failure: {e}"))
+    }
+}
+
+/// One arm's file in a demonstration upload.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArmFile {
+    /// `tum`, `csv` or `qtm`.
+    pub format: String,
+    /// The file's text.
+    pub data: String,
+    /// QTM only: which body of the file to use (default: the first).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub body: Option<String>,
+}
+
+/// `POST /v1/demonstrations`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CreateDemonstration {
+    /// Name of the demonstration.
+    pub name: String,
+    /// One file per arm, keyed by arm name (`left`, `right`).
+    pub arms: BTreeMap<String, ArmFile>,
+}
+
+/// What a live recording records.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RecordingSource {
+    /// The filter's 1 kHz set-points (`<root>/teleop/<arm>/setpoint`): clean, bounded velocity.
+    #[default]
+    Setpoint,
+    /// The raw mocap poses (`<root>/mocap/<body>/pose`).
+    Mocap,
+}
+
+/// `POST /v1/recordings`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StartRecording {
+    /// Name of the demonstration it becomes.
+    pub name: String,
+    /// Arms to record (for `setpoint`), default `["left", "right"]`.
+    #[serde(default)]
+    pub arms: Option<Vec<String>>,
+    /// For `mocap`: the body recorded as each arm, e.g. `{"left": "wrist_l"}`.
+    #[serde(default)]
+    pub bodies: Option<BTreeMap<String, String>>,
+    /// What to record.
+    #[serde(default)]
+    pub source: RecordingSource,
+    /// Keep every n-th sample (default 1); 1 kHz set-points are usually decimated to 10.
+    #[serde(default)]
+    pub decimate: Option<u32>,
+}
+
+/// A live recording.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecordingInfo {
+    /// Id (`rec-<n>`).
+    pub id: String,
+    /// Name of the demonstration it becomes.
+    pub name: String,
+    /// `recording` or `stopped`.
+    pub state: String,
+    /// What it records.
+    pub source: RecordingSource,
+    /// Samples so far, per arm.
+    pub samples: BTreeMap<String, usize>,
+}
+
+/// One arm's latest state as the skills service sees it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ArmView {
+    /// Arm name.
+    pub arm: String,
+    /// Seconds since the last state arrived (`None`: never).
+    pub age_s: Option<f64>,
+    /// The state.
+    pub state: Option<ArmState>,
+}
+
+/// The operations of the skills service.
+#[async_trait::async_trait]
+pub trait SkillsApi: Send + Sync + 'static {
+    /// Parses, validates and stores an uploaded demonstration.
+    async fn create_demonstration(
+        &self,
+        req: CreateDemonstration,
+    ) -> Result<DemonstrationInfo, ApiError>;
+    /// Every stored demonstration.
+    async fn list_demonstrations(&self) -> Result<Vec<DemonstrationInfo>, ApiError>;
+    /// One stored demonstration.
+    async fn demonstration(&self, id: &str) -> Result<DemonstrationInfo, ApiError>;
+    /// Starts recording the live streams.
+    async fn start_recording(&self, req: StartRecording) -> Result<RecordingInfo, ApiError>;
+    /// Stops a recording and stores it as a demonstration.
+    async fn stop_recording(&self, id: &str) -> Result<DemonstrationInfo, ApiError>;
+    /// Learns a new version of the skill `name`.
+    async fn learn(&self, name: &str, req: LearnRequest) -> Result<SkillSummary, ApiError>;
+    /// The latest version of every skill.
+    async fn list_skills(&self) -> Result<Vec<SkillSummary>, ApiError>;
+    /// One skill version (`None`: latest).
+    async fn skill(&self, name: &str, version: Option<u32>) -> Result<SkillSummary, ApiError>;
+    /// Deletes every version; returns how many.
+    async fn delete_skill(&self, name: &str) -> Result<usize, ApiError>;
+    /// SVG of demonstration vs learned rollout, per arm.
+    async fn skill_plot(&self, name: &str, version: Option<u32>) -> Result<String, ApiError>;
+    /// Plans, checks and starts an execution.
+    async fn execute(&self, name: &str, req: ExecuteRequest) -> Result<ExecutionStatus, ApiError>;
+    /// An execution's status.
+    async fn execution(&self, id: &str) -> Result<ExecutionStatus, ApiError>;
+    /// Cancels an execution (the arms stop smoothly).
+    async fn cancel_execution(&self, id: &str) -> Result<ExecutionStatus, ApiError>;
+    /// Both arms' latest states.
+    async fn arms(&self) -> Result<Vec<ArmView>, ApiError>;
+}

@@ -1,0 +1,451 @@
+//! Planning an execution: the 1 kHz command stream of every arm (a twist-limited approach to
+//! the start, the skill's rollout, a settling tail) and its check against the arm limits,
+//! including the search for the smallest time scaling τ that passes.
+//!
+//! The check is the arm crate's own ([`dqdmp_arm::check_cartesian_rollout`]): the same
+//! simulated controller, libfranka checks and IK the arm runs, from the arm's current joint
+//! configuration, so a plan that passes here is accepted by the arm. The τ search first
+//! bisects with the Cartesian finite-difference checks alone (cheap), then confirms with the
+//! full check (which adds the joint limits through the IK) and steps τ up until that passes.
+
+use crate::arms::ArmModel;
+use dqdmp_arm::checks::CartesianChecker;
+use dqdmp_arm::{RolloutOptions as CheckOptions, Violation, check_cartesian_rollout};
+use dqdmp_dmp::skill::{RolloutOptions, Skill};
+use dqdmp_dq::Udq;
+
+/// Control period of the command stream, s.
+pub const DT: f64 = 1e-3;
+
+/// Largest τ the search tries.
+pub const TAU_MAX: f64 = 50.0;
+
+/// Limits of the approach to the start: a fraction of the Panda's Cartesian limits, so the
+/// approach never is what makes a plan fail.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ApproachLimits {
+    /// Translational speed, m/s.
+    pub v: f64,
+    /// Rotational speed, rad/s.
+    pub w: f64,
+    /// Translational acceleration, m/s².
+    pub a: f64,
+    /// Rotational acceleration, rad/s².
+    pub alpha: f64,
+    /// Translational jerk, m/s³.
+    pub j: f64,
+    /// Rotational jerk, rad/s³.
+    pub jr: f64,
+}
+
+impl Default for ApproachLimits {
+    fn default() -> Self {
+        Self {
+            v: 0.15,
+            w: 0.4,
+            a: 0.5,
+            alpha: 1.0,
+            j: 20.0,
+            jr: 40.0,
+        }
+    }
+}
+
+/// Peaks of s', s'', s''' of the quintic blend `10u³ − 15u⁴ + 6u⁵` on [0, 1].
+const QUINTIC_PEAKS: (f64, f64, f64) = (1.875, 5.773_502_691_896_258, 60.0);
+
+fn quintic(u: f64) -> f64 {
+    let u = u.clamp(0.0, 1.0);
+    u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
+}
+
+/// The path "lengths" of the screw motion from `a` to `b`: the largest translational speed
+/// along u ∈ [0, 1] (m per unit u, sampled: a screw path is not a straight line) and the
+/// rotation angle.
+fn screw_extent(a: &Udq, b: &Udq) -> (f64, f64) {
+    const N: usize = 64;
+    let mut max_v = 0.0_f64;
+    let mut prev = a.translation();
+    for i in 1..=N {
+        let p = a.sclerp(b, i as f64 / N as f64).translation();
+        max_v = max_v.max((p - prev).norm() * N as f64);
+        prev = p;
+    }
+    let (_, rot) = dqdmp_dmp::skill::pose_error(a, b);
+    (max_v, rot)
+}
+
+/// Duration of the quintic screw approach from `a` to `b` within `lim` (0 when already there).
+pub fn approach_duration(a: &Udq, b: &Udq, lim: &ApproachLimits) -> f64 {
+    let (l, th) = screw_extent(a, b);
+    if l < 1e-7 && th < 1e-7 {
+        return 0.0;
+    }
+    let (pv, pa, pj) = QUINTIC_PEAKS;
+    let t = [
+        pv * l / lim.v,
+        (pa * l / lim.a).sqrt(),
+        (pj * l / lim.j).cbrt(),
+        pv * th / lim.w,
+        (pa * th / lim.alpha).sqrt(),
+        (pj * th / lim.jr).cbrt(),
+        0.2,
+    ];
+    t.into_iter().fold(0.0, f64::max)
+}
+
+/// The approach from `a` to `b` over `duration` at 1 kHz: ScLERP along the screw with a
+/// quintic time law, so it starts and ends at rest with continuous acceleration. Includes
+/// both ends.
+pub fn approach(a: &Udq, b: &Udq, duration: f64) -> Vec<Udq> {
+    let n = (duration / DT).ceil().max(1.0) as usize;
+    (0..=n)
+        .map(|k| a.sclerp(b, quintic(k as f64 / n as f64)))
+        .collect()
+}
+
+/// How an execution places the skill.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Placement {
+    /// Each arm's motion is moved rigidly so that it starts where the arm is.
+    Current,
+    /// The whole skill is moved by one rigid transform (moveStart).
+    Transform(Udq),
+}
+
+/// What is fixed before τ is chosen.
+#[derive(Debug, Clone)]
+pub struct PlanInput {
+    /// The skill.
+    pub skill: Skill,
+    /// Arm names, in the skill's arm order.
+    pub arms: Vec<String>,
+    /// Current world pose of each arm.
+    pub current: Vec<Udq>,
+    /// Current joint configuration of each arm.
+    pub q: Vec<[f64; 7]>,
+    /// Each arm's model.
+    pub models: Vec<ArmModel>,
+    /// Placement.
+    pub placement: Placement,
+    /// Goal override per arm (world frame).
+    pub goals: Vec<Option<Udq>>,
+    /// Approach limits.
+    pub approach: ApproachLimits,
+}
+
+/// A checked plan.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// The τ used.
+    pub tau: f64,
+    /// World-frame command streams, one per arm, equally long.
+    pub streams: Vec<Vec<Udq>>,
+    /// Samples of the approach at the start of each stream.
+    pub approach_len: usize,
+    /// Samples of the nominal rollout (τ T) after the approach.
+    pub rollout_len: usize,
+    /// The transform applied to each arm's learned motion.
+    pub transforms: Vec<Udq>,
+}
+
+/// A failed plan.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PlanError {
+    /// The inputs do not fit together.
+    Invalid(String),
+    /// The plan at `tau` breaks a limit; `min_tau` passes (if one ≤ [`TAU_MAX`] was found).
+    Limits {
+        /// τ that was asked for.
+        tau: f64,
+        /// Arm that breaks it.
+        arm: String,
+        /// Sample index in that arm's stream.
+        index: usize,
+        /// What the arm would report.
+        violation: Violation,
+        /// The smallest τ that passes.
+        min_tau: Option<f64>,
+        /// Why no τ was found, when none was.
+        reason: Option<String>,
+    },
+}
+
+impl std::fmt::Display for PlanError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Invalid(m) => f.write_str(m),
+            Self::Limits {
+                tau,
+                arm,
+                index,
+                violation,
+                min_tau,
+                reason,
+            } => {
+                write!(
+                    f,
+                    "the planned motion at tau = {tau} breaks the limits of arm {arm} at t = {:.3} s: {violation}",
+                    *index as f64 * DT
+                )?;
+                match (min_tau, reason) {
+                    (Some(t), _) => write!(
+                        f,
+                        "; the smallest tau that passes is {t} (send \"tau\": {t} or \"tau\": \"auto\")"
+                    ),
+                    (None, Some(r)) => write!(f, "; no tau up to {TAU_MAX} passes: {r}"),
+                    (None, None) => Ok(()),
+                }
+            }
+        }
+    }
+}
+
+impl PlanInput {
+    /// The transform of each arm's learned motion.
+    pub fn transforms(&self) -> Vec<Udq> {
+        self.skill
+            .arms
+            .iter()
+            .zip(&self.current)
+            .map(|(arm, cur)| match self.placement {
+                Placement::Current => *cur * arm.start.conj(),
+                Placement::Transform(t) => t,
+            })
+            .collect()
+    }
+
+    /// The streams at `tau` (not checked).
+    pub fn streams(&self, tau: f64) -> Result<(Vec<Vec<Udq>>, usize, usize), PlanError> {
+        let skill = &self.skill;
+        let n_arms = skill.arms.len();
+        if self.current.len() != n_arms || self.goals.len() != n_arms {
+            return Err(PlanError::Invalid("arm count mismatch".into()));
+        }
+        let ts = self.transforms();
+        let settle = 3.0 * tau;
+        let duration = skill.duration * tau + settle;
+        let overrides = self.goals.iter().any(Option::is_some);
+        let traj = if overrides {
+            let starts: Vec<Udq> = ts
+                .iter()
+                .zip(&skill.arms)
+                .map(|(t, a)| *t * a.start)
+                .collect();
+            let goals: Vec<Udq> = ts
+                .iter()
+                .zip(&skill.arms)
+                .zip(&self.goals)
+                .map(|((t, a), g)| g.unwrap_or(*t * a.goal))
+                .collect();
+            skill.rollout(&RolloutOptions {
+                tau,
+                dt: DT,
+                starts: Some(starts),
+                goals: Some(goals),
+                duration: Some(duration),
+            })
+        } else {
+            skill
+                .rollout(&RolloutOptions {
+                    tau,
+                    dt: DT,
+                    duration: Some(duration),
+                    ..RolloutOptions::default()
+                })
+                .map(|mut tr| {
+                    for (arm, t) in tr.arms.iter_mut().zip(&ts) {
+                        for p in arm.iter_mut() {
+                            *p = *t * *p;
+                        }
+                    }
+                    tr
+                })
+        }
+        .map_err(|e| PlanError::Invalid(format!("rollout failed: {e}")))?;
+        let nominal = ((skill.duration * tau) / DT).round() as usize + 1;
+        // Cut the settling tail once every arm has (nearly) stopped, so the final hold is
+        // within the acceleration and jerk limits.
+        let len = traj.arms[0].len();
+        let mut end = len;
+        for k in nominal.min(len.saturating_sub(1)).max(1)..len {
+            let slow = traj.arms.iter().all(|a| {
+                let (dp, dr) = dqdmp_dmp::skill::pose_error(&a[k], &a[k - 1]);
+                dp / DT < 2e-3 && dr / DT < 5e-3
+            });
+            if slow {
+                end = k + 1;
+                break;
+            }
+        }
+        let mut streams: Vec<Vec<Udq>> = traj
+            .arms
+            .into_iter()
+            .map(|mut a| {
+                a.truncate(end);
+                a
+            })
+            .collect();
+        // The approach: all arms together, for as long as the slowest needs.
+        let t_app = self
+            .current
+            .iter()
+            .zip(&streams)
+            .map(|(c, s)| approach_duration(c, &s[0], &self.approach))
+            .fold(0.0, f64::max);
+        let mut approach_len = 0;
+        if t_app > 0.0 {
+            for (c, s) in self.current.iter().zip(streams.iter_mut()) {
+                let mut a = approach(c, &s[0], t_app);
+                a.pop();
+                approach_len = a.len();
+                a.append(s);
+                *s = a;
+            }
+        }
+        Ok((streams, approach_len, nominal.min(end)))
+    }
+
+    /// The first Cartesian violation of the streams (finite differences only, no IK).
+    fn cartesian_violation(&self, streams: &[Vec<Udq>]) -> Option<(usize, usize, Violation)> {
+        for (a, (s, m)) in streams.iter().zip(&self.models).enumerate() {
+            let mut c = CartesianChecker::new(m.config.cartesian_limits);
+            let base_inv = m.base.conj();
+            let current = base_inv * self.current[a];
+            let tol = m.config.start_tolerance;
+            let last = s.len().saturating_sub(1);
+            for k in 0..s.len() + CheckOptions::default().hold_final_samples {
+                let pose = base_inv * s[k.min(last)];
+                if let Err(v) = c.check(&pose, &current, DT, &tol) {
+                    return Some((a, k, v));
+                }
+            }
+        }
+        None
+    }
+
+    /// The first violation of the full check (the arm's controller, IK and joint limits).
+    fn full_violation(
+        &self,
+        streams: &[Vec<Udq>],
+    ) -> Result<Option<(usize, usize, Violation)>, PlanError> {
+        for (a, (s, m)) in streams.iter().zip(&self.models).enumerate() {
+            let r =
+                check_cartesian_rollout(&m.config, &self.q[a], &m.base, s, CheckOptions::default())
+                    .map_err(|e| {
+                        PlanError::Invalid(format!("plan check of arm {}: {e}", self.arms[a]))
+                    })?;
+            if let Some((k, v)) = r.first_violation {
+                return Ok(Some((a, k, v)));
+            }
+        }
+        Ok(None)
+    }
+
+    fn check(&self, tau: f64, full: bool) -> Result<Option<(usize, usize, Violation)>, PlanError> {
+        let (streams, _, _) = self.streams(tau)?;
+        if let Some(v) = self.cartesian_violation(&streams) {
+            return Ok(Some(v));
+        }
+        if full {
+            self.full_violation(&streams)
+        } else {
+            Ok(None)
+        }
+    }
+
+    /// The smallest τ ≥ `from` (to 1%, rounded up to 2 decimals) whose plan passes the full
+    /// check, or why none ≤ [`TAU_MAX`] does.
+    pub fn min_tau(&self, from: f64) -> Result<Result<f64, String>, PlanError> {
+        // Bracket with the cheap check.
+        let mut hi = from;
+        let mut last_reason;
+        if let Some((_, _, v)) = self.check(hi, false)? {
+            last_reason = v.to_string();
+            let mut lo;
+            loop {
+                lo = hi;
+                hi *= 1.5;
+                if hi > TAU_MAX {
+                    return Ok(Err(last_reason));
+                }
+                match self.check(hi, false)? {
+                    Some((_, _, v)) => last_reason = v.to_string(),
+                    None => break,
+                }
+            }
+            while hi / lo > 1.01 {
+                let mid = (lo * hi).sqrt();
+                if self.check(mid, false)?.is_some() {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+        }
+        // Confirm with the full check; joint limits may need more.
+        let mut tau = (hi * 100.0).ceil() / 100.0;
+        loop {
+            match self.check(tau, true)? {
+                None => return Ok(Ok(tau)),
+                Some((_, _, v)) => last_reason = v.to_string(),
+            }
+            tau = (tau * 1.1 * 100.0).ceil() / 100.0;
+            if tau > TAU_MAX {
+                return Ok(Err(last_reason));
+            }
+        }
+    }
+
+    /// Plans at `tau` (`None`: the smallest passing τ ≥ 1) and checks it.
+    pub fn plan(&self, tau: Option<f64>) -> Result<Plan, PlanError> {
+        let tau = match tau {
+            Some(t) => {
+                if !(t.is_finite() && t > 0.0) {
+                    return Err(PlanError::Invalid(format!("tau {t} must be positive")));
+                }
+                if let Some((a, k, v)) = self.check(t, true)? {
+                    let found = self.min_tau(t.min(1.0).max(1e-3))?;
+                    let (min_tau, reason) = match found {
+                        Ok(m) => (Some(m), None),
+                        Err(r) => (None, Some(r)),
+                    };
+                    return Err(PlanError::Limits {
+                        tau: t,
+                        arm: self.arms[a].clone(),
+                        index: k,
+                        violation: v,
+                        min_tau,
+                        reason,
+                    });
+                }
+                t
+            }
+            None => match self.min_tau(1.0)? {
+                Ok(t) => t,
+                Err(reason) => {
+                    let (a, k, v) = self
+                        .check(TAU_MAX, true)?
+                        .ok_or_else(|| PlanError::Invalid(reason.clone()))?;
+                    return Err(PlanError::Limits {
+                        tau: TAU_MAX,
+                        arm: self.arms[a].clone(),
+                        index: k,
+                        violation: v,
+                        min_tau: None,
+                        reason: Some(reason),
+                    });
+                }
+            },
+        };
+        let (streams, approach_len, rollout_len) = self.streams(tau)?;
+        Ok(Plan {
+            tau,
+            streams,
+            approach_len,
+            rollout_len,
+            transforms: self.transforms(),
+        })
+    }
+}

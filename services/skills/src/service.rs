@@ -1,0 +1,816 @@
+//! The skills service itself: [`Skills`], the in-process implementation of [`SkillsApi`].
+
+use crate::api::{
+    ApiError, ArmView, CreateDemonstration, ErrorCode, RecordingInfo, RecordingSource, SkillsApi,
+    StartRecording,
+};
+use crate::arms::ArmLink;
+use crate::exec::{self, ExecHandle, Job};
+use crate::plan::{ApproachLimits, Placement, PlanError, PlanInput};
+use crate::store::{
+    DemoArm, DemoSource, Demonstration, DemonstrationInfo, NewDemonstration, Store,
+};
+use dqdmp_dmp::demo::Demonstration as DmpDemo;
+use dqdmp_dmp::io::{self, Format, Sample};
+use dqdmp_dmp::skill::{LearnConfig, Method, RolloutOptions, Skill, pose_error};
+use dqdmp_msgs::{
+    ExecuteRequest, ExecutionState, ExecutionStatus, Keys, LearnMethod, LearnRequest, SkillSummary,
+    Start, Tau, TrainingError, validate_name,
+};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+/// Skills service settings (the `[skills]` section of the config file).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SkillsConfig {
+    /// Where the SQLite database lives.
+    pub data_dir: PathBuf,
+    /// Default number of basis functions.
+    pub basis: u32,
+    /// Default stiffness K.
+    pub k: f64,
+    /// Limits of the approach to the start of an execution.
+    pub approach: ApproachLimits,
+    /// An arm state older than this is stale (the arm service is gone), s.
+    pub state_timeout_s: f64,
+}
+
+impl Default for SkillsConfig {
+    fn default() -> Self {
+        Self {
+            data_dir: PathBuf::from("dqdmp-data"),
+            basis: 50,
+            k: 100.0,
+            approach: ApproachLimits::default(),
+            state_timeout_s: 1.0,
+        }
+    }
+}
+
+/// Lowercase name of an execution state.
+pub fn state_name(s: ExecutionState) -> &'static str {
+    match s {
+        ExecutionState::Pending => "pending",
+        ExecutionState::Running => "running",
+        ExecutionState::Succeeded => "succeeded",
+        ExecutionState::Failed => "failed",
+        ExecutionState::Cancelled => "cancelled",
+    }
+}
+
+#[derive(Debug)]
+struct Recording {
+    info: RecordingInfo,
+    samples: Arc<Mutex<BTreeMap<String, Vec<Sample>>>>,
+    _sub: zenoh::pubsub::Subscriber<()>,
+}
+
+/// The skills service: storage, learning, execution.
+pub struct Skills {
+    store: Arc<Store>,
+    link: Arc<dyn ArmLink>,
+    cfg: SkillsConfig,
+    zenoh: Option<(zenoh::Session, Keys)>,
+    executions: Mutex<BTreeMap<String, Arc<ExecHandle>>>,
+    leases: Arc<Mutex<BTreeMap<String, String>>>,
+    recordings: Mutex<BTreeMap<String, Recording>>,
+    counter: AtomicU64,
+    epoch: String,
+}
+
+impl std::fmt::Debug for Skills {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Skills")
+            .field("db", &self.store.path())
+            .field("link", &self.link)
+            .finish_non_exhaustive()
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn now_ms() -> u64 {
+    dqdmp_msgs::unix_ns() / 1_000_000
+}
+
+fn invalid_demo(msg: impl Into<String>) -> ApiError {
+    ApiError::new(ErrorCode::InvalidDemonstration, msg)
+}
+
+fn check_name(what: &str, name: &str) -> Result<(), ApiError> {
+    validate_name(name).map_err(|_| {
+        ApiError::invalid(format!(
+            "{what} {name:?}: want 1 to 64 characters of letters, digits, '_', '-', '.'"
+        ))
+    })
+}
+
+/// Samples with times measured from the first.
+fn from_zero(samples: &[Sample]) -> Vec<Sample> {
+    let t0 = samples.first().map_or(0.0, |s| s.t);
+    samples
+        .iter()
+        .map(|s| Sample {
+            t: s.t - t0,
+            pose: s.pose,
+        })
+        .collect()
+}
+
+/// Per-arm training errors (RMS and max) of a τ = 1 rollout against the demonstration, at
+/// the demonstration's sample times.
+pub fn training_errors(
+    skill: &Skill,
+    names: &[String],
+    demos: &[Vec<Sample>],
+) -> Result<Vec<TrainingError>, ApiError> {
+    let traj = skill
+        .rollout(&RolloutOptions::default())
+        .map_err(|e| ApiError::internal(format!("rollout: {e}")))?;
+    let mut out = Vec::new();
+    for (a, demo) in demos.iter().enumerate() {
+        let rolled: Vec<Sample> = traj
+            .t
+            .iter()
+            .zip(&traj.arms[a])
+            .map(|(t, p)| Sample { t: *t, pose: *p })
+            .collect();
+        let (mut sp, mut sr, mut mp, mut mr) = (0.0, 0.0, 0.0f64, 0.0f64);
+        let d = from_zero(demo);
+        for s in &d {
+            let Some(p) = exec::interpolate(&rolled, s.t) else {
+                continue;
+            };
+            let (ep, er) = pose_error(&p, &s.pose);
+            sp += ep * ep;
+            sr += er * er;
+            mp = mp.max(ep);
+            mr = mr.max(er);
+        }
+        let n = d.len().max(1) as f64;
+        out.push(TrainingError {
+            arm: names[a].clone(),
+            position_rms_m: (sp / n).sqrt(),
+            position_max_m: mp,
+            rotation_rms_rad: (sr / n).sqrt(),
+            rotation_max_rad: mr,
+        });
+    }
+    Ok(out)
+}
+
+impl Skills {
+    /// Opens the store under `cfg.data_dir`. `zenoh` (session and keys) enables recordings and
+    /// progress publication; without it the service still stores, learns and executes.
+    pub fn open(
+        cfg: SkillsConfig,
+        link: Arc<dyn ArmLink>,
+        zenoh: Option<(zenoh::Session, Keys)>,
+    ) -> Result<Arc<Self>, ApiError> {
+        let store = Store::open(&cfg.data_dir)?;
+        Ok(Arc::new(Self {
+            store: Arc::new(store),
+            link,
+            cfg,
+            zenoh,
+            executions: Mutex::default(),
+            leases: Arc::default(),
+            recordings: Mutex::default(),
+            counter: AtomicU64::new(0),
+            // Ids stay unique across restarts on the same data directory.
+            epoch: format!("{:x}", now_ms() % 0x1_0000_0000),
+        }))
+    }
+
+    /// The store.
+    pub fn store(&self) -> &Store {
+        &self.store
+    }
+
+    fn next_id(&self, prefix: &str) -> String {
+        let n = self.counter.fetch_add(1, Ordering::SeqCst) + 1;
+        format!("{prefix}-{}-{n}", self.epoch)
+    }
+
+    fn load_skill(
+        &self,
+        name: &str,
+        version: Option<u32>,
+    ) -> Result<(SkillSummary, Skill), ApiError> {
+        let stored = self
+            .store
+            .skill(name, version)?
+            .ok_or_else(|| match version {
+                Some(v) => ApiError::not_found(format!("skill {name:?} has no version {v}")),
+                None => ApiError::not_found(format!("no skill {name:?}")),
+            })?;
+        let skill: Skill = serde_json::from_str(&stored.skill_json).map_err(|e| {
+            ApiError::internal(format!("stored skill {name:?} does not decode: {e}"))
+        })?;
+        Ok((stored.summary, skill))
+    }
+
+    fn load_demo(&self, id: &str) -> Result<Demonstration, ApiError> {
+        self.store
+            .demonstration(id)?
+            .ok_or_else(|| ApiError::not_found(format!("no demonstration {id:?}")))
+    }
+
+    /// Validates and stores a demonstration given as samples (recordings, the demo command).
+    pub fn store_demonstration(
+        &self,
+        demo: NewDemonstration,
+    ) -> Result<DemonstrationInfo, ApiError> {
+        if demo.name.trim().is_empty() || demo.name.len() > 128 {
+            return Err(ApiError::invalid("name must be 1 to 128 characters"));
+        }
+        if demo.arms.is_empty() || demo.arms.len() > 2 {
+            return Err(ApiError::invalid(format!(
+                "a demonstration has one or two arms, not {}",
+                demo.arms.len()
+            )));
+        }
+        for a in &demo.arms {
+            check_name("arm", &a.arm)?;
+            DmpDemo::new(a.samples.iter().map(|s| (s.t, s.pose)))
+                .map_err(|e| invalid_demo(format!("arm {}: {e}", a.arm)))?;
+        }
+        let info = self.store.put_demonstration(&demo)?;
+        tracing::info!(id = %info.id, name = %info.name, "demonstration stored");
+        Ok(info)
+    }
+
+    fn learn_blocking(&self, name: &str, req: &LearnRequest) -> Result<SkillSummary, ApiError> {
+        check_name("skill name", name)?;
+        let demo = self.load_demo(&req.demonstration)?;
+        let names: Vec<String> = demo.arms.iter().map(|(a, _)| a.clone()).collect();
+        let demos = demo
+            .arms
+            .iter()
+            .map(|(arm, s)| {
+                DmpDemo::new(s.iter().map(|x| (x.t, x.pose)))
+                    .map_err(|e| invalid_demo(format!("arm {arm}: {e}")))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let basis = req.basis.unwrap_or(self.cfg.basis);
+        if basis == 0 {
+            return Err(ApiError::invalid("basis must be at least 1"));
+        }
+        let config = LearnConfig {
+            method: match req.method {
+                LearnMethod::Coupled => Method::Coupled,
+                LearnMethod::Decoupled => Method::Decoupled,
+            },
+            basis: basis as usize,
+            alpha_s: req.alpha_s,
+            ..LearnConfig::default()
+        }
+        .with_k(req.k.unwrap_or(self.cfg.k));
+        let mut skill = Skill::learn(&demos, &config)
+            .map_err(|e| invalid_demo(format!("learning failed: {e}")))?;
+        for (arm, n) in skill.arms.iter_mut().zip(&names) {
+            arm.name = n.clone();
+        }
+        let samples: Vec<Vec<Sample>> = demo.arms.iter().map(|(_, s)| s.clone()).collect();
+        let training = training_errors(&skill, &names, &samples)?;
+        let summary = SkillSummary {
+            name: name.to_owned(),
+            version: 0,
+            method: req.method,
+            arms: names,
+            basis,
+            k: skill.k[3],
+            alpha_s: skill.alpha_s,
+            duration_s: skill.duration,
+            demonstration: req.demonstration.clone(),
+            created_unix_ms: now_ms(),
+            training_errors: training,
+        };
+        let stored = self.store.put_skill(summary, |_| {
+            serde_json::to_string(&skill).map_err(|e| e.to_string())
+        })?;
+        tracing::info!(name, version = stored.summary.version, "skill learned");
+        Ok(stored.summary)
+    }
+
+    /// SVG of the demonstration against the learned rollout.
+    fn plot_blocking(&self, name: &str, version: Option<u32>) -> Result<String, ApiError> {
+        let (summary, skill) = self.load_skill(name, version)?;
+        let demo = self.load_demo(&summary.demonstration)?;
+        let traj = skill
+            .rollout(&RolloutOptions::default())
+            .map_err(|e| ApiError::internal(format!("rollout: {e}")))?;
+        let series: Vec<crate::plot::ArmSeries> = summary
+            .arms
+            .iter()
+            .enumerate()
+            .map(|(a, arm)| {
+                let d = demo
+                    .arms
+                    .iter()
+                    .find(|(n, _)| n == arm)
+                    .map(|(_, s)| from_zero(s))
+                    .unwrap_or_default();
+                crate::plot::ArmSeries {
+                    arm: arm.clone(),
+                    demo: d.iter().map(|s| (s.t, s.pose)).collect(),
+                    learned: traj
+                        .t
+                        .iter()
+                        .copied()
+                        .zip(traj.arms[a].iter().copied())
+                        .collect(),
+                }
+            })
+            .collect();
+        crate::plot::demo_vs_learned(
+            &format!(
+                "{} v{} ({:?}, N = {}, K = {})",
+                summary.name, summary.version, skill.method, summary.basis, summary.k
+            ),
+            &series,
+        )
+        .map_err(|e| ApiError::internal(format!("plot: {e}")))
+    }
+
+    fn arm_ready(&self, arm: &str) -> Result<dqdmp_msgs::ArmState, ApiError> {
+        let (st, at) = self.link.latest(arm).ok_or_else(|| {
+            ApiError::new(
+                ErrorCode::Unavailable,
+                format!("no state from arm {arm} yet (is the arm service running?)"),
+            )
+        })?;
+        if at.elapsed() > Duration::from_secs_f64(self.cfg.state_timeout_s) {
+            return Err(ApiError::new(
+                ErrorCode::Unavailable,
+                format!(
+                    "the last state of arm {arm} is {:.1} s old",
+                    at.elapsed().as_secs_f64()
+                ),
+            ));
+        }
+        if let Some(e) = &st.error {
+            return Err(ApiError::new(
+                ErrorCode::ArmLeased,
+                format!("arm {arm} has a latched error ({e}); reset it first"),
+            ));
+        }
+        if let Some(o) = &st.owner
+            && st.status == dqdmp_msgs::ArmStatus::Following
+        {
+            return Err(ApiError::new(
+                ErrorCode::ArmLeased,
+                format!("arm {arm} is commanded by {o}"),
+            ));
+        }
+        Ok(st)
+    }
+
+    fn execute_blocking(
+        self: &Arc<Self>,
+        name: &str,
+        req: &ExecuteRequest,
+    ) -> Result<ExecutionStatus, ApiError> {
+        let (summary, skill) = self.load_skill(name, req.version)?;
+        let available = self.link.arm_names();
+        for arm in &summary.arms {
+            if !available.contains(arm) {
+                return Err(ApiError::invalid(format!(
+                    "skill {name:?} moves arm {arm:?}, which is not one of the arms {available:?}; \
+                     name the arms of a demonstration after the arms that should move"
+                )));
+            }
+        }
+        for g in &req.goals {
+            if !summary.arms.contains(&g.arm) {
+                return Err(ApiError::invalid(format!(
+                    "goal for unknown arm {:?}",
+                    g.arm
+                )));
+            }
+        }
+        let id = self.next_id("exec");
+        // Take the leases first, so a concurrent request for the same arm is refused.
+        {
+            let mut leases = lock(&self.leases);
+            if let Some((arm, holder)) = summary
+                .arms
+                .iter()
+                .find_map(|a| leases.get(a).map(|h| (a.clone(), h.clone())))
+            {
+                return Err(ApiError::new(
+                    ErrorCode::ArmLeased,
+                    format!("arm {arm} is leased by execution {holder}"),
+                ));
+            }
+            for a in &summary.arms {
+                leases.insert(a.clone(), id.clone());
+            }
+        }
+        let release = |leases: &Mutex<BTreeMap<String, String>>, arms: &[String], id: &str| {
+            let mut l = lock(leases);
+            for a in arms {
+                if l.get(a).map(String::as_str) == Some(id) {
+                    l.remove(a);
+                }
+            }
+        };
+        let planned = (|| {
+            let states = summary
+                .arms
+                .iter()
+                .map(|a| self.arm_ready(a))
+                .collect::<Result<Vec<_>, _>>()?;
+            let models = summary
+                .arms
+                .iter()
+                .map(|a| {
+                    self.link
+                        .model(a)
+                        .ok_or_else(|| ApiError::internal(format!("no model of arm {a}")))
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            let input = PlanInput {
+                skill,
+                arms: summary.arms.clone(),
+                current: states.iter().map(|s| s.pose).collect(),
+                q: states.iter().map(|s| s.q).collect(),
+                models,
+                placement: match req.start {
+                    Start::Current => Placement::Current,
+                    Start::Transform(t) => Placement::Transform(t),
+                },
+                goals: summary
+                    .arms
+                    .iter()
+                    .map(|a| req.goals.iter().find(|g| &g.arm == a).map(|g| g.pose))
+                    .collect(),
+                approach: self.cfg.approach,
+            };
+            let tau = match req.tau {
+                Tau::Default => Some(1.0),
+                Tau::Value(t) => Some(t),
+                Tau::Auto => None,
+            };
+            input.plan(tau).map_err(|e| match &e {
+                PlanError::Invalid(m) => ApiError::invalid(m.clone()),
+                PlanError::Limits { min_tau, .. } => ApiError {
+                    code: ErrorCode::PlanRejected,
+                    message: e.to_string(),
+                    min_tau: *min_tau,
+                },
+            })
+        })();
+        let plan = match planned {
+            Ok(p) => p,
+            Err(e) => {
+                release(&self.leases, &summary.arms, &id);
+                return Err(e);
+            }
+        };
+        let demo = match self.store.demonstration(&summary.demonstration) {
+            Ok(Some(d)) => summary
+                .arms
+                .iter()
+                .map(|a| {
+                    d.arms
+                        .iter()
+                        .find(|(n, _)| n == a)
+                        .map(|(_, s)| from_zero(s))
+                        .unwrap_or_default()
+                })
+                .collect(),
+            _ => Vec::new(),
+        };
+        let handle = ExecHandle::new(&id, &summary.name, summary.version);
+        lock(&self.executions).insert(id.clone(), handle.clone());
+        let job = Job {
+            id: id.clone(),
+            skill: summary.name.clone(),
+            version: summary.version,
+            start: match req.start {
+                Start::Current => "current".into(),
+                Start::Transform(_) => "transform".into(),
+            },
+            arms: summary.arms.clone(),
+            plan,
+            demo,
+        };
+        tracing::info!(%id, skill = %summary.name, tau = job.plan.tau, "execution starting");
+        let link = self.link.clone();
+        let leases = self.leases.clone();
+        let arms = summary.arms.clone();
+        let publisher = self.zenoh.clone();
+        let h = handle.clone();
+        let id2 = id.clone();
+        std::thread::Builder::new()
+            .name(format!("exec-{id}"))
+            .spawn(move || {
+                let publish = |st: &ExecutionStatus| {
+                    if let Some((session, keys)) = &publisher
+                        && let (Ok(key), Ok(bytes)) =
+                            (keys.execution(&st.id), dqdmp_msgs::encode(st))
+                    {
+                        use zenoh::Wait;
+                        let _ = session
+                            .put(key, bytes)
+                            .encoding(dqdmp_msgs::encoding::<ExecutionStatus>())
+                            .wait();
+                    }
+                };
+                exec::run(job, link, h, &publish);
+                release(&leases, &arms, &id2);
+            })
+            .map_err(|e| ApiError::internal(format!("cannot start the execution thread: {e}")))?;
+        Ok(handle.snapshot())
+    }
+}
+
+async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
+) -> Result<T, ApiError> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| ApiError::internal(format!("worker failed: {e}")))?
+}
+
+/// The in-process API is implemented on `Arc<Skills>`, so long work can move to a blocking
+/// thread with its own reference.
+#[derive(Debug, Clone)]
+pub struct LocalSkills(pub Arc<Skills>);
+
+#[async_trait::async_trait]
+impl SkillsApi for LocalSkills {
+    async fn create_demonstration(
+        &self,
+        req: CreateDemonstration,
+    ) -> Result<DemonstrationInfo, ApiError> {
+        let s = self.0.clone();
+        blocking(move || {
+            let mut arms = Vec::new();
+            for (arm, file) in &req.arms {
+                check_name("arm", arm)?;
+                let format: Format = file.format.parse().map_err(|_| {
+                    ApiError::invalid(format!(
+                        "arm {arm}: format {:?}: expected tum, csv or qtm",
+                        file.format
+                    ))
+                })?;
+                let rec = io::parse(&file.data, format)
+                    .map_err(|e| invalid_demo(format!("arm {arm}: {e}")))?;
+                let track = match &file.body {
+                    Some(b) => rec.track(b).ok_or_else(|| {
+                        invalid_demo(format!("arm {arm}: no body {b:?} in the file"))
+                    })?,
+                    None => rec
+                        .first_track()
+                        .ok_or_else(|| invalid_demo(format!("arm {arm}: no track in the file")))?,
+                };
+                let samples = track
+                    .contiguous()
+                    .map_err(|e| invalid_demo(format!("arm {arm}: {e}")))?;
+                arms.push(DemoArm {
+                    arm: arm.clone(),
+                    format: format.to_string(),
+                    samples,
+                });
+            }
+            s.store_demonstration(NewDemonstration {
+                name: req.name,
+                source: DemoSource::Upload,
+                arms,
+            })
+        })
+        .await
+    }
+
+    async fn list_demonstrations(&self) -> Result<Vec<DemonstrationInfo>, ApiError> {
+        Ok(self.0.store.list_demonstrations()?)
+    }
+
+    async fn demonstration(&self, id: &str) -> Result<DemonstrationInfo, ApiError> {
+        self.0
+            .store
+            .demonstration_info(id)?
+            .ok_or_else(|| ApiError::not_found(format!("no demonstration {id:?}")))
+    }
+
+    async fn start_recording(&self, req: StartRecording) -> Result<RecordingInfo, ApiError> {
+        let s = &self.0;
+        let Some((session, keys)) = &s.zenoh else {
+            return Err(ApiError::new(
+                ErrorCode::Unavailable,
+                "recording needs a Zenoh session",
+            ));
+        };
+        if req.name.trim().is_empty() {
+            return Err(ApiError::invalid("name must not be empty"));
+        }
+        let decimate = req.decimate.unwrap_or(1).max(1) as u64;
+        // Which key chunk (arm or body) records as which arm.
+        let map: BTreeMap<String, String> = match req.source {
+            RecordingSource::Setpoint => req
+                .arms
+                .clone()
+                .unwrap_or_else(|| vec!["left".into(), "right".into()])
+                .into_iter()
+                .map(|a| (a.clone(), a))
+                .collect(),
+            RecordingSource::Mocap => req
+                .bodies
+                .clone()
+                .ok_or_else(|| {
+                    ApiError::invalid("a mocap recording needs \"bodies\": {\"<arm>\": \"<body>\"}")
+                })?
+                .into_iter()
+                .map(|(arm, body)| (body, arm))
+                .collect(),
+        };
+        for (chunk, arm) in &map {
+            check_name("arm", arm)?;
+            check_name("body", chunk)?;
+        }
+        if map.is_empty() || map.len() > 2 {
+            return Err(ApiError::invalid("record one or two arms"));
+        }
+        let samples: Arc<Mutex<BTreeMap<String, Vec<Sample>>>> = Arc::new(Mutex::new(
+            map.values().map(|a| (a.clone(), Vec::new())).collect(),
+        ));
+        let sink = samples.clone();
+        let k = keys.clone();
+        let source = req.source;
+        let counts = Arc::new(Mutex::new(BTreeMap::<String, u64>::new()));
+        let key = match source {
+            RecordingSource::Setpoint => keys.teleop_setpoint_any(),
+            RecordingSource::Mocap => keys.mocap_pose_any(),
+        }
+        .map_err(|e| ApiError::internal(e.to_string()))?;
+        let sub = session
+            .declare_subscriber(key)
+            .callback(move |sample| {
+                let (chunk, t, pose) = match (source, k.parse(sample.key_expr().as_str())) {
+                    (RecordingSource::Setpoint, Some(dqdmp_msgs::Key::TeleopSetPoint { arm })) => {
+                        match dqdmp_msgs::decode_sample::<dqdmp_msgs::SetPoint>(&sample) {
+                            Ok(sp) => (arm, sp.time, Some(sp.pose)),
+                            Err(_) => return,
+                        }
+                    }
+                    (RecordingSource::Mocap, Some(dqdmp_msgs::Key::MocapPose { body })) => {
+                        match dqdmp_msgs::decode_sample::<dqdmp_msgs::PoseSample>(&sample) {
+                            Ok(ps) => (body, ps.source_time, ps.pose),
+                            Err(_) => return,
+                        }
+                    }
+                    _ => return,
+                };
+                let Some(arm) = map.get(&chunk) else { return };
+                let Some(pose) = pose else { return };
+                let mut c = lock(&counts);
+                let n = c.entry(arm.clone()).or_insert(0);
+                *n += 1;
+                if (*n - 1) % decimate != 0 {
+                    return;
+                }
+                let mut g = lock(&sink);
+                let list = g.entry(arm.clone()).or_default();
+                if list.last().is_none_or(|l| t > l.t) {
+                    list.push(Sample { t, pose });
+                }
+            })
+            .await
+            .map_err(|e| ApiError::internal(format!("subscribe: {e}")))?;
+        let id = s.next_id("rec");
+        let info = RecordingInfo {
+            id: id.clone(),
+            name: req.name.clone(),
+            state: "recording".into(),
+            source: req.source,
+            samples: BTreeMap::new(),
+        };
+        lock(&s.recordings).insert(
+            id.clone(),
+            Recording {
+                info: info.clone(),
+                samples,
+                _sub: sub,
+            },
+        );
+        tracing::info!(%id, "recording started");
+        Ok(info)
+    }
+
+    async fn stop_recording(&self, id: &str) -> Result<DemonstrationInfo, ApiError> {
+        let rec = lock(&self.0.recordings)
+            .remove(id)
+            .ok_or_else(|| ApiError::not_found(format!("no active recording {id:?}")))?;
+        let Recording {
+            info,
+            samples,
+            _sub,
+        } = rec;
+        drop(_sub);
+        let samples = std::mem::take(&mut *lock(&samples));
+        let format = match info.source {
+            RecordingSource::Setpoint => "setpoint",
+            RecordingSource::Mocap => "mocap",
+        };
+        let s = self.0.clone();
+        blocking(move || {
+            s.store_demonstration(NewDemonstration {
+                name: info.name,
+                source: DemoSource::Recording,
+                arms: samples
+                    .into_iter()
+                    .map(|(arm, samples)| DemoArm {
+                        arm,
+                        format: format.into(),
+                        samples,
+                    })
+                    .collect(),
+            })
+        })
+        .await
+    }
+
+    async fn learn(&self, name: &str, req: LearnRequest) -> Result<SkillSummary, ApiError> {
+        let s = self.0.clone();
+        let name = name.to_owned();
+        blocking(move || s.learn_blocking(&name, &req)).await
+    }
+
+    async fn list_skills(&self) -> Result<Vec<SkillSummary>, ApiError> {
+        Ok(self.0.store.list_skills()?)
+    }
+
+    async fn skill(&self, name: &str, version: Option<u32>) -> Result<SkillSummary, ApiError> {
+        Ok(self.0.load_skill(name, version)?.0)
+    }
+
+    async fn delete_skill(&self, name: &str) -> Result<usize, ApiError> {
+        if lock(&self.0.executions).values().any(|h| {
+            let st = h.snapshot();
+            st.skill == name
+                && matches!(st.state, ExecutionState::Pending | ExecutionState::Running)
+        }) {
+            return Err(ApiError::new(
+                ErrorCode::ArmLeased,
+                format!("skill {name:?} is executing; cancel it first"),
+            ));
+        }
+        match self.0.store.delete_skill(name)? {
+            0 => Err(ApiError::not_found(format!("no skill {name:?}"))),
+            n => Ok(n),
+        }
+    }
+
+    async fn skill_plot(&self, name: &str, version: Option<u32>) -> Result<String, ApiError> {
+        let s = self.0.clone();
+        let name = name.to_owned();
+        blocking(move || s.plot_blocking(&name, version)).await
+    }
+
+    async fn execute(&self, name: &str, req: ExecuteRequest) -> Result<ExecutionStatus, ApiError> {
+        let s = self.0.clone();
+        let name = name.to_owned();
+        blocking(move || s.execute_blocking(&name, &req)).await
+    }
+
+    async fn execution(&self, id: &str) -> Result<ExecutionStatus, ApiError> {
+        lock(&self.0.executions)
+            .get(id)
+            .map(|h| h.snapshot())
+            .ok_or_else(|| ApiError::not_found(format!("no execution {id:?}")))
+    }
+
+    async fn cancel_execution(&self, id: &str) -> Result<ExecutionStatus, ApiError> {
+        let h = lock(&self.0.executions)
+            .get(id)
+            .cloned()
+            .ok_or_else(|| ApiError::not_found(format!("no execution {id:?}")))?;
+        h.cancel.store(true, Ordering::SeqCst);
+        Ok(h.snapshot())
+    }
+
+    async fn arms(&self) -> Result<Vec<ArmView>, ApiError> {
+        Ok(self
+            .0
+            .link
+            .arm_names()
+            .into_iter()
+            .map(|arm| {
+                let l = self.0.link.latest(&arm);
+                ArmView {
+                    age_s: l.as_ref().map(|(_, at)| at.elapsed().as_secs_f64()),
+                    state: l.map(|(s, _)| s),
+                    arm,
+                }
+            })
+            .collect())
+    }
+}
