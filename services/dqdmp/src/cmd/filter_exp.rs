@@ -57,6 +57,13 @@ pub fn run(args: FilterArgs) -> Result<ExitCode> {
     if track.gaps() > 0 {
         tracing::warn!(gaps = track.gaps(), "untracked frames skipped");
     }
+    if let Some(native) = rec.rate_hz().filter(|r| args.rate > r * 1.01) {
+        tracing::warn!(
+            rate_hz = args.rate,
+            recording_hz = native,
+            "--rate is above the recording's rate: every sample is used"
+        );
+    }
     if samples.len() < 2 {
         bail!("{} has fewer than two tracked poses", args.input.display());
     }
