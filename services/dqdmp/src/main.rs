@@ -23,6 +23,12 @@ enum Command {
     /// Unit dual quaternion tools.
     #[command(subcommand)]
     Dq(cmd::dq::DqCmd),
+    /// Learn skills from demonstration files and replay them (offline).
+    #[command(subcommand)]
+    Skill(cmd::skill::SkillCmd),
+    /// The paper's experiments, as tables and plots.
+    #[command(subcommand)]
+    Experiment(cmd::experiment::ExperimentCmd),
     /// The arm service (simulated dual Panda); `arm check-fk FILE` checks the kinematics.
     Arm(cmd::arm::ArmArgs),
 }
@@ -32,6 +38,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Dq(c) => cmd::dq::run(c),
+        Command::Skill(c) => cmd::skill::run(c),
+        Command::Experiment(c) => cmd::experiment::run(c),
         Command::Arm(a) => cmd::arm::run(a),
     };
     match result {

@@ -1,3 +1,6 @@
 //! One module per command group.
 
 pub mod dq;
+pub mod experiment;
+pub mod scissors;
+pub mod skill;

@@ -1,0 +1,22 @@
+//! `dqdmp experiment ...`: the paper's experiments as reproducible numbers and plots.
+
+use clap::Subcommand;
+use std::process::ExitCode;
+
+use super::scissors;
+
+#[derive(Debug, Subcommand)]
+pub enum ExperimentCmd {
+    /// Scissors (Sec. VII-B.1): coupled vs decoupled DMP on a relative rotation about a hinge.
+    Scissors(scissors::ScissorsArgs),
+    /// Online filter (Sec. VII-A, Fig. 5-6): ScLERP + DMP filter, coupled vs decoupled, on a
+    /// down-sampled recording under a twist limit.
+    Filter(super::filter_exp::FilterArgs),
+}
+
+pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
+    match cmd {
+        ExperimentCmd::Scissors(a) => scissors::run(&a),
+        ExperimentCmd::Filter(a) => super::filter_exp::run(a),
+    }
+}
