@@ -371,3 +371,25 @@ fn bad_samples_are_rejected_with_a_reason_and_change_nothing() {
         assert!(CoupledFilter::new(bad).is_err());
     }
 }
+
+#[test]
+fn config_reads_from_json_with_defaults_and_rejects_unknown_fields() {
+    let cfg: FilterConfig = serde_json::from_str(
+        r#"{"limit": {"mode": "per_component", "max": [1, 1, 1, 0.2, 0.2, 0.2]}, "stiffness": 80}"#,
+    )
+    .expect("valid config");
+    assert_eq!(
+        cfg.limit,
+        TwistLimit::PerComponent {
+            max: [1.0, 1.0, 1.0, 0.2, 0.2, 0.2]
+        }
+    );
+    assert_eq!(
+        (cfg.stiffness, cfg.tau, cfg.control_rate_hz),
+        (80.0, 1.0, 1000.0)
+    );
+    let back: FilterConfig =
+        serde_json::from_str(&serde_json::to_string(&cfg).expect("ser")).expect("de");
+    assert_eq!(back, cfg);
+    assert!(serde_json::from_str::<FilterConfig>(r#"{"stifness": 80}"#).is_err());
+}

@@ -294,13 +294,13 @@ fn plot_components(path: &Path, e: &Experiment, original: &[io::Sample], part: P
             false,
         ),
         (
-            "decoupled interp.",
+            "decoupled interp. (dashed)",
             components(part, decoupled.iter().map(|p| (p.t, p.reference))),
             BLUE,
             true,
         ),
         (
-            "decoupled filtered",
+            "decoupled filtered (dashed)",
             components(part, decoupled.iter().map(|p| (p.t, p.pose))),
             RED,
             true,

@@ -50,6 +50,27 @@
 //! rest smoothly (no jump, no overshoot). All times are seconds on one clock.
 //!
 //! [`step`](CoupledFilter::step) allocates nothing; a filter is a plain struct, one per arm.
+//!
+//! ```
+//! use dqdmp_dmp::filter::{CoupledFilter, FilterConfig};
+//! use dqdmp_dq::{Udq, nalgebra::Vector3};
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! // 0.5 m/s, 0.5 rad/s, 1 kHz; without samples for `timeout_s` (default 1 s) it would stop.
+//! let cfg = FilterConfig { timeout_s: 10.0, ..FilterConfig::default() };
+//! let mut f = CoupledFilter::new(cfg)?;
+//! f.push_sample(0.0, &Udq::identity())?; // the first sample places the filter at rest
+//! // A 1 m jump from the tracker: ScLERP takes 2 s at 0.5 m/s, the DMP smooths the ends.
+//! f.push_sample(0.001, &Udq::from_translation(&Vector3::new(1.0, 0.0, 0.0)))?;
+//! let mut peak: f64 = 0.0;
+//! for _ in 0..5000 {
+//!     let out = f.step().expect("initialised");
+//!     peak = peak.max(out.vel.v.norm());
+//! }
+//! assert!(peak <= 0.5 * (1.0 + 1e-9) && peak > 0.49);
+//! assert!((f.pose().translation().x - 1.0).abs() < 1e-3);
+//! # Ok(())
+//! # }
+//! ```
 
 mod core;
 mod coupled;
