@@ -393,3 +393,42 @@ fn config_reads_from_json_with_defaults_and_rejects_unknown_fields() {
     assert_eq!(back, cfg);
     assert!(serde_json::from_str::<FilterConfig>(r#"{"stifness": 80}"#).is_err());
 }
+
+#[test]
+fn sclerp_moves_on_a_screw_arc_and_the_decoupled_interpolation_on_a_line() {
+    // Fig. 5: a rotation of 1 rad about a vertical axis 0.3 m from the start, plus a rise.
+    let x0 = Udq::from_translation(&Vector3::new(0.3, 0.0, 0.0));
+    let w = Vector3::new(0.0, 0.0, 1.0);
+    let xi = Twist::new(w, Vector3::new(0.3, 0.0, 0.0).cross(&w) * -1.0 + w * 0.1);
+    let x1 = x0 * Udq::from_twist(&xi);
+    let cfg = FilterConfig {
+        timeout_s: 10.0,
+        ..Default::default()
+    };
+    for method in [Method::Coupled, Method::Decoupled] {
+        let mut f = Filter::new(method, cfg).expect("ok");
+        let out = run(&mut f, &[(0.0, x0), (0.001, x1)], 3.0);
+        let t0 = x0.translation();
+        let t1 = x1.translation();
+        let mut max_off_line: f64 = 0.0;
+        for o in &out {
+            let p = o.reference.translation();
+            let d = t1 - t0;
+            let u = (p - t0).dot(&d) / d.norm_squared();
+            max_off_line = max_off_line.max((p - t0 - d * u).norm());
+            if method == Method::Coupled {
+                // On the screw: x0 exp(s ξ/2) for the fraction s of the way.
+                let (s, off) = screw_fraction(&o.reference, &x1, &xi);
+                assert!(off < 1e-9 && (-1e-12..=1.0 + 1e-12).contains(&s));
+                // The origin stays 0.3 m from the axis (a helix).
+                let axis_dist = (p - Vector3::new(0.0, 0.0, p.z)).norm();
+                assert!((axis_dist - 0.3).abs() < 1e-9, "{axis_dist}");
+            }
+        }
+        match method {
+            // The chord of a 1 rad arc of radius 0.3 m bulges 0.3 (1 − cos 0.5) = 3.6 cm.
+            Method::Coupled => assert!((max_off_line - 0.3 * (1.0 - 0.5f64.cos())).abs() < 1e-3),
+            Method::Decoupled => assert!(max_off_line < 1e-12, "{max_off_line}"),
+        }
+    }
+}

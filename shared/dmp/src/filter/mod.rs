@@ -12,7 +12,9 @@
 //!    velocity twist** `η`; the spring acts on the screw displacement `2 ln(x* g)` (eq. 12),
 //!    integrated by the crate's [`TransformationSystem`] (trapezoidal rule), and the pose
 //!    moves by `x ← x exp(dt η̄ / 2)` with `η̄` the step's mean twist. Gains: `K` (50), critical
-//!    damping `D = 2√K`, `τ` (1), as in the paper.
+//!    damping `D = 2√K`, `τ` (1), as in the paper. (The crate's `ScrewAttractor` keeps its
+//!    velocity as the rate of the log-coordinates displacement in the goal frame; the limit is
+//!    on the true body twist of the motion, so the filter keeps that as its state instead.)
 //!
 //! # The twist under the limit
 //! The output velocity twist `(ω, v)` is in **body coordinates**, and `v` is the velocity of
