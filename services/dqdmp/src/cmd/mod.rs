@@ -2,5 +2,6 @@
 
 pub mod dq;
 pub mod experiment;
+pub mod filter_exp;
 pub mod scissors;
 pub mod skill;
