@@ -51,7 +51,8 @@
 //! for longer than the timeout the reference stops where it is and the DMP brings the output to
 //! rest smoothly (no jump, no overshoot). All times are seconds on one clock.
 //!
-//! [`step`](CoupledFilter::step) allocates nothing; a filter is a plain struct, one per arm.
+//! [`step`](CoupledFilter::step) and the pushes allocate nothing (`tests/filter_alloc.rs` counts
+//! with a global allocator); a filter is a plain struct, one per arm.
 //!
 //! ```
 //! use dqdmp_dmp::filter::{CoupledFilter, FilterConfig};
