@@ -22,6 +22,9 @@ pub struct CoupledFilter {
     seg_k0: u64,
     seg_len: f64,
     seg_u: f64,
+    /// `exp(ξ dt / (2 T_q))`: one full step along the segment, so a step inside a segment
+    /// costs one product instead of an exponential (re-anchored exactly at the segment end).
+    seg_inc: Udq,
     reference: Udq,
     /// `x` = screw displacement of the pose from the goal (recomputed each step), `y` = τ η
     /// with η the body velocity twist.
@@ -42,6 +45,7 @@ impl CoupledFilter {
             seg_k0: 0,
             seg_len: 0.0,
             seg_u: 1.0,
+            seg_inc: Udq::identity(),
             reference: Udq::identity(),
             ts: TransformationSystem::at_rest(gains, Vector6::zeros()),
             pose: Udq::identity(),
@@ -125,6 +129,11 @@ impl CoupledFilter {
                 self.seg_k0 = self.core.step_index();
                 self.seg_len = t_q;
                 self.seg_u = 0.0;
+                self.seg_inc = if t_q > 0.0 {
+                    Udq::from_twist(&(disp * (self.core.dt / t_q)))
+                } else {
+                    Udq::identity()
+                };
                 Accepted {
                     initialised: false,
                     segment_s: t_q,
@@ -152,7 +161,11 @@ impl CoupledFilter {
         let u = fraction(self.core.step_index(), self.seg_k0, dt, self.seg_len);
         let du = u - self.seg_u;
         let reference_vel = if du > 0.0 {
-            self.reference = self.seg_start * Udq::from_twist(&(self.seg_disp * u));
+            self.reference = if u < 1.0 {
+                self.reference * self.seg_inc
+            } else {
+                self.seg_start * Udq::from_twist(&self.seg_disp)
+            };
             self.seg_u = u;
             self.seg_disp * (du / dt)
         } else {
