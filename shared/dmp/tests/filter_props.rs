@@ -135,8 +135,11 @@ proptest! {
             .map(|((t, x), f)| (*t, if *f { x.negated() } else { *x }))
             .collect();
         let cfg = FilterConfig { limit, stiffness: k, ..Default::default() };
-        let (out, _) = simulate(method, cfg, &samples, 1.0);
+        let (out, f) = simulate(method, cfg, &samples, 1.0);
         check_limit(method, &limit, &out, cfg.dt())?;
+        // The projection is a guard that trims the small SE(3) coupling excess (measured
+        // under 0.5 %, and none at all in norm mode so far), not what shapes the motion.
+        prop_assert!(f.stats().max_excess < 0.05, "{:?}", f.stats());
     }
 
     /// Where the follower is linear (pure translation, or motion along one fixed screw for the
