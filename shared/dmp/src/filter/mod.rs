@@ -30,12 +30,14 @@
 //! follower is a linear filter whose impulse response is non-negative with unit gain (also in
 //! the discrete trapezoidal form at these step sizes), so its velocity is a convex combination
 //! of the reference's past velocities and cannot exceed their bound. That is exact for pure
-//! translation, rotation about a fixed axis, and the decoupled filter's position part. On
-//! SE(3) the error of a rotating frame couples angular lag into linear velocity (terms of order
-//! `|lag| · |ω|`, a fraction of a percent at the paper's settings). To make the limit an
-//! invariant rather than a likelihood, the new velocity state is projected onto the (convex)
-//! set under the limit; the projection is non-expansive, so it cannot add jerk. How often it
-//! acted, and by how much, is in [`FilterStats`].
+//! translation, motion along one fixed screw, and the decoupled filter's position part (a
+//! property test checks that the projection below never acts there). In general the body
+//! frame turns while it lags, so the follower is nonlinear: in norm mode we have not seen it
+//! exceed the limit (random inputs, the real recording: zero projections), but nothing proves
+//! it; in per-component mode the box is frame-dependent and it does, by up to ~0.3 % on random
+//! inputs. To make the limit an invariant rather than a likelihood, the new velocity state is
+//! projected onto the (convex) set under the limit; the projection is non-expansive, so it
+//! cannot add jerk. How often it acted, and by how much, is in [`FilterStats`].
 //!
 //! # Decoupled ([`DecoupledFilter`])
 //! Position interpolated linearly and orientation by SLERP, each with its own duration under
