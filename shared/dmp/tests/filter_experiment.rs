@@ -98,3 +98,43 @@ fn fifty_and_hundred_hz() {
         }
     }
 }
+
+#[test]
+fn csv_round_trip_and_sign_flips_give_the_same_report() {
+    let samples = recording();
+    let base = run(&samples, 2.0).report;
+    // Through the CSV writer and reader.
+    let mut buf = Vec::new();
+    io::write_csv(&mut buf, &samples).expect("write");
+    let text = String::from_utf8(buf).expect("utf8");
+    let csv = io::parse(&text, io::Format::Csv).expect("parse");
+    let via_csv = run(&csv.first_track().expect("track").samples(), 2.0).report;
+    // Every third pose given as −q, as mocap systems do at random.
+    let flipped: Vec<io::Sample> = samples
+        .iter()
+        .enumerate()
+        .map(|(i, s)| io::Sample {
+            t: s.t,
+            pose: if i % 3 == 1 { s.pose.negated() } else { s.pose },
+        })
+        .collect();
+    let via_flips = run(&flipped, 2.0).report;
+    for other in [&via_csv, &via_flips] {
+        for (a, b) in base.rows.iter().zip(&other.rows) {
+            assert_eq!(
+                (a.method, a.stage, a.samples),
+                (b.method, b.stage, b.samples)
+            );
+            for (x, y) in [
+                (a.max_lin_speed, b.max_lin_speed),
+                (a.max_ang_speed, b.max_ang_speed),
+                (a.max_lin_dv_per_step, b.max_lin_dv_per_step),
+                (a.max_ang_dv_per_step, b.max_ang_dv_per_step),
+                (a.rms_pos_err_m, b.rms_pos_err_m),
+                (a.rms_rot_err_rad, b.rms_rot_err_rad),
+            ] {
+                assert!((x - y).abs() < 1e-9, "{a:?} vs {b:?}");
+            }
+        }
+    }
+}
