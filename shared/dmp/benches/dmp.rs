@@ -63,9 +63,15 @@ fn benches(c: &mut Criterion) {
             c.bench_function(&format!("rollout/{label}/5001"), |b| {
                 b.iter(|| skill.rollout(black_box(&opts)).expect("rollout"))
             });
-            let mut runner = skill.runner(1.0).expect("runner");
+            // Step through the movement; restart at its end so that every step is a real
+            // one (past the end the kernels are all inactive and a step is cheaper).
+            let fresh = skill.runner(1.0).expect("runner");
+            let mut runner = fresh.clone();
             c.bench_function(&format!("step/{label}"), |b| {
                 b.iter(|| {
+                    if runner.time() >= skill.duration {
+                        runner = fresh.clone();
+                    }
                     runner.step(black_box(1e-3));
                     black_box(runner.poses()[0])
                 })

@@ -106,7 +106,8 @@ pub(crate) fn exp_neg(a: f64) -> f64 {
     // Estrin-style grouping: (1 + r) + r²(½ + r/6) + r⁴(1/24 + r/120).
     let p = (1.0 + r) + r2 * (0.5 + r * (1.0 / 6.0)) + (r2 * r2) * (1.0 / 24.0 + r * (1.0 / 120.0));
     let n = nf as i64;
-    let (k, j) = (n.div_euclid(64), n.rem_euclid(64) as usize);
+    // Floor division and remainder by 64 (two's complement: shift and mask).
+    let (k, j) = (n >> 6, (n & 63) as usize);
     // k ∈ [−1010, 0]: 2^k is a normal number, built from its exponent bits.
     p * EXP2_64THS[j] * f64::from_bits(((k + 1023) as u64) << 52)
 }
@@ -256,15 +257,43 @@ impl Basis {
     /// The kernels `ψ_i(s)`, truncated at [`PSI_CUTOFF`], written into `out[range]` (entries
     /// outside the returned range are not written). Empty range: every kernel is negligible.
     pub fn kernels(&self, s: f64, out: &mut [f64]) -> Range<usize> {
+        let k = self.centres.partition_point(|&c| c > s);
+        self.kernels_at(s, k, out)
+    }
+
+    /// The index of the first centre at or below `s`, found by walking from `hint` (the
+    /// previous answer): O(1) when the phase moves a little per call, as in a rollout.
+    pub fn locate_from(&self, s: f64, hint: usize) -> usize {
+        let c = &self.centres;
+        let mut k = hint.min(c.len());
+        while k < c.len() && c[k] > s {
+            k += 1;
+        }
+        while k > 0 && c[k - 1] <= s {
+            k -= 1;
+        }
+        k
+    }
+
+    /// As [`Basis::regressors`], locating the window from `hint` ([`Basis::locate_from`]);
+    /// returns the range and the new hint.
+    pub fn regressors_from(&self, s: f64, hint: usize, out: &mut [f64]) -> (Range<usize>, usize) {
+        let k = self.locate_from(s, hint);
+        let range = self.kernels_at(s, k, out);
+        (self.normalise(s, range, out), k)
+    }
+
+    /// Kernels around the first centre at or below `s`, index `k`.
+    fn kernels_at(&self, s: f64, k: usize, out: &mut [f64]) -> Range<usize> {
         let n = self.centres.len().min(out.len());
+        let k = k.min(n);
         let arg = |i: usize| {
             let d = s - self.centres[i];
             self.widths[i] * d * d
         };
-        // Centres decrease: the first index whose centre is at or below s, then outwards
-        // while within the cutoff. Kernels are unimodal in i around s (the spacing and the
-        // width scale together), so the active window is contiguous.
-        let k = self.centres[..n].partition_point(|&c| c > s);
+        // From the first centre at or below s outwards while within the cutoff. Kernels are
+        // unimodal in i around s (the spacing and the width scale together), so the active
+        // window is contiguous.
         let mut hi = k;
         while hi < n {
             let a = arg(hi);
@@ -294,6 +323,10 @@ impl Basis {
     /// every kernel is below the cutoff, the last kernel alone carries the phase.
     pub fn regressors(&self, s: f64, out: &mut [f64]) -> Range<usize> {
         let range = self.kernels(s, out);
+        self.normalise(s, range, out)
+    }
+
+    fn normalise(&self, s: f64, range: Range<usize>, out: &mut [f64]) -> Range<usize> {
         let sum: f64 = out[range.clone()].iter().sum();
         if range.is_empty() || sum <= 0.0 {
             // s is beyond every kernel's support (far past the end of the movement).

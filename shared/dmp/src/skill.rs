@@ -64,7 +64,7 @@ use crate::DmpError;
 use crate::basis::{Basis, CanonicalSystem, check_positive};
 use crate::demo::{Demonstration, derivatives};
 use crate::transform::{
-    Gains, QuaternionSystem, TransformationSystem, drive, quat_exp2, quat_log2,
+    Gains, QuaternionSystem, StepCoefficients, TransformationSystem, drive, quat_exp2, quat_log2,
 };
 use dqdmp_dq::nalgebra::{DMatrix, Quaternion, SVector, UnitQuaternion, Vector3, Vector4, Vector6};
 use dqdmp_dq::{Twist, Udq};
@@ -423,8 +423,10 @@ impl RegressorCache {
         let mut offsets = Vec::with_capacity(s.len() + 1);
         let mut values = Vec::with_capacity(s.len() * 12);
         offsets.push(0);
+        let mut hint = 0;
         for &sn in s {
-            let r = basis.regressors(sn, &mut phi);
+            let (r, h) = basis.regressors_from(sn, hint, &mut phi);
+            hint = h;
             first.push(r.start);
             values.extend_from_slice(&phi[r]);
             offsets.push(values.len());
@@ -741,17 +743,24 @@ impl Skill {
         let mut arms: Vec<Vec<Udq>> = (0..self.arms.len())
             .map(|_| Vec::with_capacity(n))
             .collect();
-        let mut push = |runner: &Runner, t: &mut Vec<f64>| {
-            t.push(runner.time());
+        t.push(0.0);
+        for (a, p) in arms.iter_mut().zip(runner.poses()) {
+            a.push(*p);
+        }
+        for k in 1..n {
+            // Exactly dt per step (so the step constants are reused), the last one shortened
+            // to land on the duration; times are k·dt, not an accumulated sum.
+            let tk = (k as f64 * opts.dt).min(duration);
+            let h = if k + 1 == n {
+                tk - (k - 1) as f64 * opts.dt
+            } else {
+                opts.dt
+            };
+            runner.step(h);
+            t.push(tk);
             for (a, p) in arms.iter_mut().zip(runner.poses()) {
                 a.push(*p);
             }
-        };
-        push(&runner, &mut t);
-        for k in 1..n {
-            let target = (k as f64 * opts.dt).min(duration);
-            runner.step(target - runner.time());
-            push(&runner, &mut t);
         }
         Ok(Trajectory { t, arms })
     }
@@ -905,11 +914,12 @@ impl ArmState {
         }
     }
 
-    fn step(&mut self, s1: f64, f1: &Vector6<f64>, tau: f64, dt: f64) -> Udq {
+    fn step(&mut self, s1: f64, f1: &Vector6<f64>, c: &Coefficients) -> Udq {
+        let (tau, dt) = (c.tau, c.dt);
         let (r6, rp, cr) = self.drive_at(s1, f1);
         match self {
             Self::Coupled { ts, goal, r, .. } => {
-                ts.step(r, &r6, tau, dt);
+                ts.step_with(&c.six, r, &r6);
                 *r = r6;
                 *goal * Udq::from_twist(&Twist::from_vector6(&ts.x))
             }
@@ -921,12 +931,38 @@ impl ArmState {
                 c_rot,
                 ..
             } => {
-                pos.step(r_pos, &rp, tau, dt);
+                pos.step_with(&c.three, r_pos, &rp);
                 rot.step(goal_q, c_rot, &cr, tau, dt);
                 *r_pos = rp;
                 *c_rot = cr;
                 Udq::from_rt(&rot.q, &pos.x)
             }
+        }
+    }
+}
+
+/// Per-(τ, dt) constants of a step, recomputed only when `dt` changes.
+#[derive(Clone, Copy, Debug)]
+struct Coefficients {
+    tau: f64,
+    dt: f64,
+    decay: f64,
+    six: StepCoefficients<6>,
+    three: StepCoefficients<3>,
+}
+
+impl Coefficients {
+    fn new(cs: &CanonicalSystem, gains: &Gains<6>, tau: f64, dt: f64) -> Self {
+        let pos = Gains::<3> {
+            k: gains.k.fixed_rows::<3>(3).into_owned(),
+            d: gains.d.fixed_rows::<3>(3).into_owned(),
+        };
+        Self {
+            tau,
+            dt,
+            decay: cs.decay(dt, tau),
+            six: gains.step_coefficients(tau, dt),
+            three: pos.step_coefficients(tau, dt),
         }
     }
 }
@@ -945,6 +981,10 @@ pub struct Runner {
     weights: Vec<Vec<[f64; 6]>>,
     arms: Vec<ArmState>,
     poses: Vec<Udq>,
+    gains: Gains<6>,
+    coefficients: Coefficients,
+    /// Where the kernel window was last found.
+    hint: usize,
 }
 
 impl Runner {
@@ -995,6 +1035,9 @@ impl Runner {
             weights: skill.arms.iter().map(|a| a.weights.clone()).collect(),
             arms,
             poses,
+            gains,
+            coefficients: Coefficients::new(&skill.canonical(), &gains, tau, 1e-3),
+            hint: 0,
         };
         let range = runner.basis.regressors(1.0, &mut runner.phi);
         for (arm, w) in runner.arms.iter_mut().zip(&runner.weights) {
@@ -1010,11 +1053,18 @@ impl Runner {
         if !(dt > 0.0 && dt.is_finite()) {
             return;
         }
-        let s1 = self.s * self.canonical.decay(dt, self.tau);
-        let range = self.basis.regressors(s1, &mut self.phi);
+        // Within 1e-9 relative the cached constants are reused: jitter of that size in a
+        // fixed-rate loop's dt changes the step by far less than the integrator's error.
+        if (dt - self.coefficients.dt).abs() > 1e-9 * dt {
+            self.coefficients = Coefficients::new(&self.canonical, &self.gains, self.tau, dt);
+        }
+        let c = self.coefficients;
+        let s1 = self.s * c.decay;
+        let (range, hint) = self.basis.regressors_from(s1, self.hint, &mut self.phi);
+        self.hint = hint;
         for ((arm, w), pose) in self.arms.iter_mut().zip(&self.weights).zip(&mut self.poses) {
             let f = forcing(w, &self.phi[range.clone()], range.start);
-            *pose = arm.step(s1, &f, self.tau, dt);
+            *pose = arm.step(s1, &f, &c);
         }
         self.s = s1;
         self.t += dt;

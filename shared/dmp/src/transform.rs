@@ -66,6 +66,29 @@ impl<const N: usize> Gains<N> {
     }
 }
 
+/// The trapezoidal-rule coefficients of [`TransformationSystem::step_with`] for one
+/// `(τ, dt)` and one set of gains.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepCoefficients<const N: usize> {
+    a: f64,
+    one_plus_ad: SVector<f64, N>,
+    inv_det: SVector<f64, N>,
+}
+
+impl<const N: usize> Gains<N> {
+    /// Coefficients for steps of `dt` under time scaling `tau`.
+    pub fn step_coefficients(&self, tau: f64, dt: f64) -> StepCoefficients<N> {
+        let a = 0.5 * dt / tau;
+        let one_plus_ad = self.d.map(|d| 1.0 + a * d);
+        let inv_det = SVector::from_fn(|j, _| 1.0 / (one_plus_ad[j] + a * a * self.k[j]));
+        StepCoefficients {
+            a,
+            one_plus_ad,
+            inv_det,
+        }
+    }
+}
+
 /// `r = g − (g − x0) s + f`: the point a transformation system is pulled towards.
 pub fn drive<const N: usize>(
     g: &SVector<f64, N>,
@@ -110,16 +133,27 @@ impl<const N: usize> TransformationSystem<N> {
     /// One trapezoidal step of `dt` seconds with drive `r0` at the start and `r1` at the end
     /// (see the module docs). Allocation-free; any `dt > 0` (also variable from step to step).
     pub fn step(&mut self, r0: &SVector<f64, N>, r1: &SVector<f64, N>, tau: f64, dt: f64) {
-        let a = 0.5 * dt / tau;
+        let c = self.gains.step_coefficients(tau, dt);
+        self.step_with(&c, r0, r1);
+    }
+
+    /// As [`TransformationSystem::step`] with coefficients computed once for a fixed
+    /// `(τ, dt)` by [`Gains::step_coefficients`] (saves the divisions in a fixed-rate loop).
+    pub fn step_with(
+        &mut self,
+        c: &StepCoefficients<N>,
+        r0: &SVector<f64, N>,
+        r1: &SVector<f64, N>,
+    ) {
+        let a = c.a;
         for j in 0..N {
             let (k, d) = (self.gains.k[j], self.gains.d[j]);
             let (x, y) = (self.x[j], self.y[j]);
             // (I − aA) z1 = (I + aA) z0 + a b, with A = [[0, 1], [−K, −D]], b = [0, K(r0+r1)].
             let b1 = x + a * y;
             let b2 = y - a * (k * x + d * y) + a * k * (r0[j] + r1[j]);
-            let inv_det = 1.0 / (1.0 + a * d + a * a * k);
-            self.x[j] = ((1.0 + a * d) * b1 + a * b2) * inv_det;
-            self.y[j] = (b2 - a * k * b1) * inv_det;
+            self.x[j] = (c.one_plus_ad[j] * b1 + a * b2) * c.inv_det[j];
+            self.y[j] = (b2 - a * k * b1) * c.inv_det[j];
         }
     }
 
