@@ -138,3 +138,28 @@ fn csv_round_trip_and_sign_flips_give_the_same_report() {
         }
     }
 }
+
+#[test]
+fn per_component_limits_hold_on_the_recording() {
+    use dqdmp_dmp::filter::{FilterConfig, TwistLimit};
+    let samples = recording();
+    let cfg = ExperimentConfig {
+        rate_hz: 10.0,
+        filter: FilterConfig {
+            limit: TwistLimit::PerComponent {
+                max: [0.3, 0.2, 0.4, 0.15, 0.25, 0.2],
+            },
+            ..FilterConfig::default()
+        },
+        trace_every: 0,
+        ..Default::default()
+    };
+    let e = experiment::run(&samples, &cfg).expect("experiment");
+    for r in &e.runs {
+        // Every component of every step (reported and finite-difference) within its limit.
+        assert!(r.max_ratio_sclerp <= 1.0 + 1e-9, "{r:?}");
+        assert!(r.max_ratio_filtered <= 1.0 + 1e-9, "{r:?}");
+        assert!(r.max_ratio_sclerp > 0.99, "the limit is active");
+        assert!(r.final_speed.0 < 1e-6);
+    }
+}
