@@ -73,9 +73,10 @@ impl ArmMount {
     }
 }
 
-/// The dual-arm bench (franka_ros `dual_panda` layout by default).
+/// The dual-arm bench (franka_ros `dual_panda` layout by default). In a file, an arm's table
+/// may set only some fields; the others keep that arm's defaults (its own base position).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(from = "DualArmFile")]
 pub struct DualArmConfig {
     /// The right arm.
     pub right: ArmMount,
@@ -88,6 +89,40 @@ impl Default for DualArmConfig {
         Self {
             right: ArmMount::at([0.0, -0.5, 1.0]),
             left: ArmMount::at([0.0, 0.5, 1.0]),
+        }
+    }
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MountFile {
+    base_position: Option<[f64; 3]>,
+    base_orientation: Option<[f64; 4]>,
+    #[serde(default)]
+    arm: ArmConfig,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct DualArmFile {
+    right: Option<MountFile>,
+    left: Option<MountFile>,
+}
+
+impl From<DualArmFile> for DualArmConfig {
+    fn from(f: DualArmFile) -> Self {
+        let d = Self::default();
+        let merge = |m: Option<MountFile>, def: ArmMount| match m {
+            None => def,
+            Some(m) => ArmMount {
+                base_position: m.base_position.unwrap_or(def.base_position),
+                base_orientation: m.base_orientation.unwrap_or(def.base_orientation),
+                arm: m.arm,
+            },
+        };
+        Self {
+            right: merge(f.right, d.right),
+            left: merge(f.left, d.left),
         }
     }
 }

@@ -17,6 +17,8 @@
 //! - [`sim`]: one arm's controller state machine ([`SimArm`], [`ArmBackend`]).
 //! - [`dual`]: two arms and their base poses. [`rollout`]: trajectory pre-flight check.
 //! - [`vectors`]: `dqdmp arm check-fk`.
+//! - [`service`]: the Zenoh service ([`run`]): command and state keys, control lease,
+//!   control queryable.
 
 // `!(x <= limit)` is deliberate throughout: it is true for NaN, so a NaN value fails a check
 // instead of slipping through as `x > limit` would let it.
@@ -28,6 +30,7 @@ mod error;
 pub mod ik;
 pub mod panda;
 pub mod rollout;
+pub mod service;
 pub mod sim;
 pub mod vectors;
 
@@ -35,4 +38,5 @@ pub use checks::{FrankaError, Violation};
 pub use dual::{ArmSide, DualArm, DualArmConfig};
 pub use error::ArmError;
 pub use rollout::{RolloutOptions, RolloutReport, check_cartesian_rollout};
+pub use service::{ArmServiceConfig, ServiceError, run};
 pub use sim::{ArmBackend, ArmConfig, ArmSnapshot, ArmStatus, SimArm, StopCause};

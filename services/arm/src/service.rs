@@ -1,0 +1,485 @@
+//! The arm service: the dual-arm bench on Zenoh.
+//!
+//! - Subscribes to `<root>/arm/<arm>/command` ([`ArmCommand`], world-frame TCP poses) for the
+//!   arms `right` and `left`, and publishes `<root>/arm/<arm>/state` ([`ArmState`]) at
+//!   [`ArmServiceConfig::state_rate_hz`] (default 1 kHz).
+//! - **Control lease**: the first source (`owner`) whose command reaches an arm without an
+//!   owner holds it; commands of any other owner are refused and counted
+//!   (`refused_commands`). The lease expires when its owner sends nothing for
+//!   [`ArmServiceConfig::lease_timeout_ms`]; the next owner then starts from the current pose.
+//! - **Command timing**: the stream is sampled at 1 kHz, so the interval between two commands of
+//!   one owner is `Δsequence × 1 ms` (transport jitter does not distort the finite
+//!   differences); a command whose sequence is not newer than the last is stale and refused.
+//! - **Watchdog**: per arm ([`crate::ArmConfig::watchdog_timeout`], default 20 ms) in the
+//!   simulation: the arm bridges gaps, then stops within the joint limits and holds.
+//! - **Control queryable** `<root>/arm/<arm>/control/<op>`: `state` (an [`ArmState`]
+//!   snapshot), `reset` (clear a latched error), `move_to_joints` ([`MoveToJoints`], refused
+//!   with `arm_leased` while an owner holds the lease).
+//!
+//! The simulation steps in a dedicated thread on a monotonic clock (1 ms ticks, catching up
+//! after a late wake-up), so the simulated time follows the wall clock.
+
+use crate::dual::{ArmSide, DualArm, DualArmConfig};
+use crate::error::ArmError;
+use crate::sim::{ArmSnapshot, ArmStatus as SimStatus, SimArm};
+use dqdmp_msgs::{
+    ArmCommand, ArmControlOp, ArmControlReply, ArmState, ArmStatus, DecodeError, ErrorReply, Key,
+    MoveToJoints, decode, decode_sample, encode, encoding,
+};
+use dqdmp_runtime::{Counter, ServiceContext};
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+/// The `[arm]` section of the configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ArmServiceConfig {
+    /// The two arms, their base poses and controller settings.
+    pub arms: DualArmConfig,
+    /// State publication rate per arm [Hz], at most the 1 kHz control rate.
+    pub state_rate_hz: f64,
+    /// A lease whose owner sent nothing for this long expires [ms].
+    pub lease_timeout_ms: u64,
+    /// Most control ticks run back to back after a late wake-up; older ones are dropped
+    /// (the simulated clock then slips, logged).
+    pub max_catch_up_ticks: u32,
+}
+
+impl Default for ArmServiceConfig {
+    fn default() -> Self {
+        Self {
+            arms: DualArmConfig::default(),
+            state_rate_hz: 1000.0,
+            lease_timeout_ms: 200,
+            max_catch_up_ticks: 50,
+        }
+    }
+}
+
+/// Why the service could not run.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ServiceError {
+    /// The configuration is invalid.
+    #[error("invalid arm configuration: {0}")]
+    Config(String),
+    /// The arms could not be built.
+    #[error(transparent)]
+    Arm(#[from] ArmError),
+    /// A key could not be built.
+    #[error(transparent)]
+    Key(#[from] dqdmp_msgs::KeyError),
+    /// Zenoh refused a declaration.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    /// The control thread panicked.
+    #[error("control thread failed")]
+    ControlThread,
+}
+
+fn zerr(e: impl std::fmt::Display) -> ServiceError {
+    ServiceError::Zenoh(e.to_string())
+}
+
+#[derive(Debug, Default)]
+struct Lease {
+    owner: Option<String>,
+    last_sequence: u64,
+    last_seen_tick: u64,
+}
+
+#[derive(Debug)]
+struct Core {
+    bench: DualArm<SimArm>,
+    leases: [Lease; 2],
+    refused: [u64; 2],
+    sequence: [u64; 2],
+    tick: u64,
+    lease_ticks: u64,
+}
+
+fn idx(side: ArmSide) -> usize {
+    match side {
+        ArmSide::Right => 0,
+        ArmSide::Left => 1,
+    }
+}
+
+/// The wire status of an arm.
+pub fn wire_status(s: &ArmSnapshot) -> ArmStatus {
+    if s.error.is_some() {
+        return ArmStatus::Error;
+    }
+    match s.status {
+        SimStatus::Idle => ArmStatus::Idle,
+        SimStatus::CartesianStreaming | SimStatus::JointStreaming => ArmStatus::Following,
+        SimStatus::JointMotion => ArmStatus::MovingJoints,
+        SimStatus::Stopping => ArmStatus::Stopping,
+    }
+}
+
+impl Core {
+    fn state(&mut self, side: ArmSide) -> ArmState {
+        let i = idx(side);
+        let s = self.bench.arm(side).snapshot();
+        self.sequence[i] += 1;
+        ArmState {
+            sequence: self.sequence[i],
+            time_ns: dqdmp_msgs::unix_ns(),
+            pose: self.bench.to_world(side, &s.pose),
+            q: s.q,
+            dq: s.dq,
+            tracking_error_m: s.tracking_error_translation,
+            tracking_error_rad: s.tracking_error_rotation,
+            status: wire_status(&s),
+            error: s.error.as_ref().map(|v| v.error.name().to_owned()),
+            owner: self.leases[i].owner.clone(),
+            refused_commands: self.refused[i],
+        }
+    }
+
+    /// One command from the wire. `Err` means refused (and counted).
+    fn command(&mut self, side: ArmSide, cmd: &ArmCommand) -> Result<(), String> {
+        let i = idx(side);
+        let lease = &mut self.leases[i];
+        let dt = match &lease.owner {
+            Some(o) if *o == cmd.owner => {
+                if cmd.sequence <= lease.last_sequence {
+                    self.refused[i] += 1;
+                    return Err(format!(
+                        "stale sequence {} (last {})",
+                        cmd.sequence, lease.last_sequence
+                    ));
+                }
+                (cmd.sequence - lease.last_sequence) as f64 * crate::panda::CONTROL_PERIOD
+            }
+            Some(o) => {
+                self.refused[i] += 1;
+                return Err(format!("arm leased by {o}"));
+            }
+            None => {
+                tracing::info!(arm = side.name(), owner = %cmd.owner, "lease acquired");
+                lease.owner = Some(cmd.owner.clone());
+                crate::panda::CONTROL_PERIOD
+            }
+        };
+        lease.last_sequence = cmd.sequence;
+        lease.last_seen_tick = self.tick;
+        match self
+            .bench
+            .command_pose_world(side, &cmd.pose.to_array(), dt)
+        {
+            Ok(()) => Ok(()),
+            Err(e) => {
+                self.refused[i] += 1;
+                Err(e.to_string())
+            }
+        }
+    }
+
+    fn expire_leases(&mut self) {
+        for side in ArmSide::BOTH {
+            let l = &mut self.leases[idx(side)];
+            if l.owner.is_some() && self.tick.saturating_sub(l.last_seen_tick) > self.lease_ticks {
+                tracing::info!(arm = side.name(), owner = ?l.owner, "lease expired");
+                *l = Lease::default();
+            }
+        }
+    }
+}
+
+fn lock(core: &Mutex<Core>) -> MutexGuard<'_, Core> {
+    // A panic while holding the lock leaves the arms in a consistent state (every mutation is
+    // a whole step or command), so continuing with the data is safe.
+    core.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn error_reply(code: &str, message: impl Into<String>) -> Vec<u8> {
+    let e = ErrorReply {
+        code: code.to_owned(),
+        message: message.into(),
+    };
+    encode(&e).unwrap_or_default()
+}
+
+fn control(
+    core: &Mutex<Core>,
+    side: ArmSide,
+    op: ArmControlOp,
+    payload: Option<Vec<u8>>,
+) -> Result<ArmControlReply, Vec<u8>> {
+    let mut c = lock(core);
+    match op {
+        ArmControlOp::State => Ok(ArmControlReply::State(Box::new(c.state(side)))),
+        ArmControlOp::Reset => {
+            let cleared = c.bench.arm_mut(side).reset_error();
+            Ok(ArmControlReply::Accepted {
+                message: match cleared {
+                    Some(v) => format!("cleared {}", v.error),
+                    None => "no error latched".into(),
+                },
+            })
+        }
+        ArmControlOp::MoveToJoints => {
+            let bytes = payload.ok_or_else(|| {
+                error_reply(
+                    "invalid_request",
+                    "move_to_joints needs a MoveToJoints payload",
+                )
+            })?;
+            let req: MoveToJoints =
+                decode(&bytes).map_err(|e| error_reply("invalid_request", e.to_string()))?;
+            if let Some(o) = &c.leases[idx(side)].owner {
+                return Err(error_reply(
+                    "arm_leased",
+                    format!("arm {} is leased by {o}", side.name()),
+                ));
+            }
+            match c
+                .bench
+                .arm_mut(side)
+                .move_to_joints(&req.q, Some(req.speed_scale))
+            {
+                Ok(d) => Ok(ArmControlReply::Accepted {
+                    message: format!("moving to {:?} in {d:.3} s", req.q),
+                }),
+                Err(e @ ArmError::Latched(_)) => Err(error_reply("error_latched", e.to_string())),
+                Err(e @ ArmError::Busy { .. }) => Err(error_reply("busy", e.to_string())),
+                Err(e) => Err(error_reply("invalid_request", e.to_string())),
+            }
+        }
+    }
+}
+
+/// Run the arm service until `ctx.shutdown` is cancelled.
+pub async fn run(cfg: ArmServiceConfig, ctx: ServiceContext) -> Result<(), ServiceError> {
+    if !(cfg.state_rate_hz > 0.0 && cfg.state_rate_hz <= 1000.0) {
+        return Err(ServiceError::Config(format!(
+            "state_rate_hz {} must be in (0, 1000]",
+            cfg.state_rate_hz
+        )));
+    }
+    let publish_every = (1000.0 / cfg.state_rate_hz).round().max(1.0) as u64;
+    let core = Arc::new(Mutex::new(Core {
+        bench: DualArm::simulated(&cfg.arms)?,
+        leases: Default::default(),
+        refused: [0; 2],
+        sequence: [0; 2],
+        tick: 0,
+        lease_ticks: cfg.lease_timeout_ms,
+    }));
+    let accepted = ctx.health.counter("commands_accepted");
+    let refused = ctx.health.counter("commands_refused");
+    let published = ctx.health.counter("states_published");
+    let session = &ctx.session;
+    let keys = &ctx.keys;
+
+    let mut subscribers = Vec::new();
+    let mut queryables = Vec::new();
+    let mut publishers = Vec::new();
+    for side in ArmSide::BOTH {
+        let name = side.name();
+        let (core_c, acc, rej) = (core.clone(), accepted.clone(), refused.clone());
+        let sub = session
+            .declare_subscriber(keys.arm_command(name)?)
+            .callback(move |sample| {
+                let cmd = match decode_sample::<ArmCommand>(&sample) {
+                    Ok(c) => c,
+                    Err(e) => {
+                        on_undecodable(&core_c, side, &e);
+                        rej.inc();
+                        return;
+                    }
+                };
+                let r = lock(&core_c).command(side, &cmd);
+                match r {
+                    Ok(()) => acc.inc(),
+                    Err(why) => {
+                        rej.inc();
+                        tracing::debug!(arm = side.name(), owner = %cmd.owner, %why, "command refused");
+                    }
+                }
+            })
+            .await
+            .map_err(zerr)?;
+        subscribers.push(sub);
+        let core_q = core.clone();
+        let keys_q = keys.clone();
+        let q = session
+            .declare_queryable(keys.arm_control_queryable(name)?)
+            .callback(move |query| {
+                let op = match keys_q.parse(query.key_expr().as_str()) {
+                    Some(Key::ArmControl { op, .. }) => op,
+                    _ => {
+                        let r = query
+                            .reply_err(error_reply(
+                                "invalid_request",
+                                format!("unknown control key {}", query.key_expr()),
+                            ))
+                            .encoding(encoding::<ErrorReply>())
+                            .wait();
+                        if let Err(e) = r {
+                            tracing::debug!(error = %e, "reply failed");
+                        }
+                        return;
+                    }
+                };
+                let payload = query.payload().map(|p| p.to_bytes().to_vec());
+                let reply = control(&core_q, side, op, payload);
+                let r = match reply.map(|ok| encode(&ok)) {
+                    Ok(Ok(bytes)) => query
+                        .reply(query.key_expr().clone(), bytes)
+                        .encoding(encoding::<ArmControlReply>())
+                        .wait(),
+                    Ok(Err(e)) => query
+                        .reply_err(error_reply("internal", e.to_string()))
+                        .encoding(encoding::<ErrorReply>())
+                        .wait(),
+                    Err(err_bytes) => query
+                        .reply_err(err_bytes)
+                        .encoding(encoding::<ErrorReply>())
+                        .wait(),
+                };
+                if let Err(e) = r {
+                    tracing::debug!(error = %e, "reply failed");
+                }
+            })
+            .await
+            .map_err(zerr)?;
+        queryables.push(q);
+        let p = session
+            .declare_publisher(keys.arm_state(name)?)
+            .encoding(encoding::<ArmState>())
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
+            .express(true)
+            .await
+            .map_err(zerr)?;
+        publishers.push(p);
+    }
+    tracing::info!(
+        rate_hz = cfg.state_rate_hz,
+        lease_timeout_ms = cfg.lease_timeout_ms,
+        "arm service running: right and left"
+    );
+
+    let stop = Arc::new(AtomicBool::new(false));
+    // The control loop hands states to a publisher thread through a bounded queue and never
+    // waits for it: a slow subscriber (an in-process FIFO handler blocks its publisher) must not
+    // stall the 1 kHz loop. States that do not fit are dropped and counted.
+    let (tx, rx) = std::sync::mpsc::sync_channel::<[ArmState; 2]>(256);
+    let dropped = ctx.health.counter("states_dropped");
+    let publisher_thread = std::thread::Builder::new()
+        .name("arm-publish".into())
+        .spawn(move || publish_loop(&rx, &publishers, &published))
+        .map_err(|e| ServiceError::Config(format!("cannot start the publisher thread: {e}")))?;
+    let stop_t = stop.clone();
+    let core_t = core.clone();
+    let max_catch_up = u64::from(cfg.max_catch_up_ticks.max(1));
+    let thread = std::thread::Builder::new()
+        .name("arm-control".into())
+        .spawn(move || control_loop(&core_t, &tx, publish_every, max_catch_up, &stop_t, &dropped))
+        .map_err(|e| ServiceError::Config(format!("cannot start the control thread: {e}")))?;
+
+    ctx.shutdown.cancelled().await;
+    stop.store(true, Ordering::Relaxed);
+    // The control thread drops the queue's sender when it ends, which ends the publisher.
+    let joined =
+        tokio::task::spawn_blocking(move || (thread.join(), publisher_thread.join())).await;
+    for s in subscribers {
+        s.undeclare().await.map_err(zerr)?;
+    }
+    for q in queryables {
+        q.undeclare().await.map_err(zerr)?;
+    }
+    match joined {
+        Ok((Ok(()), Ok(()))) => {
+            tracing::info!("arm service stopped");
+            Ok(())
+        }
+        _ => Err(ServiceError::ControlThread),
+    }
+}
+
+/// A command that does not decode: refused. If it is a broken pose while the arm follows a
+/// stream, the stream itself is broken, so the arm stops on `invalid_frame` as the FCI would.
+fn on_undecodable(core: &Mutex<Core>, side: ArmSide, e: &DecodeError) {
+    tracing::debug!(arm = side.name(), error = %e, "undecodable command");
+    let mut c = lock(core);
+    c.refused[idx(side)] += 1;
+    if matches!(e, DecodeError::Pose(_)) && c.leases[idx(side)].owner.is_some() {
+        let _ = c
+            .bench
+            .arm_mut(side)
+            .command_pose(&[f64::NAN; 8], crate::panda::CONTROL_PERIOD);
+    }
+}
+
+fn publish_loop(
+    rx: &std::sync::mpsc::Receiver<[ArmState; 2]>,
+    publishers: &[zenoh::pubsub::Publisher<'static>],
+    published: &Counter,
+) {
+    while let Ok(states) = rx.recv() {
+        for (p, s) in publishers.iter().zip(states.iter()) {
+            match encode(s) {
+                Ok(bytes) => match p.put(bytes).wait() {
+                    Ok(()) => published.inc(),
+                    Err(e) => tracing::debug!(error = %e, "state publish failed"),
+                },
+                Err(e) => tracing::error!(error = %e, "state does not encode"),
+            }
+        }
+    }
+}
+
+fn control_loop(
+    core: &Mutex<Core>,
+    tx: &std::sync::mpsc::SyncSender<[ArmState; 2]>,
+    publish_every: u64,
+    max_catch_up: u64,
+    stop: &AtomicBool,
+    dropped: &Counter,
+) {
+    let period = Duration::from_millis(1);
+    let start = Instant::now();
+    let mut done: u64 = 0;
+    while !stop.load(Ordering::Relaxed) {
+        let due = (start.elapsed().as_nanos() / period.as_nanos()) as u64;
+        if due <= done {
+            let next = start + period * u32::try_from(done + 1).unwrap_or(u32::MAX);
+            std::thread::sleep(next.saturating_duration_since(Instant::now()));
+            continue;
+        }
+        let mut behind = due - done;
+        if behind > max_catch_up {
+            tracing::warn!(
+                skipped = behind - max_catch_up,
+                "control loop late; dropping ticks"
+            );
+            done = due - max_catch_up;
+            behind = max_catch_up;
+        }
+        for _ in 0..behind {
+            let states = {
+                let mut c = lock(core);
+                c.bench.step();
+                c.tick += 1;
+                c.expire_leases();
+                if c.tick % publish_every == 0 {
+                    Some([c.state(ArmSide::Right), c.state(ArmSide::Left)])
+                } else {
+                    None
+                }
+            };
+            done += 1;
+            if let Some(states) = states {
+                if tx.try_send(states).is_err() {
+                    dropped.inc();
+                }
+            }
+        }
+    }
+}

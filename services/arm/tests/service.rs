@@ -1,0 +1,342 @@
+//! The arm service in-process on Zenoh (one loopback session, multicast scouting off): lease,
+//! watchdog, control queryable. Every await is time-limited.
+
+use dqdmp_arm::panda::{PANDA_JOINT_LIMITS, Q_READY};
+use dqdmp_arm::{ArmServiceConfig, ServiceError};
+use dqdmp_dq::Udq;
+use dqdmp_dq::nalgebra::Vector3;
+use dqdmp_msgs::{
+    ArmCommand, ArmControlOp, ArmControlReply, ArmState, ArmStatus, ErrorReply, Keys, MoveToJoints,
+    decode, encode, encoding,
+};
+use dqdmp_runtime::{CommonArgs, Node};
+use std::future::IntoFuture;
+use std::time::Duration;
+use tokio::task::JoinHandle;
+
+const T: Duration = Duration::from_secs(10);
+
+async fn within<F: IntoFuture>(f: F) -> F::Output {
+    tokio::time::timeout(T, f.into_future())
+        .await
+        .expect("timed out")
+}
+
+struct Bench {
+    node: Node,
+    service: JoinHandle<Result<(), ServiceError>>,
+}
+
+impl Bench {
+    async fn start(cfg: ArmServiceConfig) -> Self {
+        let node = within(Node::open(&CommonArgs::default()))
+            .await
+            .expect("session");
+        assert!(!node.settings.multicast_scouting);
+        let ctx = within(node.service("arm")).await.expect("service context");
+        let service = tokio::spawn(dqdmp_arm::run(cfg, ctx));
+        let b = Self { node, service };
+        // The service is up once its queryable answers.
+        for _ in 0..200 {
+            if b.try_control("right", ArmControlOp::State, None)
+                .await
+                .is_some()
+            {
+                return b;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        panic!("arm service did not come up");
+    }
+
+    fn keys(&self) -> &Keys {
+        &self.node.keys
+    }
+
+    async fn try_control(
+        &self,
+        arm: &str,
+        op: ArmControlOp,
+        payload: Option<Vec<u8>>,
+    ) -> Option<Result<ArmControlReply, ErrorReply>> {
+        let key = self.keys().arm_control(arm, op).expect("key");
+        let mut get = self.node.session.get(key).timeout(Duration::from_secs(2));
+        if let Some(p) = payload {
+            get = get.payload(p);
+        }
+        let replies = within(get).await.expect("get");
+        let reply = within(replies.recv_async()).await.ok()?;
+        Some(match reply.result() {
+            Ok(s) => Ok(decode::<ArmControlReply>(&s.payload().to_bytes()).expect("reply decodes")),
+            Err(e) => Err(decode::<ErrorReply>(&e.payload().to_bytes()).expect("error decodes")),
+        })
+    }
+
+    async fn control(
+        &self,
+        arm: &str,
+        op: ArmControlOp,
+        payload: Option<Vec<u8>>,
+    ) -> Result<ArmControlReply, ErrorReply> {
+        self.try_control(arm, op, payload).await.expect("a reply")
+    }
+
+    async fn state(&self, arm: &str) -> ArmState {
+        match self.control(arm, ArmControlOp::State, None).await {
+            Ok(ArmControlReply::State(s)) => *s,
+            other => panic!("not a state: {other:?}"),
+        }
+    }
+
+    async fn send(&self, arm: &str, owner: &str, sequence: u64, pose: &Udq) {
+        let cmd = ArmCommand {
+            owner: owner.into(),
+            sequence,
+            time_ns: dqdmp_msgs::unix_ns(),
+            pose: *pose,
+            velocity: None,
+        };
+        let key = self.keys().arm_command(arm).expect("key");
+        within(
+            self.node
+                .session
+                .put(key, encode(&cmd).expect("encodes"))
+                .encoding(encoding::<ArmCommand>()),
+        )
+        .await
+        .expect("put");
+    }
+
+    async fn wait_for(&self, arm: &str, what: impl Fn(&ArmState) -> bool) -> ArmState {
+        let mut s = self.state(arm).await;
+        for _ in 0..500 {
+            if what(&s) {
+                return s;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+            s = self.state(arm).await;
+        }
+        panic!("condition not reached on {arm}: {s:?}");
+    }
+
+    async fn stop(self) {
+        self.node.shutdown.cancel();
+        within(self.service)
+            .await
+            .expect("joined")
+            .expect("service ran cleanly");
+        within(self.node.close()).await.expect("close");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_owner_at_a_time_and_the_lease_expires_when_silent() {
+    let b = Bench::start(ArmServiceConfig::default()).await;
+    let s0 = b.state("right").await;
+    assert_eq!(s0.status, ArmStatus::Idle);
+    assert_eq!(s0.owner, None);
+    let p0 = s0.pose;
+    // The world-frame pose: base (0, −0.5, 1) + ready TCP (0.3069, 0, 0.4869).
+    assert!((p0.translation() - Vector3::new(0.3069, -0.5, 1.4869)).amax() < 6e-5);
+    for seq in 1..=40 {
+        b.send("right", "teleop/a", seq, &p0).await;
+        if seq % 8 == 0 {
+            b.send("right", "skill/b", seq, &p0).await;
+        }
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    }
+    let s = b.wait_for("right", |s| s.refused_commands >= 5).await;
+    assert_eq!(s.owner.as_deref(), Some("teleop/a"));
+    assert_eq!(s.refused_commands, 5, "exactly the other owner's commands");
+    assert_eq!(s.error, None);
+    // The left arm is untouched.
+    let l = b.state("left").await;
+    assert_eq!((l.owner, l.refused_commands), (None, 0));
+    // While leased, a joint move is refused.
+    let mv = encode(&MoveToJoints {
+        q: Q_READY,
+        speed_scale: 0.5,
+    })
+    .expect("encodes");
+    let r = b
+        .control("right", ArmControlOp::MoveToJoints, Some(mv))
+        .await;
+    assert_eq!(r.expect_err("leased").code, "arm_leased");
+    // Silence: the lease (200 ms) expires; the other owner takes over from the current pose.
+    let s = b.wait_for("right", |s| s.owner.is_none()).await;
+    assert_eq!(s.status, ArmStatus::Idle);
+    for seq in 100..110 {
+        b.send("right", "skill/b", seq, &s.pose).await;
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    }
+    let s = b.wait_for("right", |s| s.owner.is_some()).await;
+    assert_eq!(s.owner.as_deref(), Some("skill/b"));
+    assert_eq!(s.refused_commands, 5);
+    b.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn watchdog_stops_a_silent_owner_without_a_jump() {
+    let b = Bench::start(ArmServiceConfig::default()).await;
+    let p0 = b.state("left").await.pose;
+    let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::<ArmState>::new()));
+    let sink = seen.clone();
+    let sub = within(
+        b.node
+            .session
+            .declare_subscriber(b.keys().arm_state("left").expect("key"))
+            .callback(move |sample| {
+                let s: ArmState = decode(&sample.payload().to_bytes()).expect("state decodes");
+                sink.lock().expect("lock").push(s);
+            }),
+    )
+    .await
+    .expect("subscriber");
+    // A 0.1 m quintic along world y over 1 s, cut off after 0.4 s (moving at ≈ 0.13 m/s).
+    // The sequence is the sender's millisecond clock, so a late wake-up of this task sends a
+    // pose that is consistent with the elapsed time.
+    let start = tokio::time::Instant::now();
+    let mut last = 0;
+    while last < 400 {
+        let seq = start.elapsed().as_millis() as u64 + 1;
+        if seq > last {
+            let tau = (seq - 1) as f64 / 1000.0;
+            let s = tau * tau * tau * (10.0 - 15.0 * tau + 6.0 * tau * tau);
+            let pose = Udq::from_translation(&Vector3::new(0.0, 0.1 * s, 0.0)) * p0;
+            b.send("left", "teleop/x", seq, &pose).await;
+            last = seq;
+        }
+        tokio::time::sleep(Duration::from_micros(500)).await;
+    }
+    let s = b.wait_for("left", |s| s.status == ArmStatus::Idle).await;
+    assert_eq!(s.error, None, "{s:?}");
+    assert!(
+        s.pose.translation().y - p0.translation().y > 0.01,
+        "it moved"
+    );
+    // Every published state, in order: the stop is continuous within the joint limits.
+    drop(sub);
+    let states = seen.lock().expect("lock").clone();
+    assert!(states.len() > 300, "{} states", states.len());
+    assert!(states.iter().any(|s| s.status == ArmStatus::Stopping));
+    let dt = 1e-3;
+    let mut checked = 0;
+    for w in states.windows(3) {
+        if w[1].sequence != w[0].sequence + 1 || w[2].sequence != w[1].sequence + 1 {
+            continue; // a dropped sample (congestion control Drop) or a query in between
+        }
+        for i in 0..7 {
+            let v1 = (w[1].q[i] - w[0].q[i]) / dt;
+            let v2 = (w[2].q[i] - w[1].q[i]) / dt;
+            assert!(v2.abs() <= PANDA_JOINT_LIMITS.dq_max[i]);
+            assert!(
+                ((v2 - v1) / dt).abs() <= PANDA_JOINT_LIMITS.ddq_max[i] * 1.0001,
+                "joint {i} accel"
+            );
+        }
+        checked += 1;
+    }
+    assert!(checked > 200);
+    b.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn control_queryable_moves_resets_and_refuses_bad_requests() {
+    let b = Bench::start(ArmServiceConfig::default()).await;
+    // A first command 1 cm away from the pose: start_pose_invalid, latched.
+    let p0 = b.state("right").await.pose;
+    let far = Udq::from_translation(&Vector3::new(0.01, 0.0, 0.0)) * p0;
+    b.send("right", "teleop/a", 1, &far).await;
+    let s = b.wait_for("right", |s| s.error.is_some()).await;
+    assert_eq!(
+        s.error.as_deref(),
+        Some("cartesian_position_motion_generator_start_pose_invalid")
+    );
+    assert_eq!(s.status, ArmStatus::Error);
+    assert_eq!(s.refused_commands, 1);
+    // Garbage on the command key is refused and counted, nothing else.
+    let key = b.keys().arm_command("right").expect("key");
+    within(b.node.session.put(key, vec![1u8, 2, 3]))
+        .await
+        .expect("put");
+    let s = b.wait_for("right", |s| s.refused_commands == 2).await;
+    assert_eq!(
+        s.error.as_deref(),
+        Some("cartesian_position_motion_generator_start_pose_invalid")
+    );
+    // Reset clears the error.
+    match b.control("right", ArmControlOp::Reset, None).await {
+        Ok(ArmControlReply::Accepted { message }) => {
+            assert!(message.contains("start_pose_invalid"), "{message}")
+        }
+        other => panic!("{other:?}"),
+    }
+    let s = b.wait_for("right", |s| s.owner.is_none()).await;
+    assert_eq!(s.error, None);
+    assert_eq!(s.status, ArmStatus::Idle);
+    // Joint moves: bad requests are refused with a reason; a good one reaches its goal.
+    let r = b.control("right", ArmControlOp::MoveToJoints, None).await;
+    assert_eq!(r.expect_err("no payload").code, "invalid_request");
+    let mut bad = Q_READY;
+    bad[3] = 0.5;
+    let r = b
+        .control(
+            "right",
+            ArmControlOp::MoveToJoints,
+            Some(
+                encode(&MoveToJoints {
+                    q: bad,
+                    speed_scale: 0.5,
+                })
+                .expect("enc"),
+            ),
+        )
+        .await;
+    assert_eq!(r.expect_err("outside limits").code, "invalid_request");
+    let goal = [0.2, -0.6, 0.1, -2.2, 0.0, 1.7, 0.6];
+    let r = b
+        .control(
+            "right",
+            ArmControlOp::MoveToJoints,
+            Some(
+                encode(&MoveToJoints {
+                    q: goal,
+                    speed_scale: 1.0,
+                })
+                .expect("enc"),
+            ),
+        )
+        .await;
+    assert!(matches!(r, Ok(ArmControlReply::Accepted { .. })), "{r:?}");
+    let moving = b.state("right").await;
+    assert_eq!(moving.status, ArmStatus::MovingJoints);
+    let s = b.wait_for("right", |s| s.status == ArmStatus::Idle).await;
+    assert_eq!(s.q, goal);
+    // An unknown arm has no queryable: no reply at all.
+    assert!(
+        b.try_control("middle", ArmControlOp::State, None)
+            .await
+            .is_none()
+    );
+    b.stop().await;
+}
+
+#[test]
+fn service_config_parses_from_toml_with_defaults() {
+    let cfg: ArmServiceConfig = toml::from_str(
+        r#"
+        state_rate_hz = 250.0
+        [arms.right]
+        base_position = [0.0, -0.6, 0.9]
+        [arms.left.arm]
+        watchdog_timeout = 0.05
+        "#,
+    )
+    .expect("parses");
+    assert_eq!(cfg.state_rate_hz, 250.0);
+    assert_eq!(cfg.arms.right.base_position, [0.0, -0.6, 0.9]);
+    assert_eq!(cfg.arms.left.base_position, [0.0, 0.5, 1.0]);
+    assert_eq!(cfg.arms.left.arm.watchdog_timeout, 0.05);
+    assert_eq!(cfg.arms.right.arm.watchdog_timeout, 0.02);
+    assert!(toml::from_str::<ArmServiceConfig>("bogus = 1").is_err());
+}
