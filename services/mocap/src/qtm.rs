@@ -1,0 +1,537 @@
+//! A Qualisys Track Manager RT protocol client for 6DOF bodies (protocol 1.25, TCP, the
+//! little-endian port 22223), and [`FakeQtm`], a minimal server speaking the same subset.
+//!
+//! Session: read the welcome, `Version 1.25`, `GetParameters 6D` (XML with the body names in
+//! stream order), `StreamFrames AllFrames 6DRes`; then data packets. Every packet is
+//! `<u32 size incl. header><u32 type>` little-endian; commands are NUL-terminated ASCII.
+//! A 6D(Res) component holds per body 3 f32 position (mm) and 9 f32 rotation (column-major),
+//! plus an f32 residual (mm) for 6DRes; a body QTM lost comes as NaN and becomes a gap.
+//! A malformed packet is counted and skipped; a broken connection is retried until shutdown.
+
+use crate::{BodyObservation, MocapCounters, SourceFrame, pose_from_rt};
+use dqdmp_dq::Udq;
+use std::time::Duration;
+use thiserror::Error;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::mpsc;
+use tokio_util::sync::CancellationToken;
+
+/// Packet types.
+pub mod kind {
+    /// Error string.
+    pub const ERROR: u32 = 0;
+    /// Command string (and command replies).
+    pub const COMMAND: u32 = 1;
+    /// XML string.
+    pub const XML: u32 = 2;
+    /// Data frame.
+    pub const DATA: u32 = 3;
+    /// No more data.
+    pub const NO_MORE_DATA: u32 = 4;
+    /// Event (one byte).
+    pub const EVENT: u32 = 6;
+}
+
+/// Component types this client reads.
+pub mod component {
+    /// 6DOF: position + rotation matrix.
+    pub const SIX_D: u32 = 5;
+    /// 6DOF with residual.
+    pub const SIX_D_RES: u32 = 11;
+}
+
+/// Largest packet accepted; QTM frames with a few dozen bodies are a few kB.
+pub const MAX_PACKET: usize = 4 * 1024 * 1024;
+
+/// Orthonormality tolerance for f32 rotation matrices.
+pub const ROTATION_TOLERANCE: f64 = 1e-3;
+
+/// A protocol violation.
+#[derive(Debug, Error, PartialEq)]
+#[non_exhaustive]
+pub enum QtmError {
+    /// A size field that cannot be right.
+    #[error("bad packet size {0}")]
+    Size(u32),
+    /// The data ended inside a structure.
+    #[error("truncated {0}")]
+    Truncated(&'static str),
+    /// The server answered with an error packet.
+    #[error("server error: {0}")]
+    Server(String),
+    /// An unexpected reply.
+    #[error("unexpected reply to {command:?}: {reply:?}")]
+    Unexpected {
+        /// The command sent.
+        command: String,
+        /// What came back.
+        reply: String,
+    },
+    /// Socket error.
+    #[error("io: {0}")]
+    Io(String),
+}
+
+impl From<std::io::Error> for QtmError {
+    fn from(e: std::io::Error) -> Self {
+        Self::Io(e.to_string())
+    }
+}
+
+/// A packet: header + body.
+pub fn packet(kind: u32, body: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(8 + body.len());
+    out.extend_from_slice(&((8 + body.len()) as u32).to_le_bytes());
+    out.extend_from_slice(&kind.to_le_bytes());
+    out.extend_from_slice(body);
+    out
+}
+
+/// A NUL-terminated string packet (commands and replies).
+pub fn string_packet(kind: u32, s: &str) -> Vec<u8> {
+    let mut b = s.as_bytes().to_vec();
+    b.push(0);
+    packet(kind, &b)
+}
+
+/// Reads one packet: `(type, body)`.
+pub async fn read_packet(s: &mut TcpStream) -> Result<(u32, Vec<u8>), QtmError> {
+    let mut h = [0u8; 8];
+    s.read_exact(&mut h).await?;
+    let size = u32::from_le_bytes([h[0], h[1], h[2], h[3]]);
+    let kind = u32::from_le_bytes([h[4], h[5], h[6], h[7]]);
+    let len = size as usize;
+    if !(8..=MAX_PACKET).contains(&len) {
+        return Err(QtmError::Size(size));
+    }
+    let mut body = vec![0u8; len - 8];
+    s.read_exact(&mut body).await?;
+    Ok((kind, body))
+}
+
+/// The text of a string packet (up to the first NUL).
+pub fn packet_text(body: &[u8]) -> String {
+    let end = body.iter().position(|&b| b == 0).unwrap_or(body.len());
+    String::from_utf8_lossy(&body[..end]).into_owned()
+}
+
+/// The body names of a `GetParameters 6D` reply, in stream order.
+pub fn body_names(xml: &str) -> Vec<String> {
+    let mut names = Vec::new();
+    let mut rest = xml;
+    while let Some(i) = rest.find("<Body>") {
+        rest = &rest[i + 6..];
+        let end = rest.find("</Body>").unwrap_or(rest.len());
+        let block = &rest[..end];
+        if let Some(a) = block.find("<Name>")
+            && let Some(b) = block[a + 6..].find("</Name>")
+        {
+            names.push(unescape(block[a + 6..a + 6 + b].trim()));
+        }
+        rest = &rest[end..];
+    }
+    names
+}
+
+fn unescape(s: &str) -> String {
+    s.replace("&lt;", "<")
+        .replace("&gt;", ">")
+        .replace("&quot;", "\"")
+        .replace("&apos;", "'")
+        .replace("&amp;", "&")
+}
+
+/// One body of a data frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QtmBody {
+    /// Pose in metres, `None` if lost (NaN) or not a rotation.
+    pub pose: Option<Udq>,
+    /// Residual, m.
+    pub residual: Option<f64>,
+    /// The body was present but its rotation matrix was not orthonormal.
+    pub invalid: bool,
+}
+
+/// The 6D content of a data packet.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QtmFrame {
+    /// Microseconds from the start of the capture.
+    pub timestamp_us: i64,
+    /// Frame number.
+    pub frame: u32,
+    /// Bodies in stream order (empty if the packet had no 6D component).
+    pub bodies: Vec<QtmBody>,
+}
+
+struct Cursor<'a> {
+    b: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Cursor<'a> {
+    fn take(&mut self, n: usize, what: &'static str) -> Result<&'a [u8], QtmError> {
+        let end = self.at.checked_add(n).ok_or(QtmError::Truncated(what))?;
+        let s = self.b.get(self.at..end).ok_or(QtmError::Truncated(what))?;
+        self.at = end;
+        Ok(s)
+    }
+    fn u32(&mut self, what: &'static str) -> Result<u32, QtmError> {
+        let s = self.take(4, what)?;
+        Ok(u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
+    }
+    fn f32(&mut self, what: &'static str) -> Result<f32, QtmError> {
+        Ok(f32::from_bits(self.u32(what)?))
+    }
+}
+
+/// Parses the body of a data packet (type 3). Components other than 6D/6DRes are skipped.
+pub fn parse_data(body: &[u8]) -> Result<QtmFrame, QtmError> {
+    let mut c = Cursor { b: body, at: 0 };
+    let ts = c.take(8, "frame header")?;
+    let timestamp_us = i64::from_le_bytes([ts[0], ts[1], ts[2], ts[3], ts[4], ts[5], ts[6], ts[7]]);
+    let frame = c.u32("frame header")?;
+    let count = c.u32("frame header")?;
+    let mut bodies = Vec::new();
+    for _ in 0..count {
+        let size = c.u32("component header")?;
+        let ctype = c.u32("component header")?;
+        let len = (size as usize).checked_sub(8).ok_or(QtmError::Size(size))?;
+        let data = c.take(len, "component")?;
+        if ctype == component::SIX_D || ctype == component::SIX_D_RES {
+            bodies = parse_6d(data, ctype == component::SIX_D_RES)?;
+        }
+    }
+    Ok(QtmFrame {
+        timestamp_us,
+        frame,
+        bodies,
+    })
+}
+
+fn parse_6d(data: &[u8], with_residual: bool) -> Result<Vec<QtmBody>, QtmError> {
+    let mut c = Cursor { b: data, at: 0 };
+    let n = c.u32("6D body count")?;
+    c.take(4, "6D rates")?;
+    let per = if with_residual { 13 } else { 12 } * 4;
+    if (n as usize).saturating_mul(per) > data.len() {
+        return Err(QtmError::Truncated("6D bodies"));
+    }
+    let mut out = Vec::with_capacity(n as usize);
+    for _ in 0..n {
+        let mut v = [0f64; 13];
+        for x in v.iter_mut().take(per / 4) {
+            *x = f64::from(c.f32("6D body")?);
+        }
+        let t = [v[0] / 1000.0, v[1] / 1000.0, v[2] / 1000.0];
+        let m: [f64; 9] = [v[3], v[4], v[5], v[6], v[7], v[8], v[9], v[10], v[11]];
+        let lost = v[..12].iter().any(|x| x.is_nan());
+        let pose = if lost {
+            None
+        } else {
+            pose_from_rt(&m, t, ROTATION_TOLERANCE)
+        };
+        let residual = (with_residual && v[12].is_finite() && v[12] >= 0.0).then(|| v[12] / 1000.0);
+        out.push(QtmBody {
+            invalid: !lost && pose.is_none(),
+            pose,
+            residual: if pose.is_some() { residual } else { None },
+        });
+    }
+    Ok(out)
+}
+
+async fn command(s: &mut TcpStream, cmd: &str) -> Result<(u32, String), QtmError> {
+    s.write_all(&string_packet(kind::COMMAND, cmd)).await?;
+    loop {
+        let (k, body) = read_packet(s).await?;
+        match k {
+            kind::EVENT => continue,
+            kind::ERROR => return Err(QtmError::Server(packet_text(&body))),
+            _ => return Ok((k, packet_text(&body))),
+        }
+    }
+}
+
+async fn session(
+    addr: &str,
+    tx: &mpsc::Sender<SourceFrame>,
+    counters: &MocapCounters,
+) -> Result<(), QtmError> {
+    let mut s = TcpStream::connect(addr).await?;
+    s.set_nodelay(true)?;
+    let (k, welcome) = read_packet(&mut s).await?;
+    if k != kind::COMMAND || !welcome.starts_with(b"QTM RT Interface connected") {
+        return Err(QtmError::Unexpected {
+            command: "<connect>".into(),
+            reply: packet_text(&welcome),
+        });
+    }
+    let (_, v) = command(&mut s, "Version 1.25").await?;
+    if !v.starts_with("Version set to") {
+        return Err(QtmError::Unexpected {
+            command: "Version 1.25".into(),
+            reply: v,
+        });
+    }
+    let (k, xml) = command(&mut s, "GetParameters 6D").await?;
+    if k != kind::XML {
+        return Err(QtmError::Unexpected {
+            command: "GetParameters 6D".into(),
+            reply: xml,
+        });
+    }
+    let names = body_names(&xml);
+    tracing::info!(addr, bodies = ?names, "connected to QTM");
+    counters.connects.inc();
+    s.write_all(&string_packet(
+        kind::COMMAND,
+        "StreamFrames AllFrames 6DRes",
+    ))
+    .await?;
+    loop {
+        let (k, body) = read_packet(&mut s).await?;
+        match k {
+            kind::DATA => match parse_data(&body) {
+                Ok(f) => {
+                    let mut bodies = Vec::with_capacity(f.bodies.len());
+                    for (i, b) in f.bodies.into_iter().enumerate() {
+                        if b.invalid {
+                            counters.invalid.inc();
+                        }
+                        let name = names.get(i).cloned().unwrap_or_else(|| format!("body{i}"));
+                        bodies.push(BodyObservation {
+                            body: name,
+                            pose: b.pose,
+                            residual: b.residual,
+                        });
+                    }
+                    let frame = SourceFrame {
+                        time: f.timestamp_us as f64 * 1e-6,
+                        bodies,
+                    };
+                    if tx.send(frame).await.is_err() {
+                        return Ok(());
+                    }
+                }
+                Err(e) => {
+                    counters.invalid.inc();
+                    tracing::warn!(error = %e, "bad QTM data packet skipped");
+                }
+            },
+            kind::ERROR => tracing::warn!(msg = packet_text(&body), "QTM error"),
+            kind::NO_MORE_DATA => tracing::info!("QTM: no more data"),
+            _ => {}
+        }
+    }
+}
+
+/// Streams from QTM at `host:port` into `tx`, reconnecting after `retry`, until shutdown or the
+/// receiver is gone.
+pub async fn stream(
+    host: &str,
+    port: u16,
+    retry: Duration,
+    tx: mpsc::Sender<SourceFrame>,
+    shutdown: CancellationToken,
+    counters: MocapCounters,
+) {
+    let addr = format!("{host}:{port}");
+    while !tx.is_closed() {
+        tokio::select! {
+            () = shutdown.cancelled() => return,
+            r = session(&addr, &tx, &counters) => match r {
+                Ok(()) => return,
+                Err(e) => tracing::warn!(addr, error = %e, ?retry, "QTM connection lost; retrying"),
+            },
+        }
+        tokio::select! {
+            () = shutdown.cancelled() => return,
+            () = tokio::time::sleep(retry) => {}
+        }
+    }
+}
+
+/// One body of a fake frame: position (mm) + column-major rotation + residual (mm), or lost.
+pub type FakeBody = Option<([f32; 3], [f32; 9], f32)>;
+
+/// Encodes a data packet with one 6DRes component.
+pub fn data_packet(timestamp_us: i64, frame: u32, bodies: &[FakeBody]) -> Vec<u8> {
+    let mut comp = Vec::new();
+    comp.extend_from_slice(&(bodies.len() as u32).to_le_bytes());
+    comp.extend_from_slice(&[0u8; 4]);
+    for b in bodies {
+        let vals: Vec<f32> = match b {
+            Some((p, r, res)) => p.iter().chain(r.iter()).copied().chain([*res]).collect(),
+            None => vec![f32::NAN; 13],
+        };
+        for v in vals {
+            comp.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    let mut body = Vec::new();
+    body.extend_from_slice(&timestamp_us.to_le_bytes());
+    body.extend_from_slice(&frame.to_le_bytes());
+    body.extend_from_slice(&1u32.to_le_bytes());
+    body.extend_from_slice(&((comp.len() + 8) as u32).to_le_bytes());
+    body.extend_from_slice(&component::SIX_D_RES.to_le_bytes());
+    body.extend_from_slice(&comp);
+    packet(kind::DATA, &body)
+}
+
+/// A minimal QTM RT server for tests and demos: answers the handshake, then streams the given
+/// frames at `rate_hz` (timestamps `k / rate_hz`) to each client, then goes quiet. Raw bytes in
+/// `garbage_after` are written once after that many frames, to test the client's recovery.
+#[derive(Debug, Clone)]
+pub struct FakeQtm {
+    /// Body names, in stream order.
+    pub names: Vec<String>,
+    /// Frames to stream.
+    pub frames: Vec<Vec<FakeBody>>,
+    /// Streaming rate.
+    pub rate_hz: f64,
+    /// Optional `(after n frames, bytes)` to send once.
+    pub garbage_after: Option<(usize, Vec<u8>)>,
+}
+
+impl FakeQtm {
+    /// Binds `127.0.0.1:0` and serves until `shutdown`; returns the bound port.
+    pub async fn spawn(self, shutdown: CancellationToken) -> std::io::Result<u16> {
+        let listener = TcpListener::bind("127.0.0.1:0").await?;
+        let port = listener.local_addr()?.port();
+        tokio::spawn(async move {
+            loop {
+                let conn = tokio::select! {
+                    () = shutdown.cancelled() => return,
+                    c = listener.accept() => c,
+                };
+                let Ok((sock, _)) = conn else { continue };
+                let me = self.clone();
+                let stop = shutdown.clone();
+                tokio::spawn(async move {
+                    tokio::select! {
+                        () = stop.cancelled() => {}
+                        r = me.serve(sock) => if let Err(e) = r {
+                            tracing::debug!(error = %e, "fake QTM client gone");
+                        },
+                    }
+                });
+            }
+        });
+        Ok(port)
+    }
+
+    async fn serve(&self, mut s: TcpStream) -> Result<(), QtmError> {
+        s.set_nodelay(true)?;
+        s.write_all(&string_packet(kind::COMMAND, "QTM RT Interface connected"))
+            .await?;
+        loop {
+            let (_, body) = read_packet(&mut s).await?;
+            let cmd = packet_text(&body);
+            if let Some(v) = cmd.strip_prefix("Version ") {
+                s.write_all(&string_packet(
+                    kind::COMMAND,
+                    &format!("Version set to {v}"),
+                ))
+                .await?;
+            } else if cmd == "GetParameters 6D" {
+                let bodies: String = self
+                    .names
+                    .iter()
+                    .map(|n| format!("<Body><Name>{n}</Name><RGBColor>255</RGBColor></Body>"))
+                    .collect();
+                let xml = format!(
+                    "<QTM_Parameters_Ver_1.25><The_6D><Bodies>{}</Bodies>{bodies}</The_6D></QTM_Parameters_Ver_1.25>",
+                    self.names.len()
+                );
+                s.write_all(&string_packet(kind::XML, &xml)).await?;
+            } else if cmd.starts_with("StreamFrames") {
+                let start = tokio::time::Instant::now();
+                for (k, f) in self.frames.iter().enumerate() {
+                    let due = Duration::from_secs_f64(k as f64 / self.rate_hz);
+                    tokio::time::sleep_until(start + due).await;
+                    let ts = (k as f64 / self.rate_hz * 1e6) as i64;
+                    s.write_all(&data_packet(ts, k as u32, f)).await?;
+                    if let Some((n, g)) = &self.garbage_after
+                        && *n == k + 1
+                    {
+                        s.write_all(g).await?;
+                    }
+                }
+                s.write_all(&packet(kind::NO_MORE_DATA, &[])).await?;
+            } else {
+                s.write_all(&string_packet(kind::ERROR, "Parse error"))
+                    .await?;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use dqdmp_dq::nalgebra::{UnitQuaternion, Vector3};
+
+    fn rot_cm(q: &UnitQuaternion<f64>) -> [f32; 9] {
+        let m = q.to_rotation_matrix();
+        let mut out = [0f32; 9];
+        for (o, v) in out.iter_mut().zip(m.matrix().iter()) {
+            *o = *v as f32;
+        }
+        out
+    }
+
+    #[test]
+    fn data_packet_round_trips_through_the_parser() {
+        let q = UnitQuaternion::from_euler_angles(0.2, 0.1, -0.4);
+        let bodies = vec![Some(([100.0, -250.0, 1200.0], rot_cm(&q), 0.8)), None];
+        let p = data_packet(123_456, 42, &bodies);
+        assert_eq!(
+            u32::from_le_bytes(p[0..4].try_into().unwrap()) as usize,
+            p.len()
+        );
+        let f = parse_data(&p[8..]).unwrap();
+        assert_eq!((f.timestamp_us, f.frame, f.bodies.len()), (123_456, 42, 2));
+        let b0 = f.bodies[0].pose.unwrap();
+        assert!((b0.translation() - Vector3::new(0.1, -0.25, 1.2)).norm() < 1e-6);
+        assert!(b0.rotation().angle_to(&q) < 1e-6);
+        assert!((f.bodies[0].residual.unwrap() - 0.0008).abs() < 1e-9);
+        assert_eq!(f.bodies[1].pose, None);
+        assert!(!f.bodies[1].invalid);
+    }
+
+    #[test]
+    fn truncated_and_lying_packets_are_errors_not_panics() {
+        let p = data_packet(
+            1,
+            1,
+            &[Some(([0.0; 3], rot_cm(&UnitQuaternion::identity()), 0.0))],
+        );
+        for cut in 8..p.len() {
+            assert!(parse_data(&p[8..cut]).is_err(), "cut {cut}");
+        }
+        // A body count far beyond the data.
+        let mut lie = p.clone();
+        lie[8 + 16 + 8..8 + 16 + 12].copy_from_slice(&u32::MAX.to_le_bytes());
+        assert!(parse_data(&lie[8..]).is_err());
+        // A component size below its header.
+        let mut small = p;
+        small[8 + 16..8 + 20].copy_from_slice(&3u32.to_le_bytes());
+        assert!(parse_data(&small[8..]).is_err());
+    }
+
+    #[test]
+    fn body_names_come_in_stream_order() {
+        let xml = "<The_6D><Bodies>2</Bodies><Body><Name>R&amp;H</Name><Point><X>1</X></Point></Body>\
+                   <Body><Name> tool </Name></Body></The_6D>";
+        assert_eq!(body_names(xml), vec!["R&H", "tool"]);
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn random_bytes_never_panic(b in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..300)) {
+            let _ = parse_data(&b);
+        }
+    }
+}
