@@ -1,1 +1,667 @@
-//! dqdmp-gateway (placeholder header, replaced by the crate's work).
+//! dqdmp-gateway: the HTTP API of dqdmp (axum), under `/v1`, with its OpenAPI document at
+//! `/openapi.json`.
+//!
+//! It *is*: routing, JSON validation (unknown fields rejected), request size limits, bearer
+//! token auth, error mapping to `{"error": {"code": .., "message": ..}}` with the right status,
+//! Server-Sent Events for execution progress, and the services-seen list from Zenoh
+//! liveliness. It *is not*: the skills logic. Every route calls a
+//! [`dqdmp_skills::api::SkillsApi`], the in-process service under `dqdmp up` or the Zenoh
+//! client when the gateway runs alone, so the gateway is only one client among others.
+//!
+//! [`app`] builds the router without a socket (tests drive it with `tower::ServiceExt::oneshot`);
+//! [`run`] binds it (127.0.0.1:8080 by default) and serves until shutdown.
+
+pub mod json;
+pub mod openapi;
+
+use axum::{
+    Router,
+    body::Bytes,
+    extract::{FromRequest, Path, Query, Request, State},
+    http::{HeaderMap, StatusCode, header},
+    middleware::{self, Next},
+    response::{
+        IntoResponse, Response,
+        sse::{Event, KeepAlive, Sse},
+    },
+    routing::{get, post},
+};
+use dqdmp_msgs::{ExecutionState, Keys};
+use dqdmp_skills::api::{ApiError, CreateDemonstration, ErrorCode, SkillsApi, StartRecording};
+use json::{ArmJson, ExecuteBody, ExecutionJson, LearnBody, SkillJson};
+use serde::{Deserialize, Serialize, de::DeserializeOwned};
+use std::collections::BTreeSet;
+use std::net::SocketAddr;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use tokio_util::sync::CancellationToken;
+
+/// Default largest accepted request body (a long QTM export of two arms fits).
+pub const DEFAULT_BODY_LIMIT: usize = 16 * 1024 * 1024;
+
+/// Default listen address: loopback only.
+pub const DEFAULT_HTTP_ADDR: &str = "127.0.0.1:8080";
+
+/// Gateway settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GatewayConfig {
+    /// Address to bind.
+    pub http_addr: SocketAddr,
+    /// When set, every route but `/v1/health` needs `Authorization: Bearer <token>`.
+    pub token: Option<String>,
+    /// Largest request body, bytes.
+    pub body_limit: usize,
+}
+
+impl Default for GatewayConfig {
+    fn default() -> Self {
+        Self {
+            http_addr: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            token: None,
+            body_limit: DEFAULT_BODY_LIMIT,
+        }
+    }
+}
+
+/// One running service seen through its liveliness token.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+pub struct ServiceSeen {
+    /// Service kind (`skills`, `arm`, ...).
+    pub service: String,
+    /// Instance name.
+    pub instance: String,
+}
+
+/// The set of services currently alive (fed by a liveliness subscriber).
+#[derive(Debug, Clone, Default)]
+pub struct ServicesSeen(Arc<Mutex<BTreeSet<ServiceSeen>>>);
+
+impl ServicesSeen {
+    /// Marks a service alive.
+    pub fn up(&self, s: ServiceSeen) {
+        self.lock().insert(s);
+    }
+
+    /// Marks a service gone.
+    pub fn down(&self, s: &ServiceSeen) {
+        self.lock().remove(s);
+    }
+
+    /// The services alive now, sorted.
+    pub fn list(&self) -> Vec<ServiceSeen> {
+        self.lock().iter().cloned().collect()
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, BTreeSet<ServiceSeen>> {
+        self.0.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+/// What every handler shares.
+#[derive(Clone)]
+pub struct AppState {
+    /// The skills service.
+    pub api: Arc<dyn SkillsApi>,
+    /// Bearer token, if auth is on.
+    pub token: Option<Arc<str>>,
+    /// Largest request body.
+    pub body_limit: usize,
+    /// Services seen.
+    pub services: ServicesSeen,
+    /// Poll period of the SSE progress stream.
+    pub sse_period: Duration,
+}
+
+impl std::fmt::Debug for AppState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("AppState")
+            .field("auth", &self.token.is_some())
+            .field("body_limit", &self.body_limit)
+            .finish_non_exhaustive()
+    }
+}
+
+impl AppState {
+    /// State for `api` with the settings of `cfg`.
+    pub fn new(api: Arc<dyn SkillsApi>, cfg: &GatewayConfig) -> Self {
+        Self {
+            api,
+            token: cfg.token.as_deref().map(Arc::from),
+            body_limit: cfg.body_limit,
+            services: ServicesSeen::default(),
+            sse_period: Duration::from_millis(100),
+        }
+    }
+}
+
+/// An error response: `{"error": {"code": .., "message": ..}}`.
+#[derive(Debug)]
+pub struct HttpError {
+    status: StatusCode,
+    code: String,
+    message: String,
+    min_tau: Option<f64>,
+}
+
+impl HttpError {
+    /// An error with an explicit status.
+    pub fn new(status: StatusCode, code: &str, message: impl Into<String>) -> Self {
+        Self {
+            status,
+            code: code.to_owned(),
+            message: message.into(),
+            min_tau: None,
+        }
+    }
+}
+
+/// The HTTP status of a skills error.
+pub fn status_of(code: ErrorCode) -> StatusCode {
+    match code {
+        ErrorCode::InvalidRequest => StatusCode::BAD_REQUEST,
+        ErrorCode::InvalidDemonstration | ErrorCode::PlanRejected => {
+            StatusCode::UNPROCESSABLE_ENTITY
+        }
+        ErrorCode::NotFound => StatusCode::NOT_FOUND,
+        ErrorCode::ArmLeased => StatusCode::CONFLICT,
+        ErrorCode::Unavailable => StatusCode::SERVICE_UNAVAILABLE,
+        _ => StatusCode::INTERNAL_SERVER_ERROR,
+    }
+}
+
+impl From<ApiError> for HttpError {
+    fn from(e: ApiError) -> Self {
+        Self {
+            status: status_of(e.code),
+            code: e.code.as_str().to_owned(),
+            message: e.message,
+            min_tau: e.min_tau,
+        }
+    }
+}
+
+impl IntoResponse for HttpError {
+    fn into_response(self) -> Response {
+        if self.status.is_server_error() {
+            tracing::warn!(status = %self.status, code = %self.code, message = %self.message, "request failed");
+        }
+        let mut error = serde_json::json!({"code": self.code, "message": self.message});
+        if let Some(t) = self.min_tau {
+            error["min_tau"] = serde_json::json!(t);
+        }
+        (
+            self.status,
+            axum::Json(serde_json::json!({ "error": error })),
+        )
+            .into_response()
+    }
+}
+
+type HttpResult<T> = Result<T, HttpError>;
+
+/// A JSON body read under the size limit and parsed strictly: any syntax error, wrong type or
+/// unknown field is a 400, a body over the limit a 413, both in the JSON error shape (axum's
+/// own `Json` answers 422 and plain text).
+#[derive(Debug)]
+pub struct JsonBody<T>(pub T);
+
+impl<T: DeserializeOwned> FromRequest<AppState> for JsonBody<T> {
+    type Rejection = HttpError;
+
+    async fn from_request(req: Request, state: &AppState) -> Result<Self, HttpError> {
+        let limit = state.body_limit;
+        let too_large = || {
+            HttpError::new(
+                StatusCode::PAYLOAD_TOO_LARGE,
+                "payload_too_large",
+                format!("request body is larger than {limit} bytes"),
+            )
+        };
+        if let Some(len) = req
+            .headers()
+            .get(header::CONTENT_LENGTH)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.parse::<u64>().ok())
+            && len > limit as u64
+        {
+            return Err(too_large());
+        }
+        let bytes = axum::body::to_bytes(req.into_body(), limit)
+            .await
+            .map_err(|_| too_large())?;
+        parse_json(&bytes).map(JsonBody)
+    }
+}
+
+fn parse_json<T: DeserializeOwned>(bytes: &Bytes) -> HttpResult<T> {
+    serde_json::from_slice(bytes).map_err(|e| {
+        let code = if e.is_syntax() || e.is_eof() {
+            "invalid_json"
+        } else {
+            "invalid_request"
+        };
+        HttpError::new(
+            StatusCode::BAD_REQUEST,
+            code,
+            format!("invalid request body: {e}"),
+        )
+    })
+}
+
+fn created<T: Serialize>(v: T) -> Response {
+    (StatusCode::CREATED, axum::Json(v)).into_response()
+}
+
+/// Every route, as `(method, path)`: the router and the OpenAPI document are both checked
+/// against this list by the tests.
+pub const ROUTES: &[(&str, &str)] = &[
+    ("get", "/v1/health"),
+    ("post", "/v1/demonstrations"),
+    ("get", "/v1/demonstrations"),
+    ("get", "/v1/demonstrations/{id}"),
+    ("post", "/v1/recordings"),
+    ("post", "/v1/recordings/{id}/stop"),
+    ("post", "/v1/skills"),
+    ("get", "/v1/skills"),
+    ("get", "/v1/skills/{name}"),
+    ("delete", "/v1/skills/{name}"),
+    ("get", "/v1/skills/{name}/plot.svg"),
+    ("post", "/v1/skills/{name}/executions"),
+    ("get", "/v1/executions/{id}"),
+    ("get", "/v1/executions/{id}/events"),
+    ("post", "/v1/executions/{id}/cancel"),
+    ("get", "/v1/arms"),
+    ("get", "/openapi.json"),
+];
+
+/// The router (no socket): every route of [`ROUTES`], auth, JSON fallbacks.
+pub fn app(state: AppState) -> Router {
+    Router::new()
+        .route("/v1/health", get(health))
+        .route(
+            "/v1/demonstrations",
+            post(create_demonstration).get(list_demonstrations),
+        )
+        .route("/v1/demonstrations/{id}", get(get_demonstration))
+        .route("/v1/recordings", post(start_recording))
+        .route("/v1/recordings/{id}/stop", post(stop_recording))
+        .route("/v1/skills", post(learn).get(list_skills))
+        .route("/v1/skills/{name}", get(get_skill).delete(delete_skill))
+        .route("/v1/skills/{name}/plot.svg", get(plot))
+        .route("/v1/skills/{name}/executions", post(execute))
+        .route("/v1/executions/{id}", get(get_execution))
+        .route("/v1/executions/{id}/events", get(execution_events))
+        .route("/v1/executions/{id}/cancel", post(cancel_execution))
+        .route("/v1/arms", get(arms))
+        .route("/openapi.json", get(openapi_doc))
+        .fallback(not_found)
+        .method_not_allowed_fallback(method_not_allowed)
+        .layer(middleware::from_fn_with_state(state.clone(), auth))
+        .with_state(state)
+}
+
+async fn not_found() -> HttpError {
+    HttpError::new(StatusCode::NOT_FOUND, "not_found", "no such route")
+}
+
+async fn method_not_allowed() -> HttpError {
+    HttpError::new(
+        StatusCode::METHOD_NOT_ALLOWED,
+        "method_not_allowed",
+        "method not allowed on this route",
+    )
+}
+
+/// Constant-time comparison, so the token cannot be guessed byte by byte from timings.
+fn token_matches(given: &[u8], want: &[u8]) -> bool {
+    if given.len() != want.len() {
+        return false;
+    }
+    given
+        .iter()
+        .zip(want)
+        .fold(0u8, |acc, (a, b)| acc | (a ^ b))
+        == 0
+}
+
+async fn auth(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    req: Request,
+    next: Next,
+) -> Response {
+    let Some(token) = &state.token else {
+        return next.run(req).await;
+    };
+    if req.uri().path() == "/v1/health" {
+        return next.run(req).await;
+    }
+    let given = headers
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer "));
+    match given {
+        Some(g) if token_matches(g.trim().as_bytes(), token.as_bytes()) => next.run(req).await,
+        Some(_) => HttpError::new(
+            StatusCode::UNAUTHORIZED,
+            "unauthorized",
+            "invalid bearer token",
+        )
+        .into_response(),
+        None => {
+            let mut r = HttpError::new(
+                StatusCode::UNAUTHORIZED,
+                "unauthorized",
+                "missing Authorization: Bearer <token>",
+            )
+            .into_response();
+            r.headers_mut().insert(
+                header::WWW_AUTHENTICATE,
+                header::HeaderValue::from_static("Bearer"),
+            );
+            r
+        }
+    }
+}
+
+async fn health(State(s): State<AppState>) -> Response {
+    axum::Json(serde_json::json!({
+        "status": "ok",
+        "version": env!("CARGO_PKG_VERSION"),
+        "services": s.services.list(),
+    }))
+    .into_response()
+}
+
+async fn create_demonstration(
+    State(s): State<AppState>,
+    JsonBody(body): JsonBody<CreateDemonstration>,
+) -> HttpResult<Response> {
+    Ok(created(s.api.create_demonstration(body).await?))
+}
+
+async fn list_demonstrations(State(s): State<AppState>) -> HttpResult<Response> {
+    let d = s.api.list_demonstrations().await?;
+    Ok(axum::Json(serde_json::json!({ "demonstrations": d })).into_response())
+}
+
+async fn get_demonstration(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> HttpResult<Response> {
+    Ok(axum::Json(s.api.demonstration(&id).await?).into_response())
+}
+
+async fn start_recording(
+    State(s): State<AppState>,
+    JsonBody(body): JsonBody<StartRecording>,
+) -> HttpResult<Response> {
+    Ok(created(s.api.start_recording(body).await?))
+}
+
+async fn stop_recording(State(s): State<AppState>, Path(id): Path<String>) -> HttpResult<Response> {
+    Ok(created(s.api.stop_recording(&id).await?))
+}
+
+async fn learn(
+    State(s): State<AppState>,
+    JsonBody(body): JsonBody<LearnBody>,
+) -> HttpResult<Response> {
+    let req = body.to_request()?;
+    let summary = s.api.learn(&body.name, req).await?;
+    Ok(created(SkillJson::from(&summary)))
+}
+
+async fn list_skills(State(s): State<AppState>) -> HttpResult<Response> {
+    let list: Vec<SkillJson> = s.api.list_skills().await?.iter().map(Into::into).collect();
+    Ok(axum::Json(serde_json::json!({ "skills": list })).into_response())
+}
+
+/// `?version=n`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct VersionQuery {
+    version: Option<u32>,
+}
+
+fn version_query(
+    q: Result<Query<VersionQuery>, axum::extract::rejection::QueryRejection>,
+) -> HttpResult<Option<u32>> {
+    q.map(|Query(v)| v.version).map_err(|e| {
+        HttpError::new(
+            StatusCode::BAD_REQUEST,
+            "invalid_request",
+            format!("invalid query: {}", e.body_text()),
+        )
+    })
+}
+
+async fn get_skill(
+    State(s): State<AppState>,
+    Path(name): Path<String>,
+    q: Result<Query<VersionQuery>, axum::extract::rejection::QueryRejection>,
+) -> HttpResult<Response> {
+    let version = version_query(q)?;
+    let summary = s.api.skill(&name, version).await?;
+    Ok(axum::Json(SkillJson::from(&summary)).into_response())
+}
+
+async fn delete_skill(State(s): State<AppState>, Path(name): Path<String>) -> HttpResult<Response> {
+    let n = s.api.delete_skill(&name).await?;
+    Ok(axum::Json(serde_json::json!({"deleted": name, "versions": n})).into_response())
+}
+
+async fn plot(
+    State(s): State<AppState>,
+    Path(name): Path<String>,
+    q: Result<Query<VersionQuery>, axum::extract::rejection::QueryRejection>,
+) -> HttpResult<Response> {
+    let version = version_query(q)?;
+    let svg = s.api.skill_plot(&name, version).await?;
+    Ok(([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response())
+}
+
+async fn execute(
+    State(s): State<AppState>,
+    Path(name): Path<String>,
+    JsonBody(body): JsonBody<ExecuteBody>,
+) -> HttpResult<Response> {
+    // The skill's arms are needed to place a bare goal pose, and a missing skill is a 404
+    // before any parsing of the options can fail on it.
+    let skill = s.api.skill(&name, body.version).await?;
+    let req = body.to_request(&skill.arms)?;
+    let status = s.api.execute(&name, req).await?;
+    Ok((
+        StatusCode::ACCEPTED,
+        [(header::LOCATION, format!("/v1/executions/{}", status.id))],
+        axum::Json(serde_json::json!({ "id": status.id })),
+    )
+        .into_response())
+}
+
+async fn get_execution(State(s): State<AppState>, Path(id): Path<String>) -> HttpResult<Response> {
+    let st = s.api.execution(&id).await?;
+    Ok(axum::Json(ExecutionJson::from(&st)).into_response())
+}
+
+fn terminal(s: ExecutionState) -> bool {
+    matches!(
+        s,
+        ExecutionState::Succeeded | ExecutionState::Failed | ExecutionState::Cancelled
+    )
+}
+
+/// Progress as Server-Sent Events: one `progress` event whenever state or progress changes,
+/// then one `done` event with the final status (report included), then the stream ends.
+async fn execution_events(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> HttpResult<Response> {
+    let first = s.api.execution(&id).await?;
+    let api = s.api.clone();
+    let period = s.sse_period;
+    // (last sent, finished): the stream ends after sending a terminal status.
+    let init: (
+        Option<(ExecutionState, f64)>,
+        Option<dqdmp_msgs::ExecutionStatus>,
+        bool,
+    ) = (None, Some(first), false);
+    let stream = futures_util::stream::unfold(init, move |(last, pending, done)| {
+        let api = api.clone();
+        let id = id.clone();
+        async move {
+            if done {
+                return None;
+            }
+            let mut pending = pending;
+            loop {
+                let st = match pending.take() {
+                    Some(st) => st,
+                    None => {
+                        tokio::time::sleep(period).await;
+                        match api.execution(&id).await {
+                            Ok(st) => st,
+                            Err(e) => {
+                                let ev = Event::default()
+                                    .event("error")
+                                    .data(serde_json::json!({"code": e.code.as_str(), "message": e.message}).to_string());
+                                return Some((
+                                    Ok::<_, std::convert::Infallible>(ev),
+                                    (last, None, true),
+                                ));
+                            }
+                        }
+                    }
+                };
+                let key = (st.state, (st.progress * 1000.0).round() / 1000.0);
+                let fin = terminal(st.state);
+                if fin || last != Some(key) {
+                    let data = serde_json::to_string(&ExecutionJson::from(&st)).unwrap_or_default();
+                    let ev = Event::default()
+                        .event(if fin { "done" } else { "progress" })
+                        .data(data);
+                    return Some((Ok(ev), (Some(key), None, fin)));
+                }
+            }
+        }
+    });
+    Ok(Sse::new(stream)
+        .keep_alive(KeepAlive::default())
+        .into_response())
+}
+
+async fn cancel_execution(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> HttpResult<Response> {
+    let st = s.api.cancel_execution(&id).await?;
+    Ok(axum::Json(ExecutionJson::from(&st)).into_response())
+}
+
+async fn arms(State(s): State<AppState>) -> HttpResult<Response> {
+    let arms: Vec<ArmJson> = s.api.arms().await?.iter().map(Into::into).collect();
+    Ok(axum::Json(serde_json::json!({ "arms": arms })).into_response())
+}
+
+async fn openapi_doc() -> Response {
+    axum::Json(openapi::document()).into_response()
+}
+
+/// Keeps `services` up to date from the liveliness tokens under `keys`' root.
+pub async fn watch_services(
+    session: &zenoh::Session,
+    keys: &Keys,
+    services: ServicesSeen,
+) -> Result<zenoh::pubsub::Subscriber<()>, String> {
+    let k = keys.clone();
+    session
+        .liveliness()
+        .declare_subscriber(keys.health_any().map_err(|e| e.to_string())?)
+        .history(true)
+        .callback(move |sample| {
+            if let Some(dqdmp_msgs::Key::Health { service, instance }) =
+                k.parse(sample.key_expr().as_str())
+            {
+                let s = ServiceSeen { service, instance };
+                match sample.kind() {
+                    zenoh::sample::SampleKind::Put => services.up(s),
+                    zenoh::sample::SampleKind::Delete => services.down(&s),
+                }
+            }
+        })
+        .await
+        .map_err(|e| e.to_string())
+}
+
+/// Binds `cfg.http_addr` and serves `app` until `shutdown` is cancelled. `session` (when
+/// given) feeds the services-seen list of `/v1/health`.
+pub async fn run(
+    cfg: GatewayConfig,
+    api: Arc<dyn SkillsApi>,
+    session: Option<(zenoh::Session, Keys)>,
+    shutdown: CancellationToken,
+) -> Result<(), GatewayError> {
+    let listener = tokio::net::TcpListener::bind(cfg.http_addr)
+        .await
+        .map_err(|source| GatewayError::Bind {
+            addr: cfg.http_addr,
+            source,
+        })?;
+    serve(listener, cfg, api, session, shutdown).await
+}
+
+/// As [`run`] on an already bound listener (tests bind port 0).
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    cfg: GatewayConfig,
+    api: Arc<dyn SkillsApi>,
+    session: Option<(zenoh::Session, Keys)>,
+    shutdown: CancellationToken,
+) -> Result<(), GatewayError> {
+    let state = AppState::new(api, &cfg);
+    let _watch = match &session {
+        Some((s, k)) => Some(
+            watch_services(s, k, state.services.clone())
+                .await
+                .map_err(GatewayError::Zenoh)?,
+        ),
+        None => None,
+    };
+    let addr = listener.local_addr().map_err(|source| GatewayError::Bind {
+        addr: cfg.http_addr,
+        source,
+    })?;
+    if !addr.ip().is_loopback() && cfg.token.is_none() {
+        tracing::warn!(%addr, "gateway listens beyond loopback without a token");
+    }
+    tracing::info!(%addr, auth = cfg.token.is_some(), "gateway listening");
+    let router = app(state);
+    axum::serve(listener, router)
+        .with_graceful_shutdown(async move { shutdown.cancelled().await })
+        .await
+        .map_err(|source| GatewayError::Serve { source })
+}
+
+/// Why the gateway stopped.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum GatewayError {
+    /// The address could not be bound.
+    #[error("cannot bind {addr}: {source}")]
+    Bind {
+        /// Address.
+        addr: SocketAddr,
+        /// OS error.
+        source: std::io::Error,
+    },
+    /// Serving failed.
+    #[error("http server: {source}")]
+    Serve {
+        /// OS error.
+        source: std::io::Error,
+    },
+    /// Zenoh liveliness could not be watched.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+}

@@ -20,6 +20,7 @@ pub mod plot;
 pub mod queryable;
 pub mod service;
 pub mod store;
+pub mod synthetic;
 
 pub use service::{LocalSkills, Skills, SkillsConfig};
 pub use store::{DemoSource, Store, StoreError};

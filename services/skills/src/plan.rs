@@ -406,7 +406,7 @@ impl PlanInput {
                     return Err(PlanError::Invalid(format!("tau {t} must be positive")));
                 }
                 if let Some((a, k, v)) = self.check(t, true)? {
-                    let found = self.min_tau(t.min(1.0).max(1e-3))?;
+                    let found = self.min_tau(t)?;
                     let (min_tau, reason) = match found {
                         Ok(m) => (Some(m), None),
                         Err(r) => (None, Some(r)),

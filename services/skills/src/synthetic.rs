@@ -1,0 +1,172 @@
+//! The paper's *foam in the box* bimanual motion (Sec. VII-B.2, Fig. 9-10), synthesised: two
+//! hands hold the ends of a foam strip, bend it into a U (each end turns by `bend` about the
+//! strip's normal while the ends come closer), then lower it into a box. With optional
+//! mocap-like noise (a seeded Gaussian on position and rotation), for the demo and the tests.
+
+use dqdmp_dmp::io::Sample;
+use dqdmp_dq::Udq;
+use dqdmp_dq::nalgebra::{UnitQuaternion, Vector3};
+
+/// Parameters of the motion.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Foam {
+    /// Midpoint between the hands at the start (world), m.
+    pub centre: Vector3<f64>,
+    /// Distance between the hands at the start, m.
+    pub width: f64,
+    /// How much closer the ends come when bent, m.
+    pub squeeze: f64,
+    /// Angle each end turns by, rad.
+    pub bend: f64,
+    /// Downward and forward travel into the box, m.
+    pub lower: f64,
+    /// Forward travel, m.
+    pub forward: f64,
+    /// Duration, s.
+    pub duration: f64,
+}
+
+impl Default for Foam {
+    fn default() -> Self {
+        Self {
+            centre: Vector3::new(0.45, 0.0, 1.40),
+            width: 0.30,
+            squeeze: 0.06,
+            bend: 0.9,
+            lower: 0.12,
+            forward: 0.05,
+            duration: 6.0,
+        }
+    }
+}
+
+fn min_jerk(u: f64) -> f64 {
+    let u = u.clamp(0.0, 1.0);
+    u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
+}
+
+impl Foam {
+    /// The exact poses of (left, right) at time `t`. Tool z points down (TCP looking into the
+    /// box), as a Panda hand holding the strip from above.
+    pub fn poses(&self, t: f64) -> (Udq, Udq) {
+        let u = t / self.duration;
+        // Bending leads, lowering follows: the two overlap as a person's motion does.
+        let b = min_jerk(u / 0.7);
+        let l = min_jerk((u - 0.3) / 0.7);
+        let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        let half = 0.5 * self.width - 0.5 * self.squeeze * b;
+        let lift = 0.04 * (std::f64::consts::PI * b).sin();
+        let c = self.centre + Vector3::new(self.forward * l, 0.0, lift - self.lower * l);
+        let left_r = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), self.bend * b) * down;
+        let right_r = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), -self.bend * b) * down;
+        (
+            Udq::from_rt(&left_r, &(c + Vector3::new(0.0, half, 0.0))),
+            Udq::from_rt(&right_r, &(c - Vector3::new(0.0, half, 0.0))),
+        )
+    }
+
+    /// Sampled at `rate_hz` from 0 to the duration, with Gaussian noise of `noise_m` (per
+    /// axis) and `noise_rad` (per axis of a small rotation); `seed` makes it reproducible.
+    pub fn sample(
+        &self,
+        rate_hz: f64,
+        noise_m: f64,
+        noise_rad: f64,
+        seed: u64,
+    ) -> (Vec<Sample>, Vec<Sample>) {
+        let n = (self.duration * rate_hz).round() as usize;
+        let mut rng = Gauss::new(seed);
+        let mut left = Vec::with_capacity(n + 1);
+        let mut right = Vec::with_capacity(n + 1);
+        for k in 0..=n {
+            let t = k as f64 / rate_hz;
+            let (l, r) = self.poses(t);
+            left.push(Sample {
+                t,
+                pose: rng.perturb(&l, noise_m, noise_rad),
+            });
+            right.push(Sample {
+                t,
+                pose: rng.perturb(&r, noise_m, noise_rad),
+            });
+        }
+        (left, right)
+    }
+}
+
+/// A small seeded Gaussian generator (xorshift64* and Box-Muller): reproducible noise without
+/// a dependency.
+#[derive(Debug, Clone)]
+pub struct Gauss(u64);
+
+impl Gauss {
+    /// A generator; any seed works.
+    pub fn new(seed: u64) -> Self {
+        Self(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
+    }
+
+    fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        let x = self.0.wrapping_mul(0x2545_F491_4F6C_DD1D);
+        ((x >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+
+    /// A standard normal sample.
+    pub fn normal(&mut self) -> f64 {
+        let (u1, u2) = (self.uniform(), self.uniform());
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+
+    /// `x` moved by noise in position and rotation.
+    pub fn perturb(&mut self, x: &Udq, sigma_m: f64, sigma_rad: f64) -> Udq {
+        if sigma_m == 0.0 && sigma_rad == 0.0 {
+            return *x;
+        }
+        let dp = Vector3::new(self.normal(), self.normal(), self.normal()) * sigma_m;
+        let dr = Vector3::new(self.normal(), self.normal(), self.normal()) * sigma_rad;
+        let r = UnitQuaternion::from_scaled_axis(dr) * x.rotation();
+        Udq::from_rt(&r, &(x.translation() + dp))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn foam_starts_and_ends_at_rest_and_bends_symmetrically() {
+        let f = Foam::default();
+        let (l0, r0) = f.poses(0.0);
+        assert!(((l0.translation() - r0.translation()).norm() - f.width).abs() < 1e-12);
+        let (l1, r1) = f.poses(f.duration);
+        // Ends closer by the squeeze, lowered and moved forward.
+        assert!(
+            ((l1.translation() - r1.translation()).norm() - (f.width - f.squeeze)).abs() < 1e-12
+        );
+        let mid = 0.5 * (l1.translation() + r1.translation());
+        assert!((mid - f.centre - Vector3::new(f.forward, 0.0, -f.lower)).norm() < 1e-12);
+        // The relative rotation is twice the bend.
+        let rel = l1.rotation().inverse() * r1.rotation();
+        assert!((rel.angle() - 2.0 * f.bend).abs() < 1e-12);
+        // At rest at both ends (finite differences).
+        let h = 1e-4;
+        for t in [0.0, f.duration - h] {
+            let (a, _) = f.poses(t);
+            let (b, _) = f.poses(t + h);
+            assert!((a.translation() - b.translation()).norm() / h < 1e-3);
+        }
+    }
+
+    #[test]
+    fn noise_has_the_requested_spread() {
+        let mut g = Gauss::new(7);
+        let n = 20000;
+        let xs: Vec<f64> = (0..n).map(|_| g.normal()).collect();
+        let mean = xs.iter().sum::<f64>() / n as f64;
+        let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
+        assert!(mean.abs() < 0.03, "{mean}");
+        assert!((var.sqrt() - 1.0).abs() < 0.03, "{var}");
+    }
+}
