@@ -342,3 +342,53 @@ fn bad_skills_and_options_are_typed_errors() {
     json["arms"][0]["goal"][0] = serde_json::json!(3.0);
     assert!(serde_json::from_value::<Skill>(json).is_err());
 }
+
+#[test]
+fn minimal_and_sparse_demonstrations_learn_without_panicking() {
+    // Three samples and more kernels than samples: the ridge keeps the fit well posed.
+    let demo = demo_at(&[0.0, 2.5, 5.0], 0.0);
+    for method in [Method::Coupled, Method::Decoupled] {
+        for fit in [Fit::default(), Fit::Lwr] {
+            let skill = Skill::learn(
+                std::slice::from_ref(&demo),
+                &LearnConfig {
+                    fit,
+                    ..config(method, 50)
+                },
+            )
+            .unwrap();
+            let traj = skill.rollout(&RolloutOptions::default()).unwrap();
+            assert!(traj.arms[0].iter().all(Udq::is_finite), "{method} {fit:?}");
+        }
+    }
+}
+
+#[test]
+fn a_turn_of_more_than_half_a_revolution_is_learned_the_way_it_was_shown() {
+    // 1.5π about z: relative to the goal, the start is 1.5π away, beyond the principal log.
+    let times = uniform_times(200.0);
+    let demo = Demonstration::new(times.iter().map(|&t| {
+        let u = t / T;
+        let s = u * u * u * (10.0 - 15.0 * u + 6.0 * u * u);
+        let r = UnitQuaternion::from_scaled_axis(Vector3::new(
+            0.0,
+            0.0,
+            1.5 * std::f64::consts::PI * s,
+        ));
+        (t, Udq::from_rt(&r, &Vector3::new(0.2 * s, 0.0, 0.0)))
+    }))
+    .unwrap();
+    for method in [Method::Coupled, Method::Decoupled] {
+        let skill = Skill::learn(std::slice::from_ref(&demo), &config(method, 40)).unwrap();
+        let traj = skill.rollout(&RolloutOptions::default()).unwrap();
+        let mut worst = 0.0f64;
+        for (t, x) in traj.t.iter().zip(&traj.arms[0]) {
+            let k = (t * 200.0).round() as usize;
+            if (k as f64 / 200.0 - t).abs() < 1e-9 {
+                let (p, r) = pose_error(x, &demo.poses()[k]);
+                worst = worst.max(p).max(r);
+            }
+        }
+        assert!(worst < 2e-3, "{method}: {worst}");
+    }
+}
