@@ -327,6 +327,73 @@ mod tests {
         assert!(poses_for_arms(&vec!["0 0 0 1 0 0 0".to_string(); 3], &[a, b], "start").is_err());
     }
 
+    /// A 3 s screw motion at 200 Hz, written as CSV through the io writer.
+    fn write_demo(path: &Path, offset: f64) -> Vec<io::Sample> {
+        use dqdmp_dq::nalgebra::{UnitQuaternion, Vector3};
+        let samples: Vec<io::Sample> = (0..=600)
+            .map(|i| {
+                let t = i as f64 / 200.0;
+                let u = t / 3.0;
+                let s = u * u * u * (10.0 - 15.0 * u + 6.0 * u * u);
+                let pose = Udq::from_rt(
+                    &UnitQuaternion::from_scaled_axis(Vector3::new(0.2, 0.0, 1.0) * s),
+                    &Vector3::new(0.4 + 0.2 * s, offset, 0.3 - 0.1 * s),
+                );
+                io::Sample { t, pose }
+            })
+            .collect();
+        let mut buf = Vec::new();
+        io::write_csv(&mut buf, &samples).unwrap();
+        std::fs::write(path, buf).unwrap();
+        samples
+    }
+
+    #[test]
+    fn learn_then_rollout_through_files_reproduces_both_arms() {
+        let dir = std::env::temp_dir().join(format!("dqdmp-skill-cli-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (left, right) = (dir.join("left.csv"), dir.join("right.csv"));
+        let demos = [write_demo(&left, 0.0), write_demo(&right, 0.25)];
+        let skill_path = dir.join("skill.json");
+        let args = LearnArgs {
+            input: left,
+            input_right: Some(right),
+            format: Format::Csv,
+            body: None,
+            body_right: None,
+            method: Method::Coupled,
+            basis: 40,
+            k: 100.0,
+            alpha_s: None,
+            fit: FitArg::Ls,
+            lambda: DEFAULT_LAMBDA,
+            out: skill_path.clone(),
+        };
+        learn(&args).unwrap();
+        let out = dir.join("traj.csv");
+        rollout(&RolloutArgs {
+            skill: skill_path,
+            tau: 1.0,
+            dt: 0.005,
+            start: vec![],
+            goal: vec![],
+            duration: None,
+            out: out.clone(),
+        })
+        .unwrap();
+        for (arm, demo) in ["left", "right"].iter().zip(&demos) {
+            let rec = io::read(&arm_path(&out, arm, 2), Format::Csv).unwrap();
+            let got = rec.first_track().unwrap().samples();
+            assert_eq!(got.len(), demo.len());
+            for (g, d) in got.iter().zip(demo) {
+                assert!((g.t - d.t).abs() < 1e-9);
+                let (p, r) = dqdmp_dmp::skill::pose_error(&g.pose, &d.pose);
+                assert!(p < 1e-3 && r < 1e-3, "{arm} at t={}: {p} m {r} rad", g.t);
+            }
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     #[test]
     fn arm_file_names() {
         let out = Path::new("/tmp/x/traj.csv");
