@@ -443,13 +443,12 @@ fn control_loop(
     stop: &AtomicBool,
     dropped: &Counter,
 ) {
-    let period = Duration::from_millis(1);
     let start = Instant::now();
     let mut done: u64 = 0;
     while !stop.load(Ordering::Relaxed) {
-        let due = (start.elapsed().as_nanos() / period.as_nanos()) as u64;
+        let due = u64::try_from(start.elapsed().as_millis()).unwrap_or(u64::MAX);
         if due <= done {
-            let next = start + period * u32::try_from(done + 1).unwrap_or(u32::MAX);
+            let next = start + Duration::from_millis(done + 1);
             std::thread::sleep(next.saturating_duration_since(Instant::now()));
             continue;
         }
