@@ -467,27 +467,25 @@ fn fit_weights(
             let mut atb = vec![0.0; nb * cols];
             for n in 0..s.len() {
                 let (lo, phi) = cache.row(n);
-                for (a, pa) in phi.iter().enumerate() {
+                let len = phi.len();
+                for (a, &pa) in phi.iter().enumerate() {
                     let i = lo + a;
-                    let row = &mut ata[i * nb + i..i * nb + lo + phi.len()];
-                    for (r, pb) in row.iter_mut().zip(&phi[a..]) {
+                    // The whole window row (not only the upper half): equal-length slices
+                    // make a loop the compiler vectorises, and no mirroring is needed after.
+                    let row = &mut ata[i * nb + lo..i * nb + lo + len];
+                    for (r, pb) in row.iter_mut().zip(phi) {
                         *r += pa * pb;
                     }
                     let b = &mut atb[i * cols..(i + 1) * cols];
-                    for (arm, f) in targets.iter().enumerate() {
+                    for (bb, f) in b.chunks_exact_mut(6).zip(targets) {
+                        let fnn = &f[n];
                         for d in 0..6 {
-                            b[6 * arm + d] += pa * f[n][d];
+                            bb[d] += pa * fnn[d];
                         }
                     }
                 }
             }
-            let mut a = DMatrix::from_fn(nb, nb, |i, j| {
-                if i <= j {
-                    ata[i * nb + j]
-                } else {
-                    ata[j * nb + i]
-                }
-            });
+            let mut a = DMatrix::from_row_slice(nb, nb, &ata);
             let mean_diag = a.diagonal().mean();
             let ridge = lambda * mean_diag.max(f64::MIN_POSITIVE);
             for i in 0..nb {
