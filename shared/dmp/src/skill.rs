@@ -187,12 +187,32 @@ impl LearnConfig {
 /// the demonstration's own sample times).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TrainingError {
-    /// Largest position error (m).
+    /// Largest position error (m); NaN (stored as `null`) when not evaluated.
+    #[serde(with = "nan_as_none")]
     pub max_pos_err_m: f64,
-    /// Largest orientation error (rad).
+    /// Largest orientation error (rad); NaN (stored as `null`) when not evaluated.
+    #[serde(with = "nan_as_none")]
     pub max_rot_err_rad: f64,
     /// RMS error of the fitted forcing term over all samples and dimensions.
     pub forcing_rms: f64,
+}
+
+/// NaN is stored as "none" (`null` in JSON, which has no NaN), so a skill learned without
+/// evaluation still round-trips.
+mod nan_as_none {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub(super) fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_nan() {
+            s.serialize_none()
+        } else {
+            s.serialize_some(v)
+        }
+    }
+
+    pub(super) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
 }
 
 /// One arm of a skill.

@@ -276,6 +276,29 @@ fn skill_round_trips_json_and_postcard() {
 }
 
 #[test]
+fn an_unevaluated_skill_round_trips_too() {
+    let demo = demo_at(&uniform_times(100.0), 0.0);
+    let skill = Skill::learn(
+        std::slice::from_ref(&demo),
+        &LearnConfig {
+            evaluate: false,
+            ..config(Method::Coupled, 10)
+        },
+    )
+    .unwrap();
+    assert!(skill.arms[0].training_error.max_pos_err_m.is_nan());
+    let json = serde_json::to_string(&skill).unwrap();
+    assert!(json.contains("\"max_pos_err_m\":null"));
+    let from_json: Skill = serde_json::from_str(&json).unwrap();
+    let from_postcard: Skill = postcard::from_bytes(&postcard::to_stdvec(&skill).unwrap()).unwrap();
+    for back in [from_json, from_postcard] {
+        assert!(back.arms[0].training_error.max_rot_err_rad.is_nan());
+        assert_eq!(back.arms[0].weights, skill.arms[0].weights);
+        assert_eq!(back.basis, skill.basis);
+    }
+}
+
+#[test]
 fn bad_skills_and_options_are_typed_errors() {
     let demo = demo_at(&uniform_times(100.0), 0.0);
     assert_eq!(
