@@ -31,6 +31,15 @@ enum Command {
     Experiment(cmd::experiment::ExperimentCmd),
     /// The arm service (simulated dual Panda); `arm check-fk FILE` checks the kinematics.
     Arm(cmd::arm::ArmArgs),
+    /// The mocap service; `mocap inspect FILE [--json]` describes a trajectory file.
+    Mocap(cmd::mocap::MocapArgs),
+    /// The 1 kHz filter service (mocap poses in, set-points and teleop commands out).
+    Filter(cmd::filter_svc::FilterArgs),
+    /// A Zenoh router for multi-machine deployments.
+    Router(dqdmp_runtime::CommonArgs),
+    /// Benchmarks (`bench pipeline`).
+    #[command(subcommand)]
+    Bench(cmd::bench::BenchCmd),
 }
 
 fn main() -> ExitCode {
@@ -41,6 +50,10 @@ fn main() -> ExitCode {
         Command::Skill(c) => cmd::skill::run(c),
         Command::Experiment(c) => cmd::experiment::run(c),
         Command::Arm(a) => cmd::arm::run(a),
+        Command::Mocap(a) => cmd::mocap::run(a),
+        Command::Filter(a) => cmd::filter_svc::run(a),
+        Command::Router(a) => cmd::router::run(a),
+        Command::Bench(c) => cmd::bench::run(c),
     };
     match result {
         Ok(code) => code,

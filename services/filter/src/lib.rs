@@ -406,6 +406,8 @@ fn tick_loop(
             start = woke - period.mul_f64(k as f64).min(elapsed);
             1
         } else {
+            // The missed ticks are stepped now; the grid continues after them.
+            k += missed;
             1 + missed
         };
         // Samples first: a sample is stamped with its arrival on the filter clock.
@@ -420,7 +422,7 @@ fn tick_loop(
             let t = match arm.filter.now() {
                 Some(_) => seconds(start, msg.received),
                 // The first sample places the filter on the tick grid.
-                None => (k - 1) as f64 / rate_hz,
+                None => (k - steps) as f64 / rate_hz,
             };
             match arm.filter.push_sample(t, &pose) {
                 Ok(_) => {

@@ -443,7 +443,7 @@ impl Publisher {
                 .session
                 .declare_publisher(key.clone())
                 .encoding(encoding::<PoseSample>())
-                .congestion_control(CongestionControl::Drop)
+                .congestion_control(CongestionControl::Block)
                 .priority(Priority::RealTime)
                 .express(true)
                 .await

@@ -1,0 +1,419 @@
+//! `dqdmp bench pipeline`: the mocap → filter pipeline as two real processes on loopback,
+//! measured from a third session (this process).
+//!
+//! Figures: latency from the mocap publish to the filter's first set-point reflecting that
+//! sample (both stamps on this host's wall clock, carried in the payloads), split into the
+//! transport part (mocap publish → filter receive) and the wait for the next 1 kHz tick; Zenoh's
+//! own one-way latency (64-byte ping-pong between two sessions over TCP loopback, half the round
+//! trip) measured in the same run; the set-point period jitter; lost set-points (sequence gaps);
+//! CPU and RSS of each process.
+
+use anyhow::{Context, bail};
+use clap::{Args, Subcommand};
+use dqdmp_msgs::{Keys, SetPoint, decode_sample};
+use dqdmp_runtime::CancellationToken;
+use dqdmp_runtime::{ConfigFile, Node, free_local_port, loopback_settings};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::process::{Child, Command, ExitCode, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// `dqdmp bench ...`.
+#[derive(Debug, Subcommand)]
+pub enum BenchCmd {
+    /// Mocap → filter latency, jitter, loss, CPU and RSS, two processes on loopback.
+    Pipeline(PipelineArgs),
+}
+
+/// `dqdmp bench pipeline`.
+#[derive(Debug, Args)]
+pub struct PipelineArgs {
+    /// Measurement window, seconds.
+    #[arg(long, default_value_t = 60.0)]
+    duration: f64,
+    /// Zenoh ping-pong round trips to time.
+    #[arg(long, default_value_t = 5000)]
+    pings: usize,
+    /// JSON output.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Entry point.
+pub fn run(cmd: BenchCmd) -> anyhow::Result<ExitCode> {
+    match cmd {
+        BenchCmd::Pipeline(a) => pipeline(&a),
+    }
+}
+
+#[derive(Debug, Default, Serialize)]
+struct Dist {
+    n: usize,
+    p50_us: f64,
+    p99_us: f64,
+    max_us: f64,
+}
+
+fn dist(mut v: Vec<f64>) -> Dist {
+    if v.is_empty() {
+        return Dist::default();
+    }
+    v.sort_by(f64::total_cmp);
+    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    Dist {
+        n: v.len(),
+        p50_us: q(0.5),
+        p99_us: q(0.99),
+        max_us: v[v.len() - 1],
+    }
+}
+
+#[derive(Debug, Serialize)]
+struct ProcStats {
+    cpu_percent: f64,
+    rss_mb: f64,
+    peak_rss_mb: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct ArmReport {
+    received: u64,
+    lost: u64,
+    period_jitter_receive: Dist,
+    period_jitter_publish: Dist,
+}
+
+#[derive(Debug, Serialize)]
+struct Report {
+    duration_s: f64,
+    zenoh_one_way: Dist,
+    mocap_to_setpoint: Dist,
+    mocap_to_filter_receive: Dist,
+    arms: BTreeMap<String, ArmReport>,
+    mocap: ProcStats,
+    filter: ProcStats,
+}
+
+struct Kill(Vec<Child>);
+impl Drop for Kill {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn clock_ticks() -> f64 {
+    // USER_HZ is 100 on every Linux configuration this runs on (sysconf is not in std).
+    100.0
+}
+
+fn cpu_ticks(pid: u32) -> Option<f64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let after = s.rsplit_once(')')?.1;
+    let f: Vec<&str> = after.split_whitespace().collect();
+    Some(f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?)
+}
+
+fn rss_mb(pid: u32, key: &str) -> f64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with(key))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        })
+        .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+#[derive(Default)]
+struct Acc {
+    latency: Vec<f64>,
+    transport: Vec<f64>,
+    per_arm: BTreeMap<String, ArmAcc>,
+}
+
+#[derive(Default)]
+struct ArmAcc {
+    first_seq: Option<u64>,
+    last_seq: u64,
+    received: u64,
+    last_source: Option<u64>,
+    last_rx: Option<Instant>,
+    last_pub: Option<u64>,
+    jitter_rx: Vec<f64>,
+    jitter_pub: Vec<f64>,
+}
+
+fn pipeline(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
+    if !(a.duration.is_finite() && a.duration > 0.0) {
+        bail!("--duration must be > 0");
+    }
+    let exe = std::env::current_exe().context("locating the dqdmp binary")?;
+    let ns = format!("bench{}", std::process::id());
+    let (p_mocap, p_filter) = (free_local_port()?, free_local_port()?);
+    let spawn = |args: &[String]| -> anyhow::Result<Child> {
+        Command::new(&exe)
+            .args(args)
+            .env("RUST_LOG", "warn")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .spawn()
+            .context("spawning dqdmp")
+    };
+    let s = |x: &str| x.to_owned();
+    let mocap = spawn(&[
+        s("mocap"),
+        s("--namespace"),
+        ns.clone(),
+        s("--listen"),
+        format!("tcp/127.0.0.1:{p_mocap}"),
+    ])?;
+    let filter = spawn(&[
+        s("filter"),
+        s("--namespace"),
+        ns.clone(),
+        s("--listen"),
+        format!("tcp/127.0.0.1:{p_filter}"),
+        s("--connect"),
+        format!("tcp/127.0.0.1:{p_mocap}"),
+    ])?;
+    let (mocap_pid, filter_pid) = (mocap.id(), filter.id());
+    let _guard = Kill(vec![mocap, filter]);
+
+    let rt = tokio::runtime::Runtime::new()?;
+    let report = rt.block_on(async {
+        let node = Node::open_settings(
+            loopback_settings(0, &[p_mocap, p_filter], &ns),
+            ConfigFile::default(),
+            CancellationToken::new(),
+        )
+        .await?;
+        let keys = Keys::new(&ns)?;
+        let acc = Arc::new(Mutex::new(Acc::default()));
+        let recording = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (acc2, rec2) = (acc.clone(), recording.clone());
+        let keys2 = keys.clone();
+        let _sub = node
+            .session
+            .declare_subscriber(keys.teleop_setpoint_any()?)
+            .callback(move |sample| {
+                let rx = Instant::now();
+                if !rec2.load(std::sync::atomic::Ordering::Relaxed) {
+                    return;
+                }
+                let Ok(sp) = decode_sample::<SetPoint>(&sample) else {
+                    return;
+                };
+                let Some(dqdmp_msgs::Key::TeleopSetPoint { arm }) =
+                    keys2.parse(sample.key_expr().as_str())
+                else {
+                    return;
+                };
+                let Ok(mut g) = acc2.lock() else { return };
+                let g = &mut *g;
+                let arm_acc = g.per_arm.entry(arm).or_default();
+                arm_acc.first_seq.get_or_insert(sp.sequence);
+                arm_acc.last_seq = sp.sequence;
+                arm_acc.received += 1;
+                if let Some(prev) = arm_acc.last_rx {
+                    arm_acc
+                        .jitter_rx
+                        .push((rx.duration_since(prev).as_secs_f64() * 1e6 - 1000.0).abs());
+                }
+                if let Some(prev) = arm_acc.last_pub {
+                    let d = sp.publish_time_ns.saturating_sub(prev) as f64 / 1e3;
+                    arm_acc.jitter_pub.push((d - 1000.0).abs());
+                }
+                arm_acc.last_rx = Some(rx);
+                arm_acc.last_pub = Some(sp.publish_time_ns);
+                if let Some(src) = sp.source
+                    && arm_acc.last_source != Some(src.sequence)
+                {
+                    let fresh = arm_acc.last_source.is_some();
+                    arm_acc.last_source = Some(src.sequence);
+                    if fresh {
+                        g.latency.push(
+                            sp.publish_time_ns.saturating_sub(src.publish_time_ns) as f64 / 1e3,
+                        );
+                        g.transport.push(
+                            src.receive_time_ns.saturating_sub(src.publish_time_ns) as f64 / 1e3,
+                        );
+                    }
+                }
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+
+        // Wait until both arms stream.
+        let t0 = Instant::now();
+        recording.store(true, std::sync::atomic::Ordering::Relaxed);
+        loop {
+            tokio::time::sleep(Duration::from_millis(100)).await;
+            let n = acc.lock().map(|g| g.per_arm.len()).unwrap_or(0);
+            if n >= 2 {
+                break;
+            }
+            if t0.elapsed() > Duration::from_secs(20) {
+                bail!("the pipeline did not start streaming set-points within 20 s");
+            }
+        }
+        // Start the window clean.
+        if let Ok(mut g) = acc.lock() {
+            *g = Acc::default();
+        }
+        let (c0m, c0f) = (cpu_ticks(mocap_pid), cpu_ticks(filter_pid));
+        let w0 = Instant::now();
+        eprintln!("measuring for {} s ...", a.duration);
+        let one_way = ping_pong(a.pings).await?;
+        let rest = Duration::from_secs_f64(a.duration).saturating_sub(w0.elapsed());
+        tokio::time::sleep(rest).await;
+        recording.store(false, std::sync::atomic::Ordering::Relaxed);
+        let window = w0.elapsed().as_secs_f64();
+        let (c1m, c1f) = (cpu_ticks(mocap_pid), cpu_ticks(filter_pid));
+        let cpu = |a: Option<f64>, b: Option<f64>| match (a, b) {
+            (Some(a), Some(b)) => (b - a) / clock_ticks() / window * 100.0,
+            _ => f64::NAN,
+        };
+        let proc_stats = |pid: u32, c: f64| ProcStats {
+            cpu_percent: c,
+            rss_mb: rss_mb(pid, "VmRSS:"),
+            peak_rss_mb: rss_mb(pid, "VmHWM:"),
+        };
+        let g = std::mem::take(&mut *acc.lock().map_err(|_| anyhow::anyhow!("poisoned"))?);
+        let arms = g
+            .per_arm
+            .into_iter()
+            .map(|(name, x)| {
+                let expected = x.first_seq.map_or(0, |f| x.last_seq - f + 1);
+                (
+                    name,
+                    ArmReport {
+                        received: x.received,
+                        lost: expected.saturating_sub(x.received),
+                        period_jitter_receive: dist(x.jitter_rx),
+                        period_jitter_publish: dist(x.jitter_pub),
+                    },
+                )
+            })
+            .collect();
+        let report = Report {
+            duration_s: window,
+            zenoh_one_way: dist(one_way),
+            mocap_to_setpoint: dist(g.latency),
+            mocap_to_filter_receive: dist(g.transport),
+            arms,
+            mocap: proc_stats(mocap_pid, cpu(c0m, c1m)),
+            filter: proc_stats(filter_pid, cpu(c0f, c1f)),
+        };
+        node.close().await?;
+        Ok::<Report, anyhow::Error>(report)
+    })?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print_report(&report);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_report(r: &Report) {
+    let row = |name: &str, d: &Dist| {
+        println!(
+            "{name:<40} n={:<7} p50 {:>8.1} us  p99 {:>8.1} us  max {:>8.1} us",
+            d.n, d.p50_us, d.p99_us, d.max_us
+        );
+    };
+    println!("window {:.1} s", r.duration_s);
+    row("zenoh one-way (ping-pong / 2, 64 B)", &r.zenoh_one_way);
+    row(
+        "mocap publish -> filter receive",
+        &r.mocap_to_filter_receive,
+    );
+    row("mocap publish -> set-point publish", &r.mocap_to_setpoint);
+    for (arm, a) in &r.arms {
+        println!(
+            "arm {arm}: received {} set-points, lost {}",
+            a.received, a.lost
+        );
+        row(
+            "  |period - 1 ms| at the subscriber",
+            &a.period_jitter_receive,
+        );
+        row(
+            "  |period - 1 ms| at the filter (stamps)",
+            &a.period_jitter_publish,
+        );
+    }
+    for (name, p) in [("mocap", &r.mocap), ("filter", &r.filter)] {
+        println!(
+            "{name:<7} CPU {:>5.1} %  RSS {:>6.1} MB  peak RSS {:>6.1} MB",
+            p.cpu_percent, p.rss_mb, p.peak_rss_mb
+        );
+    }
+}
+
+/// One-way latency samples (µs): half the round trip of 64-byte ping-pongs between two
+/// sessions over TCP loopback.
+async fn ping_pong(n: usize) -> anyhow::Result<Vec<f64>> {
+    let port = free_local_port()?;
+    let ponger = zenoh::open(
+        loopback_settings(port, &[], "pingpong")
+            .zenoh_config()
+            .map_err(|e| anyhow::anyhow!("{e}"))?,
+    )
+    .await
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let pinger = zenoh::open(
+        loopback_settings(0, &[port], "pingpong")
+            .zenoh_config()
+            .map_err(|e| anyhow::anyhow!("{e}"))?,
+    )
+    .await
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let z = |e: zenoh::Error| anyhow::anyhow!("{e}");
+    let pong_pub = ponger
+        .declare_publisher("pingpong/pong")
+        .express(true)
+        .await
+        .map_err(z)?;
+    let _pong_sub = ponger
+        .declare_subscriber("pingpong/ping")
+        .callback(move |s| {
+            use zenoh::Wait;
+            let _ = pong_pub.put(s.payload().clone()).wait();
+        })
+        .await
+        .map_err(z)?;
+    let ping_pub = pinger
+        .declare_publisher("pingpong/ping")
+        .express(true)
+        .await
+        .map_err(z)?;
+    let pong_rx = pinger
+        .declare_subscriber("pingpong/pong")
+        .await
+        .map_err(z)?;
+    // Let the declarations propagate, then warm up.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let payload = vec![0u8; 64];
+    let mut out = Vec::with_capacity(n);
+    for i in 0..n + 100 {
+        let t = Instant::now();
+        ping_pub.put(payload.clone()).await.map_err(z)?;
+        match tokio::time::timeout(Duration::from_secs(1), pong_rx.recv_async()).await {
+            Ok(Ok(_)) => {
+                if i >= 100 {
+                    out.push(t.elapsed().as_secs_f64() * 1e6 / 2.0);
+                }
+            }
+            _ => continue,
+        }
+    }
+    drop(pong_rx);
+    pinger.close().await.map_err(z)?;
+    ponger.close().await.map_err(z)?;
+    Ok(out)
+}

@@ -1,0 +1,47 @@
+//! `dqdmp filter [CommonArgs] [--teleop]`: the 1 kHz filter service.
+
+use clap::Args;
+use dqdmp_filter::FilterServiceConfig;
+use dqdmp_mocap::MocapConfig;
+use dqdmp_runtime::{CommonArgs, Node, run_with_shutdown};
+use std::process::ExitCode;
+
+/// `dqdmp filter`.
+#[derive(Debug, Args)]
+pub struct FilterArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Publish arm commands (teleoperation) as well as set-points.
+    #[arg(long)]
+    teleop: bool,
+}
+
+/// The `[filter]` section, arms defaulting to the `[mocap]` body-to-arm map.
+pub fn filter_config(node: &Node) -> anyhow::Result<FilterServiceConfig> {
+    let mocap: MocapConfig = node.file.section("mocap")?;
+    let cfg: FilterServiceConfig = node.file.section("filter")?;
+    let cfg = cfg.with_arm_map(&mocap.arm_map());
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// Entry point.
+pub fn run(args: FilterArgs) -> anyhow::Result<ExitCode> {
+    let rt = tokio::runtime::Runtime::new()?;
+    rt.block_on(async {
+        let node = Node::open_with_signals(&args.common).await?;
+        let mut cfg = filter_config(&node)?;
+        cfg.teleop.enabled |= args.teleop;
+        let ctx = node.service("filter").await?;
+        let shutdown = node.shutdown.clone();
+        let r = run_with_shutdown(
+            dqdmp_filter::run(cfg, ctx),
+            &shutdown,
+            node.shutdown_timeout(),
+        )
+        .await;
+        node.close().await?;
+        r??;
+        Ok(ExitCode::SUCCESS)
+    })
+}
