@@ -40,6 +40,14 @@ enum Command {
     /// Benchmarks (`bench pipeline`).
     #[command(subcommand)]
     Bench(cmd::bench::BenchCmd),
+    /// Every service in one process: arm, skills (SQLite), gateway (HTTP).
+    Up(cmd::up::UpArgs),
+    /// The skills service alone (store, learning, execution, Zenoh queryables).
+    Skills(cmd::skills_svc::SkillsArgs),
+    /// The HTTP gateway alone, reaching the skills service over Zenoh.
+    Gateway(cmd::gateway_svc::GatewayArgs),
+    /// The paper's foam-in-the-box bimanual demo, end to end.
+    Demo(cmd::demo::DemoArgs),
 }
 
 fn main() -> ExitCode {
@@ -54,6 +62,10 @@ fn main() -> ExitCode {
         Command::Filter(a) => cmd::filter_svc::run(a),
         Command::Router(a) => cmd::router::run(a),
         Command::Bench(c) => cmd::bench::run(c),
+        Command::Up(a) => cmd::up::run(a),
+        Command::Skills(a) => cmd::skills_svc::run(a),
+        Command::Gateway(a) => cmd::gateway_svc::run(a),
+        Command::Demo(a) => cmd::demo::run(a),
     };
     match result {
         Ok(code) => code,

@@ -39,6 +39,12 @@ pub trait ArmLink: Send + Sync + std::fmt::Debug + 'static {
     /// Whether executions must pace themselves at the control rate (false: as fast as the
     /// link steps, for simulation in tests).
     fn realtime(&self) -> bool;
+    /// Whether the arms publish a state per control tick that executions should lock step
+    /// to (send the next command when the arm finished a tick, as a libfranka control
+    /// callback does), rather than to the local clock.
+    fn paced_by_states(&self) -> bool {
+        false
+    }
 }
 
 fn side(arm: &str) -> Option<ArmSide> {
@@ -294,6 +300,10 @@ impl ArmLink for ZenohArms {
     }
 
     fn realtime(&self) -> bool {
+        true
+    }
+
+    fn paced_by_states(&self) -> bool {
         true
     }
 }

@@ -177,6 +177,8 @@ pub fn run(
     let n = job.plan.streams.first().map_or(0, Vec::len);
     let n_arms = job.arms.len();
     let realtime = link.realtime();
+    let paced = link.paced_by_states();
+    let mut last_seq = link.latest(&job.arms[0]).map(|(s, _)| s.sequence);
     handle.update(|s| {
         s.state = ExecutionState::Running;
         s.message = format!("running at tau = {}", job.plan.tau);
@@ -213,7 +215,25 @@ pub fn run(
             outcome = Err((ExecutionState::Cancelled, "cancelled".into()));
             break;
         }
-        if realtime {
+        if paced {
+            // Lock step with the arm's control ticks: the next command goes out when the arm
+            // has finished a tick, so two commands never land in one tick and a late wake-up
+            // of this thread stretches the motion instead of making it jump. Without a new
+            // state within a few periods, the clock paces (the arm extrapolates meanwhile).
+            let wait = Instant::now();
+            loop {
+                let seq = link.latest(&job.arms[0]).map(|(s, _)| s.sequence);
+                if seq != last_seq {
+                    last_seq = seq;
+                    break;
+                }
+                if wait.elapsed() > Duration::from_millis(3) {
+                    report.max_tick_lateness_ms = report.max_tick_lateness_ms.max(3.0);
+                    break;
+                }
+                std::thread::sleep(Duration::from_micros(50));
+            }
+        } else if realtime {
             let deadline = t0 + Duration::from_secs_f64(k as f64 * DT);
             let now = Instant::now();
             if deadline > now {

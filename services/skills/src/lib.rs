@@ -14,6 +14,7 @@
 
 pub mod api;
 pub mod arms;
+pub mod client;
 pub mod exec;
 pub mod plan;
 pub mod plot;

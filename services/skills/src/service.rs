@@ -657,6 +657,9 @@ impl SkillsApi for LocalSkills {
                 let (chunk, t, pose) = match (source, k.parse(sample.key_expr().as_str())) {
                     (RecordingSource::Setpoint, Some(dqdmp_msgs::Key::TeleopSetPoint { arm })) => {
                         match dqdmp_msgs::decode_sample::<dqdmp_msgs::SetPoint>(&sample) {
+                            // Before its first input the filter holds a configured pose:
+                            // not part of the demonstration.
+                            Ok(sp) if sp.status == dqdmp_msgs::SetPointStatus::Waiting => return,
                             Ok(sp) => (arm, sp.time, Some(sp.pose)),
                             Err(_) => return,
                         }

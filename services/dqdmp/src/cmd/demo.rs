@@ -1,0 +1,414 @@
+//! `dqdmp demo`: the paper's *foam in the box* bimanual scenario, end to end, on an embedded
+//! system (arm, filter and skills services in this process, over one Zenoh session).
+//!
+//! 1. A synthetic bimanual demonstration (both ends of a foam strip bent into a U and lowered
+//!    into a box) with mocap-like noise is published as mocap poses at 50 Hz; the filter
+//!    service turns them into 1 kHz twist-limited set-points; the skills service records them.
+//! 2. The recording is learned as one coupled DQ-DMP for both arms (K = 25, α_s = 0.1).
+//! 3. The skill is executed on the simulated dual Panda from a new start that keeps the
+//!    relative pose between the arms (moveStart), τ chosen to pass the arm limits.
+//! 4. A summary is printed; `report.json` and SVG plots are written to `--out`.
+
+use crate::cmd::up::Embedded;
+use anyhow::{Context, bail};
+use clap::Args;
+use dqdmp_dmp::skill::{RolloutOptions, Skill, pose_error};
+use dqdmp_dq::Udq;
+use dqdmp_dq::nalgebra::{UnitQuaternion, Vector3};
+use dqdmp_msgs::{
+    ExecuteRequest, ExecutionState, LearnMethod, LearnRequest, PoseSample, Start, Tau,
+};
+use dqdmp_runtime::{CommonArgs, Node};
+use dqdmp_skills::api::{RecordingSource, StartRecording};
+use dqdmp_skills::plot::{Line, Panel};
+use dqdmp_skills::synthetic::Foam;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+/// Flags of `dqdmp demo`.
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Where report.json and the plots go.
+    #[arg(long, default_value = "dqdmp-demo")]
+    pub out: PathBuf,
+    /// Basis functions of the skill.
+    #[arg(long, default_value_t = 50)]
+    pub basis: u32,
+    /// Mocap position noise (standard deviation per axis), m.
+    #[arg(long, default_value_t = 2e-4)]
+    pub noise_m: f64,
+    /// Mocap rotation noise (standard deviation per axis), rad.
+    #[arg(long, default_value_t = 1e-3)]
+    pub noise_rad: f64,
+    /// Execute through the arm service over Zenoh at 1 kHz wall clock, instead of stepping
+    /// the simulated dual arm in process (the default, deterministic on a loaded machine).
+    #[arg(long)]
+    pub zenoh_arms: bool,
+    /// Zenoh and config flags.
+    #[command(flatten)]
+    pub common: CommonArgs,
+}
+
+const MOCAP_RATE_HZ: f64 = 50.0;
+const BODIES: [(&str, &str); 2] = [("left", "foam_left"), ("right", "foam_right")];
+
+/// Runs the demo; exit status 0 only when every expectation holds.
+pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    rt.block_on(demo(args))
+}
+
+async fn demo(args: DemoArgs) -> anyhow::Result<ExitCode> {
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let data_dir = args.out.join("dqdmp-data");
+    let node = Node::open_with_signals(&args.common)
+        .await
+        .context("opening the Zenoh session")?;
+    let mut filter = dqdmp_filter::FilterServiceConfig::default();
+    filter.arms = BODIES
+        .iter()
+        .map(|(arm, body)| {
+            (
+                (*arm).to_owned(),
+                dqdmp_filter::ArmInput {
+                    body: (*body).to_owned(),
+                },
+            )
+        })
+        .collect();
+    filter.params.sample_rate_hz = Some(MOCAP_RATE_HZ);
+    let sys = Embedded::start(node, data_dir, Some(filter), !args.zenoh_arms).await?;
+    let result = scenario(&sys, &args).await;
+    sys.stop().await?;
+    result
+}
+
+async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
+    let api = sys.api();
+    sys.wait_for_arms(Duration::from_secs(10)).await?;
+    let arms = api.arms().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let pose_of = |name: &str| {
+        arms.iter()
+            .find(|a| a.arm == name)
+            .and_then(|a| a.state.as_ref().map(|s| s.pose))
+            .context("arm state")
+    };
+    let (l0, r0) = (pose_of("left")?, pose_of("right")?);
+    // The demonstration is made in front of the arms, a little inside their ready poses.
+    let mid = 0.5 * (l0.translation() + r0.translation());
+    let foam = Foam {
+        centre: mid + Vector3::new(0.05, 0.0, -0.05),
+        width: 0.6,
+        ..Foam::default()
+    };
+    let (left, right) = foam.sample(MOCAP_RATE_HZ, args.noise_m, args.noise_rad, 2022);
+    println!(
+        "1/4 demonstrating: foam in the box, {} s, {} mocap frames per hand at {MOCAP_RATE_HZ} Hz (noise {:.1} mm, {:.2} deg)",
+        foam.duration,
+        left.len(),
+        args.noise_m * 1e3,
+        args.noise_rad.to_degrees()
+    );
+    let rec = api
+        .start_recording(StartRecording {
+            name: "foam-in-the-box".into(),
+            arms: Some(vec!["left".into(), "right".into()]),
+            bodies: None,
+            source: RecordingSource::Setpoint,
+            decimate: Some(10),
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    publish_mocap(sys, &left, &right).await?;
+    // Let the filter finish the last segment and settle.
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    let demo = api
+        .stop_recording(&rec.id)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    println!(
+        "   recorded {} through mocap -> filter (1 kHz set-points, kept every 10th): {} samples per arm",
+        demo.id,
+        demo.arms.first().map_or(0, |a| a.samples)
+    );
+    let skill = api
+        .learn(
+            "foam-in-the-box",
+            LearnRequest {
+                demonstration: demo.id.clone(),
+                method: LearnMethod::Coupled,
+                basis: Some(args.basis),
+                k: Some(25.0),
+                alpha_s: Some(0.1),
+            },
+        )
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    println!(
+        "2/4 learned {} v{}: coupled DQ-DMP, N = {}, K = 25, alpha_s = 0.1, both arms on one phase",
+        skill.name, skill.version, skill.basis
+    );
+    for e in &skill.training_errors {
+        println!(
+            "   training error {:>5}: {:.3} mm max, {:.3} mm rms, {:.4} rad max",
+            e.arm,
+            e.position_max_m * 1e3,
+            e.position_rms_m * 1e3,
+            e.rotation_max_rad
+        );
+    }
+    // The new start: the whole task 8 cm to the side and turned 10 degrees about the vertical
+    // through the foam's centre (moveStart keeps the relative pose between the hands).
+    let centre = foam.centre;
+    let turn = Udq::from_rt(
+        &UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 10f64.to_radians()),
+        &Vector3::zeros(),
+    );
+    let transform = Udq::from_translation(&(centre + Vector3::new(0.0, 0.08, 0.0)))
+        * turn
+        * Udq::from_translation(&(-centre));
+    let st = api
+        .execute(
+            &skill.name,
+            ExecuteRequest {
+                version: None,
+                tau: Tau::Auto,
+                start: Start::Transform(transform),
+                goals: Vec::new(),
+            },
+        )
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    println!(
+        "3/4 executing {} on the simulated dual Panda from a moved start (tau auto)",
+        st.id
+    );
+    let mut last = -1.0;
+    let status = loop {
+        let s = api
+            .execution(&st.id)
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        if s.progress - last >= 0.2 {
+            last = s.progress;
+            println!("   {:>3.0} %", s.progress * 100.0);
+        }
+        if !matches!(s.state, ExecutionState::Pending | ExecutionState::Running) {
+            break s;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    let report: serde_json::Value = status
+        .report_json
+        .as_deref()
+        .map(serde_json::from_str)
+        .transpose()?
+        .unwrap_or(serde_json::Value::Null);
+    let rel = &report["relative_pose"];
+    let f = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
+    let rel_m = f(&rel["max_position_error_m"]);
+    let rel_rad = f(&rel["max_rotation_error_rad"]);
+    let track = ["left", "right"]
+        .iter()
+        .map(|a| f(&report["arms"][a]["tracking_error_max_m"]))
+        .fold(0.0, f64::max);
+    let ok = status.state == ExecutionState::Succeeded
+        && rel_m <= 1e-3
+        && rel_rad <= 0.01
+        && track < 1e-3;
+    println!(
+        "4/4 {}: tau = {}, {:.2} s; relative pose vs demonstration {:.3} mm / {:.4} rad max (limit 1 mm / 0.01 rad); tracking {:.3} mm max",
+        crate_state(status.state),
+        f(&report["tau"]),
+        f(&report["duration_s"]),
+        rel_m * 1e3,
+        rel_rad,
+        track * 1e3
+    );
+    // Files: the report and the plots.
+    let stored = sys
+        .skills
+        .store()
+        .skill(&skill.name, Some(skill.version))
+        .map_err(|e| anyhow::anyhow!("{e}"))?
+        .context("the learned skill is stored")?;
+    let learned: Skill = serde_json::from_str(&stored.skill_json)?;
+    let full = serde_json::json!({
+        "demonstration": demo,
+        "skill": {
+            "name": skill.name, "version": skill.version, "basis": skill.basis, "k": skill.k,
+            "alpha_s": skill.alpha_s, "duration_s": skill.duration_s,
+            "training_errors": skill.training_errors.iter().map(|e| serde_json::json!({
+                "arm": e.arm, "position_rms_m": e.position_rms_m, "position_max_m": e.position_max_m,
+                "rotation_rms_rad": e.rotation_rms_rad, "rotation_max_rad": e.rotation_max_rad})).collect::<Vec<_>>(),
+        },
+        "execution": {"id": status.id, "state": crate_state(status.state), "message": status.message, "report": report},
+        "expectations": {"relative_pose_max_m": 1e-3, "relative_pose_max_rad": 0.01, "tracking_max_m": 1e-3, "passed": ok},
+    });
+    let rp = args.out.join("report.json");
+    std::fs::write(&rp, serde_json::to_string_pretty(&full)?)
+        .with_context(|| format!("writing {}", rp.display()))?;
+    let svg = api
+        .skill_plot(&skill.name, Some(skill.version))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    std::fs::write(args.out.join("skill.svg"), svg)?;
+    let stored_demo = sys
+        .skills
+        .store()
+        .demonstration(&demo.id)
+        .map_err(|e| anyhow::anyhow!("{e}"))?
+        .context("demonstration")?;
+    std::fs::write(
+        args.out.join("relative_pose.svg"),
+        relative_plot(&learned, &stored_demo, &transform)?,
+    )?;
+    println!(
+        "   wrote {}, {}, {}",
+        rp.display(),
+        args.out.join("skill.svg").display(),
+        args.out.join("relative_pose.svg").display()
+    );
+    if !ok {
+        bail!("the demo did not meet its expectations: {}", status.message);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn crate_state(s: ExecutionState) -> &'static str {
+    dqdmp_skills::service::state_name(s)
+}
+
+/// Publishes the two hands' poses as mocap samples, paced at their own rate.
+async fn publish_mocap(
+    sys: &Embedded,
+    left: &[dqdmp_dmp::io::Sample],
+    right: &[dqdmp_dmp::io::Sample],
+) -> anyhow::Result<()> {
+    let mut pubs = BTreeMap::new();
+    for (_, body) in BODIES {
+        let p = sys
+            .node
+            .session
+            .declare_publisher(sys.node.keys.mocap_pose(body)?)
+            .encoding(dqdmp_msgs::encoding::<PoseSample>())
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        pubs.insert(body, p);
+    }
+    let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / MOCAP_RATE_HZ));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+    for (k, (l, r)) in left.iter().zip(right).enumerate() {
+        tick.tick().await;
+        for ((_, body), s) in BODIES.iter().zip([l, r]) {
+            let sample = PoseSample {
+                sequence: k as u64,
+                source_time: s.t,
+                publish_time_ns: dqdmp_msgs::unix_ns(),
+                frame: "world".into(),
+                pose: Some(s.pose),
+                residual: Some(2e-4),
+            };
+            let bytes = dqdmp_msgs::encode(&sample)?;
+            pubs[body]
+                .put(bytes)
+                .await
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+    }
+    Ok(())
+}
+
+/// Distance between the hands and their relative angle: demonstration, learned rollout, and
+/// the rollout moved by the demo's transform (identical by construction of moveStart).
+fn relative_plot(
+    skill: &Skill,
+    demo: &dqdmp_skills::store::Demonstration,
+    transform: &Udq,
+) -> anyhow::Result<String> {
+    let traj = skill
+        .rollout(&RolloutOptions::default())
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let rel = |a: &Udq, b: &Udq| a.conj() * *b;
+    let mut dist = Vec::new();
+    let mut ang = Vec::new();
+    if let [(_, l), (_, r)] = demo.arms.as_slice() {
+        let t0 = l.first().map_or(0.0, |s| s.t);
+        let pts: Vec<(f64, Udq)> = l
+            .iter()
+            .zip(r)
+            .map(|(a, b)| (a.t - t0, rel(&a.pose, &b.pose)))
+            .collect();
+        dist.push(Line {
+            label: "demonstration".into(),
+            points: pts
+                .iter()
+                .map(|(t, x)| (*t, x.translation().norm()))
+                .collect(),
+            color: 0,
+            dashed: true,
+        });
+        ang.push(Line {
+            label: "demonstration".into(),
+            points: pts
+                .iter()
+                .map(|(t, x)| (*t, pose_error(x, &Udq::identity()).1))
+                .collect(),
+            color: 0,
+            dashed: true,
+        });
+    }
+    for (label, tf, color) in [
+        ("learned", Udq::identity(), 1),
+        ("executed plan (moved start)", *transform, 2),
+    ] {
+        let pts: Vec<(f64, Udq)> = traj
+            .t
+            .iter()
+            .zip(traj.arms[0].iter().zip(&traj.arms[1]))
+            .map(|(t, (a, b))| (*t, rel(&(tf * *a), &(tf * *b))))
+            .collect();
+        dist.push(Line {
+            label: label.into(),
+            points: pts
+                .iter()
+                .map(|(t, x)| (*t, x.translation().norm()))
+                .collect(),
+            color,
+            dashed: false,
+        });
+        ang.push(Line {
+            label: label.into(),
+            points: pts
+                .iter()
+                .map(|(t, x)| (*t, pose_error(x, &Udq::identity()).1))
+                .collect(),
+            color,
+            dashed: false,
+        });
+    }
+    dqdmp_skills::plot::panels(
+        "foam in the box: relative pose between the hands",
+        "t [s] (tau = 1)",
+        &[
+            Panel {
+                title: "distance between the hands".into(),
+                y_label: "m".into(),
+                lines: dist,
+            },
+            Panel {
+                title: "relative rotation angle".into(),
+                y_label: "rad".into(),
+                lines: ang,
+            },
+        ],
+        2,
+    )
+    .map_err(anyhow::Error::msg)
+}
