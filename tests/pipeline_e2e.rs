@@ -1,0 +1,194 @@
+//! End to end: the real `dqdmp mocap` and `dqdmp filter` binaries as separate processes on
+//! loopback, a Zenoh session of this test watching, and (when `DQDMP_PYTHON` names a Python
+//! with `eclipse-zenoh`) the Python example subscriber decoding the poses. Guards the process
+//! boundary: flags, config layering, wire format across processes, SIGTERM shutdown.
+//!
+//! Run: `cargo test -p dqdmp --test pipeline_e2e`. CI sets `DQDMP_PYTHON` and
+//! `DQDMP_REQUIRE_PYTHON=1`, so the Python part cannot be skipped there.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use dqdmp_msgs::{Keys, PoseSample, SetPoint, decode_sample};
+use dqdmp_runtime::{ConfigFile, Node, free_local_port, loopback_settings};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use dqdmp_runtime::CancellationToken;
+
+const BIN: &str = env!("CARGO_BIN_EXE_dqdmp");
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+struct Proc(Option<Child>);
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(c) = &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn spawn(args: &[&str]) -> Proc {
+    let c = Command::new(BIN)
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .stdin(Stdio::null())
+        .spawn()
+        .expect("spawn dqdmp");
+    Proc(Some(c))
+}
+
+/// SIGTERM, then wait up to `limit` for a clean exit.
+fn terminate(mut p: Proc, limit: Duration) -> bool {
+    let mut c = p.0.take().unwrap();
+    let _ = Command::new("kill").args(["-TERM", &c.id().to_string()]).status();
+    let t0 = Instant::now();
+    while t0.elapsed() < limit {
+        if let Ok(Some(st)) = c.try_wait() {
+            return st.success();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = c.kill();
+    let _ = c.wait();
+    false
+}
+
+#[test]
+fn mocap_and_filter_processes_stream_to_rust_and_python_clients() {
+    let (pm, pf) = (free_local_port().unwrap(), free_local_port().unwrap());
+    let ns = format!("e2e{}", std::process::id());
+    let tum = root().join("shared/dmp/tests/data/freiburg1_xyz-groundtruth.txt");
+    let (lm, lf, cm) = (
+        format!("tcp/127.0.0.1:{pm}"),
+        format!("tcp/127.0.0.1:{pf}"),
+        format!("tcp/127.0.0.1:{pm}"),
+    );
+    let filter = spawn(&["filter", "--namespace", &ns, "--listen", &lf, "--connect", &cm]);
+    let mocap = spawn(&[
+        "mocap",
+        "--namespace",
+        &ns,
+        "--listen",
+        &lm,
+        "--file",
+        tum.to_str().unwrap(),
+        "--body",
+        "right",
+        "--loop",
+    ]);
+
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let (poses, sps) = rt.block_on(async {
+        let node = tokio::time::timeout(
+            Duration::from_secs(10),
+            Node::open_settings(
+                loopback_settings(0, &[pm, pf], &ns),
+                ConfigFile::default(),
+                CancellationToken::new(),
+            ),
+        )
+        .await
+        .unwrap()
+        .unwrap();
+        let keys = Keys::new(&ns).unwrap();
+        let poses = Arc::new(Mutex::new(Vec::<PoseSample>::new()));
+        let sps = Arc::new(Mutex::new(Vec::<SetPoint>::new()));
+        let (p2, s2) = (poses.clone(), sps.clone());
+        let _a = node
+            .session
+            .declare_subscriber(keys.mocap_pose("right").unwrap())
+            .callback(move |s| {
+                if let Ok(v) = decode_sample::<PoseSample>(&s) {
+                    p2.lock().unwrap().push(v);
+                }
+            })
+            .await
+            .unwrap();
+        let _b = node
+            .session
+            .declare_subscriber(keys.teleop_setpoint("right").unwrap())
+            .callback(move |s| {
+                if let Ok(v) = decode_sample::<SetPoint>(&s) {
+                    s2.lock().unwrap().push(v);
+                }
+            })
+            .await
+            .unwrap();
+        // Wait (bounded) for the stream, then record for 2 s.
+        let t0 = Instant::now();
+        while sps.lock().unwrap().len() < 100 && t0.elapsed() < Duration::from_secs(20) {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        sps.lock().unwrap().clear();
+        poses.lock().unwrap().clear();
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        let out = (
+            std::mem::take(&mut *poses.lock().unwrap()),
+            std::mem::take(&mut *sps.lock().unwrap()),
+        );
+        tokio::time::timeout(Duration::from_secs(10), node.close())
+            .await
+            .unwrap()
+            .unwrap();
+        out
+    });
+
+    assert!(poses.len() > 150, "{} poses in 2 s at 100 Hz", poses.len());
+    assert!(sps.len() > 1700, "{} set-points in 2 s at 1 kHz", sps.len());
+    for w in sps.windows(2) {
+        assert_eq!(w[1].sequence, w[0].sequence + 1, "a set-point was lost");
+    }
+    let limit = dqdmp_dmp::filter::TwistLimit::default();
+    for s in &sps {
+        assert!(limit.ratio(&s.velocity_twist()) <= 1.0 + 1e-9);
+    }
+    // The set-point follows the recording (it moves at well under the limit).
+    let last = sps.last().unwrap();
+    let near = poses
+        .iter()
+        .rev()
+        .find(|p| Some(p.sequence) == last.source.map(|s| s.sequence));
+    if let Some(p) = near {
+        let d = (p.pose.unwrap().translation() - last.pose.translation()).norm();
+        assert!(d < 0.05, "set-point {d} m from its input");
+    }
+
+    match std::env::var("DQDMP_PYTHON") {
+        Ok(py) => {
+            let out = Command::new(py)
+                .arg(root().join("examples/python/subscribe_poses.py"))
+                .args(["--connect", &lm, "--namespace", &ns, "--count", "20", "--timeout", "20"])
+                .output()
+                .expect("run the Python example");
+            let stdout = String::from_utf8_lossy(&out.stdout);
+            assert!(
+                out.status.success(),
+                "python example failed: {}\n{stdout}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            let lines: Vec<serde_json::Value> = stdout
+                .lines()
+                .map(|l| serde_json::from_str(l).unwrap())
+                .collect();
+            assert_eq!(lines.len(), 20);
+            // Python's decoding agrees with the file: translations inside the recording's range.
+            for l in &lines {
+                assert_eq!(l["body"], "right");
+                assert_eq!(l["frame"], "world");
+                let t: Vec<f64> = serde_json::from_value(l["translation"].clone()).unwrap();
+                assert!(t[0] > 1.0 && t[0] < 1.6 && t[2] > 1.3 && t[2] < 1.9, "{t:?}");
+            }
+        }
+        Err(_) => assert!(
+            std::env::var("DQDMP_REQUIRE_PYTHON").is_err(),
+            "DQDMP_REQUIRE_PYTHON is set but DQDMP_PYTHON is not"
+        ),
+    }
+
+    assert!(terminate(mocap, Duration::from_secs(10)), "mocap exits 0 on SIGTERM");
+    assert!(terminate(filter, Duration::from_secs(10)), "filter exits 0 on SIGTERM");
+}
