@@ -55,6 +55,8 @@ pub enum FrankaError {
     CartesianMotionGeneratorJointVelocityLimitsViolation,
     /// Following the Cartesian command needs a joint acceleration over its limit.
     CartesianMotionGeneratorJointVelocityDiscontinuity,
+    /// Following the Cartesian command needs a joint jerk over its limit.
+    CartesianMotionGeneratorJointAccelerationDiscontinuity,
     /// A commanded joint position is outside its range (or not finite).
     JointMotionGeneratorPositionLimitsViolation,
     /// Commanded joint velocity over its limit.
@@ -69,7 +71,7 @@ pub enum FrankaError {
 
 impl FrankaError {
     /// Every variant, for documentation and tests.
-    pub const ALL: [FrankaError; 13] = [
+    pub const ALL: [FrankaError; 14] = [
         Self::CartesianMotionGeneratorVelocityLimitsViolation,
         Self::CartesianMotionGeneratorVelocityDiscontinuity,
         Self::CartesianMotionGeneratorAccelerationDiscontinuity,
@@ -78,6 +80,7 @@ impl FrankaError {
         Self::CartesianMotionGeneratorJointPositionLimitsViolation,
         Self::CartesianMotionGeneratorJointVelocityLimitsViolation,
         Self::CartesianMotionGeneratorJointVelocityDiscontinuity,
+        Self::CartesianMotionGeneratorJointAccelerationDiscontinuity,
         Self::JointMotionGeneratorPositionLimitsViolation,
         Self::JointMotionGeneratorVelocityLimitsViolation,
         Self::JointMotionGeneratorVelocityDiscontinuity,
@@ -111,6 +114,9 @@ impl FrankaError {
             }
             Self::CartesianMotionGeneratorJointVelocityDiscontinuity => {
                 "cartesian_motion_generator_joint_velocity_discontinuity"
+            }
+            Self::CartesianMotionGeneratorJointAccelerationDiscontinuity => {
+                "cartesian_motion_generator_joint_acceleration_discontinuity"
             }
             Self::JointMotionGeneratorPositionLimitsViolation => {
                 "joint_motion_generator_position_limits_violation"

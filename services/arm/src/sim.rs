@@ -164,6 +164,11 @@ enum Mode {
         w: Vector3<f64>,
         silent: f64,
         prev_task: Vec7,
+        prev_acc: Vec7,
+        /// Stream time covered by the commands since the last step [s]: the joint rules
+        /// difference over the command timeline, as the Cartesian checks do, so commands that
+        /// arrive bunched (or a simulation running late) are not mistaken for a jerk.
+        span: f64,
     },
     Joint {
         target: Vec7,
@@ -331,9 +336,14 @@ impl SimArm {
     /// One Cartesian stream command (see [`ArmBackend::command_pose`]).
     pub fn command_pose(&mut self, raw: &[f64; 8], dt: f64) -> Result<(), ArmError> {
         self.check_latched()?;
-        let prev_task = match self.mode {
-            Mode::Idle => self.dq,
-            Mode::Cartesian { prev_task, .. } => prev_task,
+        let (prev_task, prev_acc, span) = match self.mode {
+            Mode::Idle => (self.dq, Vec7::zeros(), 0.0),
+            Mode::Cartesian {
+                prev_task,
+                prev_acc,
+                span,
+                ..
+            } => (prev_task, prev_acc, if self.fresh { span } else { 0.0 }),
             _ => {
                 return Err(ArmError::Busy {
                     status: self.status(),
@@ -355,6 +365,8 @@ impl SimArm {
                     w: rates.w,
                     silent: 0.0,
                     prev_task,
+                    prev_acc,
+                    span: span + dt.clamp(CONTROL_PERIOD, 1.0),
                 };
                 self.fresh = true;
                 Ok(())
@@ -489,6 +501,8 @@ impl SimArm {
             w,
             mut silent,
             prev_task,
+            prev_acc,
+            span,
         } = self.mode
         else {
             return;
@@ -537,11 +551,15 @@ impl SimArm {
         let sol = ik::solve(&j, &u, &u_ff, &self.null_vel, &ikp);
         // The joint rules judge what the command itself demands: the feed-forward alone.
         let ff = sol.feedforward;
-        if let Err(v) = self.check_task(&ff, &prev_task, dt) {
-            self.latch(v);
-            self.step_stop(dt);
-            return;
-        }
+        let span = if fresh { span.max(dt) } else { dt };
+        let ff_acc = match self.check_task(&ff, &prev_task, &prev_acc, span) {
+            Ok(a) => a,
+            Err(v) => {
+                self.latch(v);
+                self.step_stop(dt);
+                return;
+            }
+        };
         let mut dq = sol.total;
         let (lo, hi) = self.velocity_bounds(1.0);
         ik::scale_into(&mut dq, &lo, &hi);
@@ -558,11 +576,20 @@ impl SimArm {
             w,
             silent,
             prev_task: ff,
+            prev_acc: ff_acc,
+            span: 0.0,
         };
     }
 
-    /// The joint-level rules of following a Cartesian command.
-    fn check_task(&self, task: &Vec7, prev: &Vec7, dt: f64) -> Result<(), Violation> {
+    /// The joint-level rules of following a Cartesian command; returns the joint acceleration
+    /// the command demands.
+    fn check_task(
+        &self,
+        task: &Vec7,
+        prev: &Vec7,
+        prev_acc: &Vec7,
+        dt: f64,
+    ) -> Result<Vec7, Violation> {
         let lim = &self.cfg.joint_limits;
         let slack = 1.0 + crate::checks::LIMIT_SLACK;
         for i in 0..DOF {
@@ -608,7 +635,22 @@ impl SimArm {
                 ));
             }
         }
-        Ok(())
+        let acc = (task - prev) / dt;
+        for i in 0..DOF {
+            let jerk = (acc[i] - prev_acc[i]) / dt;
+            if !(jerk.abs() <= lim.dddq_max[i] * slack) {
+                return Err(Violation::new(
+                    FrankaError::CartesianMotionGeneratorJointAccelerationDiscontinuity,
+                    format!(
+                        "following the command needs dddq{} = {:.0} rad/s³ (limit {})",
+                        i + 1,
+                        jerk,
+                        lim.dddq_max[i]
+                    ),
+                ));
+            }
+        }
+        Ok(acc)
     }
 
     /// Per-joint velocity bounds: the velocity limit, and the speed from which the joint can

@@ -321,6 +321,52 @@ async fn control_queryable_moves_resets_and_refuses_bad_requests() {
     b.stop().await;
 }
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_broken_pose_in_a_leased_stream_latches_invalid_frame() {
+    let b = Bench::start(ArmServiceConfig::default()).await;
+    let p0 = b.state("right").await.pose;
+    for seq in 1..=5 {
+        b.send("right", "teleop/a", seq, &p0).await;
+    }
+    b.wait_for("right", |s| s.owner.is_some()).await;
+    // The next command with its pose's real part scaled to norm 2: decodes as bytes but not as
+    // a unit dual quaternion. The f64s of the pose follow the header fields in postcard.
+    let cmd = ArmCommand {
+        owner: "teleop/a".into(),
+        sequence: 6,
+        time_ns: 1,
+        pose: p0,
+        velocity: None,
+    };
+    let mut bytes = encode(&cmd).expect("encodes");
+    let first = p0.to_array()[0].to_le_bytes();
+    let at = bytes
+        .windows(8)
+        .position(|w| w == first)
+        .expect("pose bytes present");
+    for k in 0..4 {
+        let range = at + 8 * k..at + 8 * k + 8;
+        let v = f64::from_le_bytes(bytes[range.clone()].try_into().expect("8 bytes")) * 2.0;
+        bytes[range].copy_from_slice(&v.to_le_bytes());
+    }
+    let key = b.keys().arm_command("right").expect("key");
+    within(
+        b.node
+            .session
+            .put(key, bytes)
+            .encoding(encoding::<ArmCommand>()),
+    )
+    .await
+    .expect("put");
+    let s = b.wait_for("right", |s| s.error.is_some()).await;
+    assert_eq!(
+        s.error.as_deref(),
+        Some("cartesian_position_motion_generator_invalid_frame")
+    );
+    assert_eq!(s.refused_commands, 1);
+    b.stop().await;
+}
+
 #[test]
 fn service_config_parses_from_toml_with_defaults() {
     let cfg: ArmServiceConfig = toml::from_str(

@@ -228,6 +228,7 @@ fn a_ramp_past_the_speed_limit_latches_the_velocity_violation() {
     let mut cfg = ArmConfig::default();
     cfg.joint_limits.dq_max = [100.0; DOF];
     cfg.joint_limits.ddq_max = [1e4; DOF];
+    cfg.joint_limits.dddq_max = [1e7; DOF];
     let mut a = SimArm::new(cfg).expect("config");
     let x0 = start_stream(&mut a);
     let (mut p, mut v, mut acc) = (0.0_f64, 0.0_f64, 0.0_f64);
@@ -314,6 +315,34 @@ fn cartesian_command_needing_too_much_joint_acceleration_latches_joint_velocity_
         latched(&a),
         Some(FrankaError::CartesianMotionGeneratorJointVelocityDiscontinuity)
     );
+}
+
+#[test]
+fn cartesian_command_needing_too_much_joint_jerk_latches_joint_acceleration_discontinuity() {
+    let mut cfg = ArmConfig::default();
+    cfg.joint_limits.dddq_max = [5.0; DOF];
+    let mut a = SimArm::new(cfg).expect("config");
+    let x0 = a.pose();
+    // Peak jerk 60·0.1/0.5³ = 48 m/s³ at the start: ≫ 5 rad/s³ at the joints.
+    let poses = screw_trajectory(
+        &x0,
+        &Twist::new(Vector3::zeros(), Vector3::new(0.0, 0.0, -0.1)),
+        0.5,
+    );
+    assert!(stream(&mut a, &poses).is_err());
+    assert_eq!(
+        latched(&a),
+        Some(FrankaError::CartesianMotionGeneratorJointAccelerationDiscontinuity)
+    );
+}
+
+#[test]
+fn every_error_name_round_trips() {
+    for e in FrankaError::ALL {
+        assert_eq!(FrankaError::from_name(e.name()), Some(e));
+        let json = serde_json::to_string(&e).expect("serialises");
+        assert_eq!(json, format!("\"{}\"", e.name()));
+    }
 }
 
 #[test]
