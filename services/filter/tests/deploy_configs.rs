@@ -8,7 +8,9 @@ use dqdmp_runtime::{CommonArgs, ConfigFile, Mode};
 use std::path::PathBuf;
 
 fn file(name: &str) -> ConfigFile {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../deploy/lab").join(name);
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../deploy/lab")
+        .join(name);
     ConfigFile::load(&p).unwrap()
 }
 
@@ -21,7 +23,10 @@ fn mocap_host_config() {
     let mut m: MocapConfig = f.section("mocap").unwrap();
     m.validate(f.dir()).unwrap();
     assert!(matches!(m.source, SourceConfig::Qtm { port: 22223, .. }));
-    assert_eq!(m.arm_map().get("right").map(String::as_str), Some("right_wrist"));
+    assert_eq!(
+        m.arm_map().get("right").map(String::as_str),
+        Some("right_wrist")
+    );
 }
 
 #[test]
