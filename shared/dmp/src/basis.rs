@@ -14,102 +14,36 @@ use std::ops::Range;
 /// they agree exactly.
 pub const PSI_CUTOFF: f64 = 25.0;
 
-/// `2^(j/64)`, j = 0..64, correctly rounded (generated with 50-digit decimal arithmetic).
-#[allow(
-    clippy::excessive_precision,
-    clippy::unreadable_literal,
-    clippy::approx_constant
-)]
-const EXP2_64THS: [f64; 64] = [
-    1.0,
-    1.0108892860517005,
-    1.0218971486541166,
-    1.0330248790212284,
-    1.0442737824274138,
-    1.0556451783605572,
-    1.0671404006768237,
-    1.0787607977571199,
-    1.0905077326652577,
-    1.102382583307841,
-    1.1143867425958924,
-    1.1265216186082418,
-    1.1387886347566916,
-    1.1511892299529827,
-    1.1637248587775775,
-    1.1763969916502812,
-    1.189207115002721,
-    1.202156731452703,
-    1.215247359980469,
-    1.22848053610687,
-    1.241857812073484,
-    1.255380757024691,
-    1.2690509571917332,
-    1.2828700160787783,
-    1.2968395546510096,
-    1.3109612115247644,
-    1.3252366431597413,
-    1.339667524053303,
-    1.3542555469368927,
-    1.3690024229745905,
-    1.383909881963832,
-    1.3989796725383112,
-    1.4142135623730951,
-    1.42961333839197,
-    1.4451808069770467,
-    1.460917794180647,
-    1.4768261459394993,
-    1.4929077282912648,
-    1.5091644275934228,
-    1.5255981507445384,
-    1.5422108254079407,
-    1.559004400237837,
-    1.5759808451078865,
-    1.593142151342267,
-    1.6104903319492543,
-    1.6280274218573478,
-    1.645755478153965,
-    1.6636765803267364,
-    1.681792830507429,
-    1.7001063537185235,
-    1.718619298122478,
-    1.7373338352737062,
-    1.7562521603732995,
-    1.7753764925265212,
-    1.7947090750031072,
-    1.8142521755003989,
-    1.8340080864093424,
-    1.8539791250833855,
-    1.8741676341103,
-    1.8945759815869656,
-    1.9152065613971474,
-    1.9360617934922943,
-    1.9571441241754002,
-    1.978456026387951,
-];
-
-/// `exp(−a)` for `a ≥ 0`, inlined: the libm call dominated kernel evaluation.
+/// `exp(−a)` for `a ≥ 0`, inlined and branch-free: the libm call dominated kernel evaluation.
 ///
-/// `−a = (64k + j) ln2/64 + r` with `|r| ≤ ln2/128`, so `exp(−a) = 2^k · 2^(j/64) · e^r`,
-/// with a degree-5 Taylor polynomial for `e^r` (truncation < 4e-17 relative) and the
-/// table above: within 2 ulp of `f64::exp`, and a short dependency chain.
-#[inline]
+/// `−a = n ln2 + r` with `|r| ≤ ln2/2` (Cody–Waite, two-part ln 2), so `exp(−a) = 2^n e^r`,
+/// with the degree-13 Taylor polynomial for `e^r` (truncation < 5e-18 relative) in Estrin
+/// form (short dependency chain) and `2^n` built from exponent bits: within about 2 ulp of
+/// `f64::exp`. Why no table: without a lookup (a gather) and without float-to-int
+/// conversion, a loop over a kernel window vectorises, which halves its cost per kernel.
+#[inline(always)]
 pub(crate) fn exp_neg(a: f64) -> f64 {
-    const LN2_64_HI: f64 = 6.931_471_803_691_238e-1 / 64.0;
-    const LN2_64_LO: f64 = 1.908_214_929_270_587_7e-10 / 64.0;
-    const INV_LN2_64: f64 = 64.0 * std::f64::consts::LOG2_E;
-    // Adding and removing 1.5·2^52 rounds to the nearest integer without a libm call.
+    const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    // Adding 1.5·2^52 rounds to the nearest integer n and leaves n in the low mantissa bits.
     const ROUND: f64 = 6_755_399_441_055_744.0;
     let x = -a.clamp(0.0, 700.0);
-    let nf = (x * INV_LN2_64 + ROUND) - ROUND;
-    let r = (x - nf * LN2_64_HI) - nf * LN2_64_LO;
+    let t = x * std::f64::consts::LOG2_E + ROUND;
+    let nf = t - ROUND;
+    let r = (x - nf * LN2_HI) - nf * LN2_LO;
     let r2 = r * r;
-    // Estrin-style grouping: (1 + r) + r²(½ + r/6) + r⁴(1/24 + r/120).
-    let p = (1.0 + r) + r2 * (0.5 + r * (1.0 / 6.0)) + (r2 * r2) * (1.0 / 24.0 + r * (1.0 / 120.0));
-    let n = nf as i64;
-    // Floor division and remainder by 64 (two's complement: shift and mask).
-    let (k, j) = (n >> 6, (n & 63) as usize);
-    // k ∈ [−1010, 0]: 2^k is a normal number, built from its exponent bits.
-    p * EXP2_64THS[j] * f64::from_bits(((k + 1023) as u64) << 52)
+    let r4 = r2 * r2;
+    let r8 = r4 * r4;
+    let q0 = (1.0 + r) + r2 * (1.0 / 2.0 + r * (1.0 / 6.0));
+    let q1 = (1.0 / 24.0 + r * (1.0 / 120.0)) + r2 * (1.0 / 720.0 + r * (1.0 / 5040.0));
+    let q2 = (1.0 / 40_320.0 + r * (1.0 / 362_880.0))
+        + r2 * (1.0 / 3_628_800.0 + r * (1.0 / 39_916_800.0));
+    let q3 = 1.0 / 479_001_600.0 + r * (1.0 / 6_227_020_800.0);
+    let p = (q0 + r4 * q1) + r8 * (q2 + r4 * q3);
+    // n ∈ [−1010, 0]: shifting the low mantissa bits into the exponent field and adding the
+    // bias gives the bits of the normal number 2^n (the wrap-around is the two's complement).
+    let scale = f64::from_bits((t.to_bits() << 52).wrapping_add(1023 << 52));
+    p * scale
 }
 
 /// The canonical system `τ ṡ = −α_s s`: the phase decays from 1 towards 0.
@@ -293,14 +227,15 @@ impl Basis {
         };
         // From the first centre at or below s outwards while within the cutoff. Kernels are
         // unimodal in i around s (the spacing and the width scale together), so the active
-        // window is contiguous.
+        // window is contiguous. The arguments are stored first and exponentiated in a second,
+        // branch-free pass that the compiler vectorises.
         let mut hi = k;
         while hi < n {
             let a = arg(hi);
             if a > PSI_CUTOFF {
                 break;
             }
-            out[hi] = exp_neg(a);
+            out[hi] = a;
             hi += 1;
         }
         let mut lo = k;
@@ -309,8 +244,11 @@ impl Basis {
             if a > PSI_CUTOFF {
                 break;
             }
-            out[lo - 1] = exp_neg(a);
+            out[lo - 1] = a;
             lo -= 1;
+        }
+        for v in &mut out[lo..hi] {
+            *v = exp_neg(*v);
         }
         if lo == hi { 0..0 } else { lo..hi }
     }

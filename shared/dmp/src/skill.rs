@@ -67,7 +67,7 @@ use crate::transform::{
     Gains, QuaternionSystem, StepCoefficients, TransformationSystem, drive, quat_exp2, quat_log2,
 };
 use dqdmp_dq::nalgebra::{DMatrix, Quaternion, SVector, UnitQuaternion, Vector3, Vector4, Vector6};
-use dqdmp_dq::{Twist, Udq};
+use dqdmp_dq::{DqLog, Twist, Udq};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
@@ -483,28 +483,16 @@ fn fit_weights(
             // Normal equations (ΦᵀΦ + λ̄ I) W = Φᵀ F, accumulated on the band each sample
             // touches; one matrix for all arms, one right-hand side column per arm dimension.
             let cols = 6 * na;
-            let mut ata = vec![0.0; nb * nb];
-            let mut atb = vec![0.0; nb * cols];
-            for n in 0..s.len() {
-                let (lo, phi) = cache.row(n);
-                let len = phi.len();
-                for (a, &pa) in phi.iter().enumerate() {
-                    let i = lo + a;
-                    // The whole window row (not only the upper half): equal-length slices
-                    // make a loop the compiler vectorises, and no mirroring is needed after.
-                    let row = &mut ata[i * nb + lo..i * nb + lo + len];
-                    for (r, pb) in row.iter_mut().zip(phi) {
-                        *r += pa * pb;
-                    }
-                    let b = &mut atb[i * cols..(i + 1) * cols];
-                    for (bb, f) in b.chunks_exact_mut(6).zip(targets) {
-                        let fnn = &f[n];
-                        for d in 0..6 {
-                            bb[d] += pa * fnn[d];
-                        }
-                    }
-                }
-            }
+            let widest = (0..s.len())
+                .map(|n| cache.row(n).1.len())
+                .max()
+                .unwrap_or(0);
+            let (ata, atb) = match widest {
+                0..=8 => normal_equations::<8>(&cache, nb, targets),
+                9..=12 => normal_equations::<12>(&cache, nb, targets),
+                13..=16 => normal_equations::<16>(&cache, nb, targets),
+                _ => normal_equations_any(&cache, nb, targets),
+            };
             let mut a = DMatrix::from_row_slice(nb, nb, &ata);
             let mean_diag = a.diagonal().mean();
             let ridge = lambda * mean_diag.max(f64::MIN_POSITIVE);
@@ -570,6 +558,92 @@ fn fit_weights(
         out.push((wa, rms));
     }
     Ok(out)
+}
+
+/// `ΦᵀΦ` (row-major `nb × nb`) and `ΦᵀF` (`nb × 6·arms`) over the cached regressor rows, for
+/// windows of at most `W` kernels.
+///
+/// Why a fixed width: each window row is zero-padded to `W`, so the inner products have a
+/// compile-time length and vectorise without remainder loops or bounds checks; the matrix
+/// is padded by `W` columns so a window near the last kernel needs no clipping. The padding
+/// adds exact zeros, so the sums are the same as over the bare window.
+fn normal_equations<const W: usize>(
+    cache: &RegressorCache,
+    nb: usize,
+    targets: &[&[Vector6<f64>]],
+) -> (Vec<f64>, Vec<f64>) {
+    let stride = nb + W;
+    let mut ata = vec![0.0; nb * stride];
+    let mut atb = vec![vec![[0.0; 6]; nb]; targets.len()];
+    for n in 0..cache.first.len() {
+        let (lo, phi) = cache.row(n);
+        let mut p = [0.0; W];
+        p[..phi.len()].copy_from_slice(phi);
+        for (a, &pa) in phi.iter().enumerate() {
+            let i = lo + a;
+            let row = &mut ata[i * stride + lo..i * stride + lo + W];
+            for (r, pb) in row.iter_mut().zip(&p) {
+                *r += pa * pb;
+            }
+        }
+        // ΦᵀF per arm, on rows of six: fixed-length inner loops.
+        for (rows, f) in atb.iter_mut().zip(targets) {
+            let fnn: [f64; 6] = f[n].into();
+            for (row, &pa) in rows[lo..lo + phi.len()].iter_mut().zip(phi) {
+                for d in 0..6 {
+                    row[d] += pa * fnn[d];
+                }
+            }
+        }
+    }
+    let mut out = vec![0.0; nb * nb];
+    for (o, r) in out.chunks_exact_mut(nb).zip(ata.chunks_exact(stride)) {
+        o.copy_from_slice(&r[..nb]);
+    }
+    (out, interleave(&atb))
+}
+
+/// Per-arm `nb × 6` right-hand sides as one row-major `nb × 6·arms` matrix.
+fn interleave(per_arm: &[Vec<[f64; 6]>]) -> Vec<f64> {
+    let nb = per_arm.first().map_or(0, Vec::len);
+    let mut out = Vec::with_capacity(nb * 6 * per_arm.len());
+    for i in 0..nb {
+        for arm in per_arm {
+            out.extend_from_slice(&arm[i]);
+        }
+    }
+    out
+}
+
+/// As [`normal_equations`] for windows of any width (wide kernels: few basis functions or a
+/// fast phase decay).
+fn normal_equations_any(
+    cache: &RegressorCache,
+    nb: usize,
+    targets: &[&[Vector6<f64>]],
+) -> (Vec<f64>, Vec<f64>) {
+    let cols = 6 * targets.len();
+    let mut ata = vec![0.0; nb * nb];
+    let mut atb = vec![0.0; nb * cols];
+    for n in 0..cache.first.len() {
+        let (lo, phi) = cache.row(n);
+        let len = phi.len();
+        for (a, &pa) in phi.iter().enumerate() {
+            let i = lo + a;
+            let row = &mut ata[i * nb + lo..i * nb + lo + len];
+            for (r, pb) in row.iter_mut().zip(phi) {
+                *r += pa * pb;
+            }
+            let b = &mut atb[i * cols..(i + 1) * cols];
+            for (bb, f) in b.chunks_exact_mut(6).zip(targets) {
+                let fnn = &f[n];
+                for d in 0..6 {
+                    bb[d] += pa * fnn[d];
+                }
+            }
+        }
+    }
+    (ata, atb)
 }
 
 /// `Σ_a φ_a θ_{lo + a}` over an active window `phi` starting at basis index `lo`.
@@ -899,64 +973,81 @@ impl ArmState {
         }
     }
 
-    /// The drive at phase `s` with forcing `f`.
-    fn drive_at(&self, s: f64, f: &Vector6<f64>) -> (Vector6<f64>, Vector3<f64>, Vector3<f64>) {
+    fn set_drive(&mut self, s: f64, f: &Vector6<f64>) {
         match self {
-            Self::Coupled { start_error, .. } => (
-                drive(&Vector6::zeros(), start_error, s, f),
-                Vector3::zeros(),
-                Vector3::zeros(),
-            ),
+            Self::Coupled { start_error, r, .. } => *r = coupled_drive(start_error, s, f),
             Self::Decoupled {
                 goal_p,
                 start_error,
+                r_pos,
+                c_rot,
                 ..
-            } => {
-                let e0 = Vector3::new(start_error[0], start_error[1], start_error[2]);
-                let p0 = goal_p + Vector3::new(start_error[3], start_error[4], start_error[5]);
-                let fr = Vector3::new(f[0], f[1], f[2]);
-                let fp = Vector3::new(f[3], f[4], f[5]);
-                (Vector6::zeros(), drive(goal_p, &p0, s, &fp), -e0 * s + fr)
-            }
-        }
-    }
-
-    fn set_drive(&mut self, s: f64, f: &Vector6<f64>) {
-        let (r6, rp, cr) = self.drive_at(s, f);
-        match self {
-            Self::Coupled { r, .. } => *r = r6,
-            Self::Decoupled { r_pos, c_rot, .. } => {
-                *r_pos = rp;
-                *c_rot = cr;
-            }
+            } => (*r_pos, *c_rot) = decoupled_drive(goal_p, start_error, s, f),
         }
     }
 
     fn step(&mut self, s1: f64, f1: &Vector6<f64>, c: &Coefficients) -> Udq {
-        let (tau, dt) = (c.tau, c.dt);
-        let (r6, rp, cr) = self.drive_at(s1, f1);
         match self {
-            Self::Coupled { ts, goal, r, .. } => {
-                ts.step_with(&c.six, r, &r6);
-                *r = r6;
-                *goal * Udq::from_twist(&Twist::from_vector6(&ts.x))
+            Self::Coupled {
+                ts,
+                goal,
+                start_error,
+                r,
+            } => {
+                let r1 = coupled_drive(start_error, s1, f1);
+                ts.step_with(&c.six, r, &r1);
+                *r = r1;
+                *goal * screw_exp(&ts.x)
             }
             Self::Decoupled {
                 pos,
                 rot,
+                goal_p,
                 goal_q,
+                start_error,
                 r_pos,
                 c_rot,
-                ..
             } => {
+                let (rp, cr) = decoupled_drive(goal_p, start_error, s1, f1);
                 pos.step_with(&c.three, r_pos, &rp);
-                rot.step(goal_q, c_rot, &cr, tau, dt);
+                rot.step(goal_q, c_rot, &cr, c.tau, c.dt);
                 *r_pos = rp;
                 *c_rot = cr;
                 Udq::from_rt(&rot.q, &pos.x)
             }
         }
     }
+}
+
+/// The pose offset `exp(ϑ/2)` of a screw displacement (the rollout's `x = x_g exp(ϑ/2)`).
+#[inline]
+fn screw_exp(theta: &Vector6<f64>) -> Udq {
+    Udq::exp(&DqLog {
+        a: Vector3::new(theta[0], theta[1], theta[2]) * 0.5,
+        b: Vector3::new(theta[3], theta[4], theta[5]) * 0.5,
+    })
+}
+
+/// The coupled drive towards ϑ = 0 at phase `s`: `r = 0 − (0 − ϑ0) s + f = ϑ0 s + f`.
+#[inline]
+fn coupled_drive(start_error: &Vector6<f64>, s: f64, f: &Vector6<f64>) -> Vector6<f64> {
+    start_error * s + f
+}
+
+/// The decoupled drives at phase `s`: the position system's `r = g − (g − p0) s + f_p` and
+/// the quaternion system's `−e0 s + f_r`.
+#[inline]
+fn decoupled_drive(
+    goal_p: &Vector3<f64>,
+    start_error: &Vector6<f64>,
+    s: f64,
+    f: &Vector6<f64>,
+) -> (Vector3<f64>, Vector3<f64>) {
+    let e0 = Vector3::new(start_error[0], start_error[1], start_error[2]);
+    let p0 = goal_p + Vector3::new(start_error[3], start_error[4], start_error[5]);
+    let fr = Vector3::new(f[0], f[1], f[2]);
+    let fp = Vector3::new(f[3], f[4], f[5]);
+    (drive(goal_p, &p0, s, &fp), -e0 * s + fr)
 }
 
 /// Per-(τ, dt) constants of a step, recomputed only when `dt` changes.
@@ -1076,13 +1167,15 @@ impl Runner {
         if (dt - self.coefficients.dt).abs() > 1e-9 * dt {
             self.coefficients = Coefficients::new(&self.canonical, &self.gains, self.tau, dt);
         }
-        let c = self.coefficients;
+        let c = &self.coefficients;
         let s1 = self.s * c.decay;
+        // One kernel evaluation for all arms: they share the canonical system.
         let (range, hint) = self.basis.regressors_from(s1, self.hint, &mut self.phi);
         self.hint = hint;
+        let phi = &self.phi[range.clone()];
         for ((arm, w), pose) in self.arms.iter_mut().zip(&self.weights).zip(&mut self.poses) {
-            let f = forcing(w, &self.phi[range.clone()], range.start);
-            *pose = arm.step(s1, &f, &c);
+            let f = forcing(w, phi, range.start);
+            *pose = arm.step(s1, &f, c);
         }
         self.s = s1;
         self.t += dt;
