@@ -220,3 +220,79 @@ fn mocap_and_filter_processes_stream_to_rust_and_python_clients() {
         "filter exits 0 on SIGTERM"
     );
 }
+
+/// The multi-machine layout on one host: `dqdmp router`, and mocap and filter as clients of
+/// it (no peer links, no multicast); a client session of the test sees the set-points.
+#[test]
+fn services_meet_through_dqdmp_router_as_clients() {
+    let pr = free_local_port().unwrap();
+    let ns = format!("e2er{}", std::process::id());
+    let router_ep = format!("tcp/127.0.0.1:{pr}");
+    let router = spawn(&["router", "--listen", &router_ep]);
+    std::thread::sleep(Duration::from_millis(500));
+    let client = |svc: &str| {
+        spawn(&[
+            svc,
+            "--mode",
+            "client",
+            "--connect",
+            &router_ep,
+            "--namespace",
+            &ns,
+        ])
+    };
+    let filter = client("filter");
+    let mocap = client("mocap");
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let (n_left, n_right) = rt.block_on(async {
+        let mut settings = loopback_settings(0, &[pr], &ns);
+        settings.mode = dqdmp_runtime::Mode::Client;
+        let node = tokio::time::timeout(
+            Duration::from_secs(10),
+            Node::open_settings(settings, ConfigFile::default(), CancellationToken::new()),
+        )
+        .await
+        .unwrap()
+        .unwrap();
+        let keys = Keys::new(&ns).unwrap();
+        let seen = Arc::new(Mutex::new((0usize, 0usize)));
+        let s2 = seen.clone();
+        let k2 = keys.clone();
+        let _s = node
+            .session
+            .declare_subscriber(keys.teleop_setpoint_any().unwrap())
+            .callback(move |s| {
+                if decode_sample::<SetPoint>(&s).is_ok() {
+                    let mut g = s2.lock().unwrap();
+                    match k2.parse(s.key_expr().as_str()) {
+                        Some(dqdmp_msgs::Key::TeleopSetPoint { arm }) if arm == "left" => g.0 += 1,
+                        Some(dqdmp_msgs::Key::TeleopSetPoint { .. }) => g.1 += 1,
+                        _ => {}
+                    }
+                }
+            })
+            .await
+            .unwrap();
+        let t0 = Instant::now();
+        loop {
+            tokio::time::sleep(Duration::from_millis(100)).await;
+            let g = *seen.lock().unwrap();
+            if (g.0 > 500 && g.1 > 500) || t0.elapsed() > Duration::from_secs(20) {
+                break;
+            }
+        }
+        let out = *seen.lock().unwrap();
+        tokio::time::timeout(Duration::from_secs(10), node.close())
+            .await
+            .unwrap()
+            .unwrap();
+        out
+    });
+    assert!(
+        n_left > 500 && n_right > 500,
+        "set-points via the router: {n_left} left, {n_right} right"
+    );
+    assert!(terminate(mocap, Duration::from_secs(10)));
+    assert!(terminate(filter, Duration::from_secs(10)));
+    assert!(terminate(router, Duration::from_secs(10)));
+}

@@ -364,7 +364,8 @@ pub async fn run(cfg: FilterServiceConfig, ctx: ServiceContext) -> Result<(), Fi
     for s in subscribers {
         let _ = s.undeclare().await;
     }
-    tracing::info!("filter stopped");
+    let summary = ctx.health.summary();
+    tracing::info!(counters = ?summary.counters, "filter stopped");
     Ok(())
 }
 

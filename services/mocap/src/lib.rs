@@ -571,7 +571,7 @@ pub async fn run(mut cfg: MocapConfig, ctx: ServiceContext) -> Result<(), MocapE
     for (_, b) in publisher.bodies.drain() {
         let _ = b.publisher.undeclare().await;
     }
-    tracing::info!("mocap stopped");
+    tracing::info!(counters = ?ctx.health.summary().counters, "mocap stopped");
     Ok(())
 }
 

@@ -14,7 +14,8 @@
 //!
 //! # Layout
 //! [`args`] (flags and file), [`shutdown`] (signals, time-limited draining), [`health`]
-//! (counters, liveliness, health queryable), and [`Node`] here (one open session).
+//! (counters, liveliness, health queryable), [`init_tracing`], and [`Node`] here (one open
+//! session).
 
 pub mod args;
 pub mod health;
@@ -150,6 +151,18 @@ impl Node {
     pub async fn close(self) -> Result<(), RuntimeError> {
         self.session.close().await.map_err(RuntimeError::zenoh)
     }
+}
+
+/// Logs to stderr (stdout stays free for `--json` output), filtered by `RUST_LOG`, else by
+/// `default_filter` (e.g. `"info"`). Safe to call twice: a second call changes nothing.
+pub fn init_tracing(default_filter: &str) {
+    use tracing_subscriber::EnvFilter;
+    let filter =
+        EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default_filter));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
 }
 
 /// A TCP port on 127.0.0.1 that was free a moment ago (bind to port 0, read it, release it).
