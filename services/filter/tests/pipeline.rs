@@ -309,7 +309,7 @@ async fn fake_qtm_server_path_end_to_end_with_gaps_and_a_bad_packet() {
             assert!((s.residual.unwrap() - 0.0005).abs() < 1e-9);
         }
     }
-    assert_eq!(health.counter("gaps"), Some(10 + 0), "{health:?}");
+    assert_eq!(health.counter("gaps"), Some(10), "{health:?}");
     assert_eq!(
         health.counter("invalid"),
         Some(1),
