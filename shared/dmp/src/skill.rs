@@ -428,41 +428,45 @@ fn decoupled_targets(demo: &Demonstration, gains: &Gains<6>, cs: &CanonicalSyste
 /// One arm's weights (a row of six per basis function) and its forcing RMS.
 type FittedArm = (Vec<[f64; 6]>, f64);
 
-/// Regressors of every sample, computed once: `values[offsets[n]..offsets[n+1]]` are
-/// `φ_i(s_n)` for `i` from `first[n]`.
-struct RegressorCache {
-    first: Vec<usize>,
-    offsets: Vec<usize>,
-    values: Vec<f64>,
+/// The regressors of every sample, computed once and stored by *kernel*: `values[i]` holds
+/// `φ_i(s_n)` for the samples `n = start[i], start[i] + 1, …` where kernel `i` is active.
+///
+/// Why columns: the phase decreases along a demonstration, so each kernel is active on one
+/// contiguous run of samples. Then `ΦᵀΦ` is a band of dot products of contiguous slices and
+/// `ΦᵀF` a sum over one run per kernel: tight loops that accumulate in registers, with half
+/// the work of per-sample outer products (only `j ≥ i` is computed).
+struct KernelColumns {
+    start: Vec<usize>,
+    values: Vec<Vec<f64>>,
 }
 
-impl RegressorCache {
+impl KernelColumns {
     fn new(basis: &Basis, s: &[f64]) -> Self {
-        let mut phi = vec![0.0; basis.len()];
-        let mut first = Vec::with_capacity(s.len());
-        let mut offsets = Vec::with_capacity(s.len() + 1);
-        let mut values = Vec::with_capacity(s.len() * 12);
-        offsets.push(0);
+        let nb = basis.len();
+        let mut phi = vec![0.0; nb];
+        let mut start = vec![0; nb];
+        let mut values: Vec<Vec<f64>> = vec![Vec::new(); nb];
         let mut hint = 0;
-        for &sn in s {
+        for (n, &sn) in s.iter().enumerate() {
             let (r, h) = basis.regressors_from(sn, hint, &mut phi);
             hint = h;
-            first.push(r.start);
-            values.extend_from_slice(&phi[r]);
-            offsets.push(values.len());
+            for i in r {
+                let col = &mut values[i];
+                if col.is_empty() {
+                    start[i] = n;
+                } else if start[i] + col.len() != n {
+                    // Not contiguous (the phase went back): pad the gap with exact zeros.
+                    col.resize(n - start[i], 0.0);
+                }
+                col.push(phi[i]);
+            }
         }
-        Self {
-            first,
-            offsets,
-            values,
-        }
+        Self { start, values }
     }
 
-    fn row(&self, n: usize) -> (usize, &[f64]) {
-        (
-            self.first[n],
-            &self.values[self.offsets[n]..self.offsets[n + 1]],
-        )
+    /// Kernel `i`'s samples as `(first sample, values)`.
+    fn column(&self, i: usize) -> (usize, &[f64]) {
+        (self.start[i], &self.values[i])
     }
 }
 
@@ -476,23 +480,14 @@ fn fit_weights(
 ) -> Result<Vec<FittedArm>, DmpError> {
     let nb = basis.len();
     let na = targets.len();
-    let cache = RegressorCache::new(basis, s);
+    let cols_phi = KernelColumns::new(basis, s);
     let mut weights = vec![vec![[0.0; 6]; nb]; na];
     match *fit {
         Fit::LeastSquares { lambda } => {
             // Normal equations (ΦᵀΦ + λ̄ I) W = Φᵀ F, accumulated on the band each sample
             // touches; one matrix for all arms, one right-hand side column per arm dimension.
             let cols = 6 * na;
-            let widest = (0..s.len())
-                .map(|n| cache.row(n).1.len())
-                .max()
-                .unwrap_or(0);
-            let (ata, atb) = match widest {
-                0..=8 => normal_equations::<8>(&cache, nb, targets),
-                9..=12 => normal_equations::<12>(&cache, nb, targets),
-                13..=16 => normal_equations::<16>(&cache, nb, targets),
-                _ => normal_equations_any(&cache, nb, targets),
-            };
+            let (ata, atb) = normal_equations(&cols_phi, targets);
             let mut a = DMatrix::from_row_slice(nb, nb, &ata);
             let mean_diag = a.diagonal().mean();
             let ridge = lambda * mean_diag.max(f64::MIN_POSITIVE);
@@ -548,11 +543,19 @@ fn fit_weights(
         if wa.iter().flatten().any(|w| !w.is_finite()) {
             return Err(DmpError::Regression);
         }
+        // The fitted forcing term at every sample, accumulated kernel by kernel.
+        let mut fhat = vec![[0.0; 6]; f.len()];
+        for (i, w) in wa.iter().enumerate() {
+            let (n0, phi) = cols_phi.column(i);
+            for (fh, &p) in fhat[n0..n0 + phi.len()].iter_mut().zip(phi) {
+                for d in 0..6 {
+                    fh[d] += p * w[d];
+                }
+            }
+        }
         let mut sq = 0.0;
-        for (n, fnn) in f.iter().enumerate() {
-            let (lo, phi) = cache.row(n);
-            let fhat = forcing(&wa, phi, lo);
-            sq += (fhat - fnn).norm_squared();
+        for (fh, fnn) in fhat.iter().zip(f.iter()) {
+            sq += (Vector6::from(*fh) - fnn).norm_squared();
         }
         let rms = (sq / (6 * f.len()) as f64).sqrt();
         out.push((wa, rms));
@@ -560,47 +563,56 @@ fn fit_weights(
     Ok(out)
 }
 
-/// `ΦᵀΦ` (row-major `nb × nb`) and `ΦᵀF` (`nb × 6·arms`) over the cached regressor rows, for
-/// windows of at most `W` kernels.
-///
-/// Why a fixed width: each window row is zero-padded to `W`, so the inner products have a
-/// compile-time length and vectorise without remainder loops or bounds checks; the matrix
-/// is padded by `W` columns so a window near the last kernel needs no clipping. The padding
-/// adds exact zeros, so the sums are the same as over the bare window.
-fn normal_equations<const W: usize>(
-    cache: &RegressorCache,
-    nb: usize,
-    targets: &[&[Vector6<f64>]],
-) -> (Vec<f64>, Vec<f64>) {
-    let stride = nb + W;
-    let mut ata = vec![0.0; nb * stride];
-    let mut atb = vec![vec![[0.0; 6]; nb]; targets.len()];
-    for n in 0..cache.first.len() {
-        let (lo, phi) = cache.row(n);
-        let mut p = [0.0; W];
-        p[..phi.len()].copy_from_slice(phi);
-        for (a, &pa) in phi.iter().enumerate() {
-            let i = lo + a;
-            let row = &mut ata[i * stride + lo..i * stride + lo + W];
-            for (r, pb) in row.iter_mut().zip(&p) {
-                *r += pa * pb;
+/// `ΦᵀΦ` (row-major `nb × nb`) and `ΦᵀF` (row-major `nb × 6·arms`) from the kernel columns.
+fn normal_equations(cols: &KernelColumns, targets: &[&[Vector6<f64>]]) -> (Vec<f64>, Vec<f64>) {
+    let nb = cols.values.len();
+    let mut ata = vec![0.0; nb * nb];
+    for i in 0..nb {
+        let (ni, pi) = cols.column(i);
+        let end_i = ni + pi.len();
+        for j in i..nb {
+            let (nj, pj) = cols.column(j);
+            // Later kernels start later: once one starts after kernel i's run, all do.
+            if nj >= end_i && !pj.is_empty() {
+                break;
             }
+            let (lo, hi) = (ni.max(nj), end_i.min(nj + pj.len()));
+            if lo >= hi {
+                continue;
+            }
+            let dot = dot(&pi[lo - ni..hi - ni], &pj[lo - nj..hi - nj]);
+            ata[i * nb + j] = dot;
+            ata[j * nb + i] = dot;
         }
-        // ΦᵀF per arm, on rows of six: fixed-length inner loops.
-        for (rows, f) in atb.iter_mut().zip(targets) {
-            let fnn: [f64; 6] = f[n].into();
-            for (row, &pa) in rows[lo..lo + phi.len()].iter_mut().zip(phi) {
+    }
+    let mut atb = vec![vec![[0.0; 6]; nb]; targets.len()];
+    for (rows, f) in atb.iter_mut().zip(targets) {
+        for (i, row) in rows.iter_mut().enumerate() {
+            let (n0, phi) = cols.column(i);
+            let mut acc = [0.0; 6];
+            for (&p, fnn) in phi.iter().zip(&f[n0..]) {
                 for d in 0..6 {
-                    row[d] += pa * fnn[d];
+                    acc[d] += p * fnn[d];
                 }
             }
+            *row = acc;
         }
     }
-    let mut out = vec![0.0; nb * nb];
-    for (o, r) in out.chunks_exact_mut(nb).zip(ata.chunks_exact(stride)) {
-        o.copy_from_slice(&r[..nb]);
+    (ata, interleave(&atb))
+}
+
+/// `Σ a_k b_k` in four interleaved partial sums (so the loop vectorises and pipelines).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..4 {
+            acc[k] += x[k] * y[k];
+        }
     }
-    (out, interleave(&atb))
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    (acc[0] + acc[2]) + (acc[1] + acc[3]) + tail
 }
 
 /// Per-arm `nb × 6` right-hand sides as one row-major `nb × 6·arms` matrix.
@@ -613,37 +625,6 @@ fn interleave(per_arm: &[Vec<[f64; 6]>]) -> Vec<f64> {
         }
     }
     out
-}
-
-/// As [`normal_equations`] for windows of any width (wide kernels: few basis functions or a
-/// fast phase decay).
-fn normal_equations_any(
-    cache: &RegressorCache,
-    nb: usize,
-    targets: &[&[Vector6<f64>]],
-) -> (Vec<f64>, Vec<f64>) {
-    let cols = 6 * targets.len();
-    let mut ata = vec![0.0; nb * nb];
-    let mut atb = vec![0.0; nb * cols];
-    for n in 0..cache.first.len() {
-        let (lo, phi) = cache.row(n);
-        let len = phi.len();
-        for (a, &pa) in phi.iter().enumerate() {
-            let i = lo + a;
-            let row = &mut ata[i * nb + lo..i * nb + lo + len];
-            for (r, pb) in row.iter_mut().zip(phi) {
-                *r += pa * pb;
-            }
-            let b = &mut atb[i * cols..(i + 1) * cols];
-            for (bb, f) in b.chunks_exact_mut(6).zip(targets) {
-                let fnn = &f[n];
-                for d in 0..6 {
-                    bb[d] += pa * fnn[d];
-                }
-            }
-        }
-    }
-    (ata, atb)
 }
 
 /// `Σ_a φ_a θ_{lo + a}` over an active window `phi` starting at basis index `lo`.
