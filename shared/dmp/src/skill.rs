@@ -61,7 +61,7 @@
 //! Rollouts start at rest.
 
 use crate::DmpError;
-use crate::basis::{Basis, CanonicalSystem, check_positive};
+use crate::basis::{Basis, CanonicalSystem, PSI_CUTOFF, check_positive, exp_neg};
 use crate::demo::{Demonstration, derivatives};
 use crate::transform::{
     Gains, QuaternionSystem, StepCoefficients, TransformationSystem, drive, quat_exp2, quat_log2,
@@ -441,7 +441,52 @@ struct KernelColumns {
 }
 
 impl KernelColumns {
+    /// Kernel by kernel: each kernel's run of samples is found by bisection (its argument
+    /// falls while the phase approaches its centre and rises after) and evaluated in one
+    /// contiguous, vectorisable loop, with no per-sample window search. The kernels are
+    /// summed per sample in ascending order and scaled by `s / Σψ`, exactly as
+    /// [`Basis::regressors`] does, so learning and rollout see the same regressors.
     fn new(basis: &Basis, s: &[f64]) -> Self {
+        let (centres, widths) = (basis.centres(), basis.widths());
+        let nb = centres.len();
+        let mut sum = vec![0.0; s.len()];
+        let mut start = Vec::with_capacity(nb);
+        let mut values = Vec::with_capacity(nb);
+        for (&c, &h) in centres.iter().zip(widths) {
+            let arg = |sn: f64| {
+                let d = sn - c;
+                h * d * d
+            };
+            let mid = s.partition_point(|&sn| sn > c);
+            let lo = s[..mid].partition_point(|&sn| arg(sn) > PSI_CUTOFF);
+            let hi = mid + s[mid..].partition_point(|&sn| arg(sn) <= PSI_CUTOFF);
+            // Arguments first, then a branch-free exponential pass that vectorises.
+            let mut col: Vec<f64> = s[lo..hi].iter().map(|&sn| arg(sn)).collect();
+            for v in &mut col {
+                *v = exp_neg(*v);
+            }
+            for (acc, v) in sum[lo..hi].iter_mut().zip(&col) {
+                *acc += v;
+            }
+            start.push(lo);
+            values.push(col);
+        }
+        if sum.iter().any(|&t| t <= 0.0) || s.windows(2).any(|w| w[1] > w[0]) {
+            // A sample beyond every kernel's support (or a phase that is not decreasing):
+            // the per-sample path handles it as the rollout does.
+            return Self::by_sample(basis, s);
+        }
+        let scale: Vec<f64> = s.iter().zip(&sum).map(|(sn, t)| sn / t).collect();
+        for (&n0, col) in start.iter().zip(&mut values) {
+            for (v, k) in col.iter_mut().zip(&scale[n0..]) {
+                *v *= k;
+            }
+        }
+        Self { start, values }
+    }
+
+    /// The same columns from [`Basis::regressors_from`] sample by sample.
+    fn by_sample(basis: &Basis, s: &[f64]) -> Self {
         let nb = basis.len();
         let mut phi = vec![0.0; nb];
         let mut start = vec![0; nb];
@@ -455,7 +500,7 @@ impl KernelColumns {
                 if col.is_empty() {
                     start[i] = n;
                 } else if start[i] + col.len() != n {
-                    // Not contiguous (the phase went back): pad the gap with exact zeros.
+                    // Not contiguous: pad the gap with exact zeros.
                     col.resize(n - start[i], 0.0);
                 }
                 col.push(phi[i]);

@@ -68,23 +68,37 @@ impl<const N: usize> Gains<N> {
 
 /// The trapezoidal-rule coefficients of [`TransformationSystem::step_with`] for one
 /// `(τ, dt)` and one set of gains.
+///
+/// The step is linear in `(x, y, r0 + r1)`, so it is kept as that map, per dimension:
+/// `x1 = mxx x + mxy y + mxr (r0 + r1)`, `y1 = myx x + myy y + myr (r0 + r1)`. Why: six
+/// independent multiply-adds per dimension, which vectorise across dimensions, instead of
+/// the solve's chain of dependent operations.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StepCoefficients<const N: usize> {
-    a: f64,
-    one_plus_ad: SVector<f64, N>,
-    inv_det: SVector<f64, N>,
+    mxx: SVector<f64, N>,
+    mxy: SVector<f64, N>,
+    mxr: SVector<f64, N>,
+    myx: SVector<f64, N>,
+    myy: SVector<f64, N>,
+    myr: SVector<f64, N>,
 }
 
 impl<const N: usize> Gains<N> {
     /// Coefficients for steps of `dt` under time scaling `tau`.
     pub fn step_coefficients(&self, tau: f64, dt: f64) -> StepCoefficients<N> {
+        // (I − aA) z1 = (I + aA) z0 + a b, with A = [[0, 1], [−K, −D]], b = [0, K(r0+r1)],
+        // a = dt/(2τ): det(I − aA) = 1 + aD + a²K, solved in closed form.
         let a = 0.5 * dt / tau;
-        let one_plus_ad = self.d.map(|d| 1.0 + a * d);
-        let inv_det = SVector::from_fn(|j, _| 1.0 / (one_plus_ad[j] + a * a * self.k[j]));
+        let (k, d) = (&self.k, &self.d);
+        let inv = SVector::<f64, N>::from_fn(|j, _| 1.0 / (1.0 + a * d[j] + a * a * k[j]));
+        let each = |f: &dyn Fn(usize) -> f64| SVector::<f64, N>::from_fn(|j, _| f(j) * inv[j]);
         StepCoefficients {
-            a,
-            one_plus_ad,
-            inv_det,
+            mxx: each(&|j| 1.0 + a * d[j] - a * a * k[j]),
+            mxy: each(&|_| 2.0 * a),
+            mxr: each(&|j| a * a * k[j]),
+            myx: each(&|j| -2.0 * a * k[j]),
+            myy: each(&|j| 1.0 - a * d[j] - a * a * k[j]),
+            myr: each(&|j| a * k[j]),
         }
     }
 }
@@ -145,16 +159,13 @@ impl<const N: usize> TransformationSystem<N> {
         r0: &SVector<f64, N>,
         r1: &SVector<f64, N>,
     ) {
-        let a = c.a;
-        for j in 0..N {
-            let (k, d) = (self.gains.k[j], self.gains.d[j]);
-            let (x, y) = (self.x[j], self.y[j]);
-            // (I − aA) z1 = (I + aA) z0 + a b, with A = [[0, 1], [−K, −D]], b = [0, K(r0+r1)].
-            let b1 = x + a * y;
-            let b2 = y - a * (k * x + d * y) + a * k * (r0[j] + r1[j]);
-            self.x[j] = (c.one_plus_ad[j] * b1 + a * b2) * c.inv_det[j];
-            self.y[j] = (b2 - a * k * b1) * c.inv_det[j];
-        }
+        let r = r0 + r1;
+        let x =
+            c.mxx.component_mul(&self.x) + c.mxy.component_mul(&self.y) + c.mxr.component_mul(&r);
+        let y =
+            c.myx.component_mul(&self.x) + c.myy.component_mul(&self.y) + c.myr.component_mul(&r);
+        self.x = x;
+        self.y = y;
     }
 
     /// One step with `f = 0` and no start term (`r = goal` throughout): a plain critically
