@@ -17,6 +17,9 @@ use dqdmp_dq::Udq;
 /// Control period of the command stream, s.
 pub const DT: f64 = 1e-3;
 
+/// Factor on the smallest passing τ that `"tau": "auto"` uses.
+pub const AUTO_HEADROOM: f64 = 1.25;
+
 /// Largest τ the search tries.
 pub const TAU_MAX: f64 = 50.0;
 
@@ -423,6 +426,13 @@ impl PlanInput {
                 t
             }
             None => match self.min_tau(1.0)? {
+                // At exactly the smallest passing τ some limit is met with no room; a real
+                // stream has timing jitter, so "auto" keeps AUTO_HEADROOM in hand (when the
+                // demonstration's own timing already passes, it is used as is).
+                Ok(t) if t > 1.0 => {
+                    let h = (t * AUTO_HEADROOM * 100.0).ceil() / 100.0;
+                    if self.check(h, true)?.is_none() { h } else { t }
+                }
                 Ok(t) => t,
                 Err(reason) => {
                     let (a, k, v) = self

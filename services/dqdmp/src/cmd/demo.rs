@@ -70,20 +70,28 @@ async fn demo(args: DemoArgs) -> anyhow::Result<ExitCode> {
     let node = Node::open_with_signals(&args.common)
         .await
         .context("opening the Zenoh session")?;
-    let mut filter = dqdmp_filter::FilterServiceConfig::default();
-    filter.arms = BODIES
-        .iter()
-        .map(|(arm, body)| {
-            (
-                (*arm).to_owned(),
-                dqdmp_filter::ArmInput {
-                    body: (*body).to_owned(),
-                },
-            )
-        })
-        .collect();
+    let mut filter = dqdmp_filter::FilterServiceConfig {
+        arms: BODIES
+            .iter()
+            .map(|(arm, body)| {
+                (
+                    (*arm).to_owned(),
+                    dqdmp_filter::ArmInput {
+                        body: (*body).to_owned(),
+                    },
+                )
+            })
+            .collect(),
+        ..dqdmp_filter::FilterServiceConfig::default()
+    };
     filter.params.sample_rate_hz = Some(MOCAP_RATE_HZ);
-    let sys = Embedded::start(node, data_dir, Some(filter), !args.zenoh_arms).await?;
+    let sys = Embedded::start(
+        node,
+        data_dir,
+        Some(filter),
+        (!args.zenoh_arms).then_some(false),
+    )
+    .await?;
     let result = scenario(&sys, &args).await;
     sys.stop().await?;
     result

@@ -24,6 +24,10 @@ pub struct UpArgs {
     /// Bearer token required on every route but /v1/health.
     #[arg(long, env = "DQDMP_TOKEN")]
     pub token: Option<String>,
+    /// Drive an in-process simulated dual arm, one control step per command, instead of
+    /// running the arm service (no cross-loop timing: for loaded machines and CI).
+    #[arg(long)]
+    pub sim_arms: bool,
     /// Zenoh and config flags.
     #[command(flatten)]
     pub common: CommonArgs,
@@ -49,13 +53,14 @@ impl std::fmt::Debug for Embedded {
 impl Embedded {
     /// Starts the arm service, the filter service (when `filter` is given or configured) and
     /// the skills service (store under `data_dir`, Zenoh queryables) on `node`. With
-    /// `direct_arms`, executions drive an in-process simulated dual arm step by step instead
-    /// of the arm service (deterministic, independent of scheduling: the demo's default).
+    /// `direct_arms: Some(realtime)`, executions drive an in-process simulated dual arm step by
+    /// step instead of the arm service (deterministic, independent of scheduling; paced at
+    /// 1 kHz wall clock when `realtime`).
     pub async fn start(
         node: Node,
         data_dir: PathBuf,
         filter: Option<dqdmp_filter::FilterServiceConfig>,
-        direct_arms: bool,
+        direct_arms: Option<bool>,
     ) -> anyhow::Result<Self> {
         let mut tasks = Vec::new();
         let arm_cfg: dqdmp_arm::ArmServiceConfig = node
@@ -63,7 +68,7 @@ impl Embedded {
             .section("arm")
             .context("reading the [arm] section")?;
         let arms = arm_cfg.arms.clone();
-        if !direct_arms {
+        if direct_arms.is_none() {
             let ctx = node
                 .service("arm")
                 .await
@@ -102,8 +107,8 @@ impl Embedded {
             .section("skills")
             .context("reading the [skills] section")?;
         scfg.data_dir = data_dir;
-        let link: Arc<dyn dqdmp_skills::arms::ArmLink> = if direct_arms {
-            Arc::new(SimArms::new(arms, false).map_err(anyhow::Error::msg)?)
+        let link: Arc<dyn dqdmp_skills::arms::ArmLink> = if let Some(realtime) = direct_arms {
+            Arc::new(SimArms::new(arms, realtime).map_err(anyhow::Error::msg)?)
         } else {
             Arc::new(
                 ZenohArms::new(&node.session, &node.keys, arms)
@@ -193,7 +198,13 @@ pub fn run(args: UpArgs) -> anyhow::Result<ExitCode> {
             .await
             .context("opening the Zenoh session")?;
         let shutdown = node.shutdown.clone();
-        let sys = Embedded::start(node, args.data_dir.clone(), None, false).await?;
+        let sys = Embedded::start(
+            node,
+            args.data_dir.clone(),
+            None,
+            args.sim_arms.then_some(true),
+        )
+        .await?;
         let mut gw: GatewayConfig = sys
             .node
             .file

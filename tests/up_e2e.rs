@@ -1,0 +1,266 @@
+//! End to end: `dqdmp up` as a real process on loopback with its data in a temporary
+//! directory. Upload the TUM recording as a demonstration, learn it, execute it on the
+//! simulated dual arm (`--sim-arms`), poll to `succeeded`, SIGKILL the
+//! process, start it again on the same data directory and find the skill unchanged. Bad
+//! requests get clear 4xx answers and change nothing stored.
+
+#![allow(clippy::unwrap_used)]
+
+use serde_json::{Value, json};
+use std::io::{Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// A minimal HTTP/1.1 client (one request per connection), so the test needs no HTTP crate.
+fn http(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    body: Option<&Value>,
+) -> std::io::Result<(u16, Value)> {
+    let mut s = TcpStream::connect_timeout(&addr, Duration::from_secs(2))?;
+    s.set_read_timeout(Some(Duration::from_secs(120)))?;
+    let payload = body.map(|b| b.to_string()).unwrap_or_default();
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{payload}",
+        payload.len()
+    )?;
+    let mut resp = Vec::new();
+    s.read_to_end(&mut resp)?;
+    let text = String::from_utf8_lossy(&resp);
+    let (head, rest) = text.split_once("\r\n\r\n").unwrap_or((&text, ""));
+    let status: u16 = head
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    let chunked = head
+        .to_ascii_lowercase()
+        .contains("transfer-encoding: chunked");
+    let body = if chunked {
+        dechunk(rest)
+    } else {
+        rest.to_owned()
+    };
+    Ok((status, serde_json::from_str(&body).unwrap_or(Value::Null)))
+}
+
+fn dechunk(s: &str) -> String {
+    let mut out = String::new();
+    let mut rest = s;
+    while let Some((len, tail)) = rest.split_once("\r\n") {
+        let n = usize::from_str_radix(len.trim(), 16).unwrap_or(0);
+        if n == 0 || tail.len() < n {
+            break;
+        }
+        out.push_str(&tail[..n]);
+        rest = tail[n..].trim_start_matches("\r\n");
+    }
+    out
+}
+
+struct Up(Child);
+
+impl Drop for Up {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn start(data: &std::path::Path, addr: SocketAddr) -> Up {
+    let log = std::fs::File::create(data.with_extension("log")).unwrap();
+    // CI shares two cores between several test binaries; `--sim-arms` steps the simulated
+    // arms once per command, so scheduling hiccups cannot turn into command-stream
+    // discontinuities between two control loops (the arm service path is exercised by the
+    // arm crate's own service tests). The watchdog setting applies to the arm service only.
+    let config = data.with_extension("toml");
+    std::fs::write(
+        &config,
+        "[arm.arms.right.arm]\nwatchdog_timeout = 0.25\n[arm.arms.left.arm]\nwatchdog_timeout = 0.25\n",
+    )
+    .unwrap();
+    let child = Command::new(env!("CARGO_BIN_EXE_dqdmp"))
+        .args(["up", "--data-dir"])
+        .arg(data)
+        .arg("--config")
+        .arg(&config)
+        .args(["--http-addr", &addr.to_string()])
+        .arg("--sim-arms")
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .unwrap();
+    let up = Up(child);
+    let t0 = Instant::now();
+    loop {
+        if let Ok((200, v)) = http(addr, "GET", "/v1/arms", None)
+            && v["arms"]
+                .as_array()
+                .is_some_and(|a| a.iter().all(|x| !x["state"].is_null()))
+        {
+            return up;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "dqdmp up did not come up"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn tum(lines: usize) -> String {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../shared/dmp/tests/data/freiburg1_xyz-groundtruth.txt"
+    );
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut out = String::new();
+    let mut n = 0;
+    for l in text.lines() {
+        if !l.starts_with('#') {
+            n += 1;
+            if n > lines {
+                break;
+            }
+        }
+        out.push_str(l);
+        out.push('\n');
+    }
+    out
+}
+
+#[test]
+fn up_learn_execute_kill_restart_keeps_the_skill() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let addr: SocketAddr = format!("127.0.0.1:{}", free_port()).parse().unwrap();
+    let up = start(&data, addr);
+    let (s, h) = http(addr, "GET", "/v1/health", None).unwrap();
+    assert_eq!(s, 200);
+    let seen: Vec<&str> = h["services"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|x| x["service"].as_str())
+        .collect();
+    for svc in ["skills", "gateway"] {
+        assert!(seen.contains(&svc), "{svc} not in {seen:?}");
+    }
+
+    // The first 4 s of the recording keep the test short; the data are the real file's.
+    let (s, d) = http(addr, "POST", "/v1/demonstrations", Some(&json!({"name": "freiburg1_xyz", "arms": {"right": {"format": "tum", "data": tum(400)}}}))).unwrap();
+    assert_eq!(s, 201, "{d}");
+    let demo = d["id"].as_str().unwrap().to_owned();
+    let (s, skill) = http(addr, "POST", "/v1/skills", Some(&json!({"name": "xyz", "demonstration": demo, "method": "coupled", "basis": 50, "k": 100.0, "alpha_s": 2.0}))).unwrap();
+    assert_eq!(s, 201, "{skill}");
+
+    // Bad input: clear 4xx, nothing stored changes.
+    for (path, body, want) in [
+        (
+            "/v1/demonstrations",
+            json!({"name": "x", "arms": {"right": {"format": "tum", "data": "1 0 0 0 0 0 0 1\n"}}}),
+            422,
+        ),
+        (
+            "/v1/demonstrations",
+            json!({"name": "x", "arms": {"right": {"format": "tum", "data": "1 0 0 0 0 0 0 1\n2 nan 0 0 0 0 0 1\n3 0 0 0 0 0 0 1\n"}}}),
+            422,
+        ),
+        (
+            "/v1/demonstrations",
+            json!({"name": "x", "arms": {}, "unknown": true}),
+            400,
+        ),
+        (
+            "/v1/skills",
+            json!({"name": "xyz", "demonstration": "demo-999"}),
+            404,
+        ),
+        ("/v1/skills/nope/executions", json!({"tau": "auto"}), 404),
+    ] {
+        let (s, v) = http(addr, "POST", path, Some(&body)).unwrap();
+        assert_eq!(s, want, "{path} {body}: {v}");
+        assert!(
+            v["error"]["code"].is_string() && v["error"]["message"].is_string(),
+            "{v}"
+        );
+    }
+
+    let (s, e) = http(
+        addr,
+        "POST",
+        "/v1/skills/xyz/executions",
+        Some(&json!({"tau": "auto", "start": "current"})),
+    )
+    .unwrap();
+    assert_eq!(s, 202, "{e}");
+    let id = e["id"].as_str().unwrap().to_owned();
+    // A second execution on the leased arm.
+    let (s, v) = http(
+        addr,
+        "POST",
+        "/v1/skills/xyz/executions",
+        Some(&json!({"tau": "auto"})),
+    )
+    .unwrap();
+    assert_eq!(s, 409, "{v}");
+    let t0 = Instant::now();
+    let done = loop {
+        let (s, st) = http(addr, "GET", &format!("/v1/executions/{id}"), None).unwrap();
+        assert_eq!(s, 200);
+        if !["pending", "running"].contains(&st["state"].as_str().unwrap()) {
+            break st;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "execution did not finish: {st}"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert_eq!(done["state"], "succeeded", "{done}");
+    let right = &done["report"]["arms"]["right"];
+    assert!(
+        right["tracking_error_max_m"].as_f64().unwrap() < 5e-3,
+        "{right}"
+    );
+
+    let (_, before) = http(addr, "GET", "/v1/skills/xyz", None).unwrap();
+    let (_, demos_before) = http(addr, "GET", "/v1/demonstrations", None).unwrap();
+    assert_eq!(before, skill);
+    // SIGKILL: no shutdown handler runs.
+    let mut up = up;
+    up.0.kill().unwrap();
+    up.0.wait().unwrap();
+    drop(up);
+
+    let up = start(&data, addr);
+    let (s, after) = http(addr, "GET", "/v1/skills/xyz", None).unwrap();
+    assert_eq!(s, 200);
+    assert_eq!(after, before, "the skill survived SIGKILL unchanged");
+    let (_, v1) = http(addr, "GET", "/v1/skills/xyz?version=1", None).unwrap();
+    assert_eq!(v1, before);
+    let (_, demos_after) = http(addr, "GET", "/v1/demonstrations", None).unwrap();
+    assert_eq!(demos_after, demos_before);
+    // Learning again under the name makes version 2; version 1 stays readable.
+    let (s, v2) = http(
+        addr,
+        "POST",
+        "/v1/skills",
+        Some(&json!({"name": "xyz", "demonstration": demo})),
+    )
+    .unwrap();
+    assert_eq!((s, v2["version"].as_u64()), (201, Some(2)), "{v2}");
+    drop(up);
+}
