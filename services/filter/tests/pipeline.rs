@@ -279,6 +279,7 @@ async fn fake_qtm_server_path_end_to_end_with_gaps_and_a_bad_packet() {
             host: "127.0.0.1".into(),
             port,
             reconnect_ms: 200,
+            residuals: true,
         },
         bodies,
         ..Default::default()

@@ -149,6 +149,9 @@ pub enum SourceConfig {
         /// Wait between reconnection attempts, ms.
         #[serde(default = "reconnect_ms")]
         reconnect_ms: u64,
+        /// Ask for residuals (`6DRes`, the tracking quality) rather than plain `6D`.
+        #[serde(default = "yes")]
+        residuals: bool,
     },
     /// A generated motion of two bodies, `left` and `right`.
     Synthetic {
@@ -185,6 +188,9 @@ fn localhost() -> String {
 }
 fn qtm_port() -> u16 {
     22223
+}
+fn yes() -> bool {
+    true
 }
 fn reconnect_ms() -> u64 {
     1000
@@ -527,10 +533,12 @@ pub async fn run(mut cfg: MocapConfig, ctx: ServiceContext) -> Result<(), MocapE
                 host,
                 port,
                 reconnect_ms,
+                residuals,
             } => {
                 qtm::stream(
                     &host,
                     port,
+                    residuals,
                     std::time::Duration::from_millis(reconnect_ms),
                     tx,
                     shutdown,

@@ -2,7 +2,8 @@
 //! little-endian port 22223), and [`FakeQtm`], a minimal server speaking the same subset.
 //!
 //! Session: read the welcome, `Version 1.25`, `GetParameters 6D` (XML with the body names in
-//! stream order), `StreamFrames AllFrames 6DRes`; then data packets. Every packet is
+//! stream order), `StreamFrames AllFrames 6DRes` (or `6D` when residuals are not wanted); then
+//! data packets. Every packet is
 //! `<u32 size incl. header><u32 type>` little-endian; commands are NUL-terminated ASCII.
 //! A 6D(Res) component holds per body 3 f32 position (mm) and 9 f32 rotation (column-major),
 //! plus an f32 residual (mm) for 6DRes; a body QTM lost comes as NaN and becomes a gap.
@@ -253,8 +254,18 @@ async fn command(s: &mut TcpStream, cmd: &str) -> Result<(u32, String), QtmError
     }
 }
 
+/// The streaming command: `StreamFrames AllFrames 6DRes`, or `... 6D` without residuals.
+pub fn stream_command(residuals: bool) -> &'static str {
+    if residuals {
+        "StreamFrames AllFrames 6DRes"
+    } else {
+        "StreamFrames AllFrames 6D"
+    }
+}
+
 async fn session(
     addr: &str,
+    residuals: bool,
     tx: &mpsc::Sender<SourceFrame>,
     counters: &MocapCounters,
 ) -> Result<(), QtmError> {
@@ -284,11 +295,8 @@ async fn session(
     let names = body_names(&xml);
     tracing::info!(addr, bodies = ?names, "connected to QTM");
     counters.connects.inc();
-    s.write_all(&string_packet(
-        kind::COMMAND,
-        "StreamFrames AllFrames 6DRes",
-    ))
-    .await?;
+    s.write_all(&string_packet(kind::COMMAND, stream_command(residuals)))
+        .await?;
     loop {
         let (k, body) = read_packet(&mut s).await?;
         match k {
@@ -331,6 +339,7 @@ async fn session(
 pub async fn stream(
     host: &str,
     port: u16,
+    residuals: bool,
     retry: Duration,
     tx: mpsc::Sender<SourceFrame>,
     shutdown: CancellationToken,
@@ -340,7 +349,7 @@ pub async fn stream(
     while !tx.is_closed() {
         tokio::select! {
             () = shutdown.cancelled() => return,
-            r = session(&addr, &tx, &counters) => match r {
+            r = session(&addr, residuals, &tx, &counters) => match r {
                 Ok(()) => return,
                 Err(e) => tracing::warn!(addr, error = %e, ?retry, "QTM connection lost; retrying"),
             },
@@ -357,13 +366,30 @@ pub type FakeBody = Option<([f32; 3], [f32; 9], f32)>;
 
 /// Encodes a data packet with one 6DRes component.
 pub fn data_packet(timestamp_us: i64, frame: u32, bodies: &[FakeBody]) -> Vec<u8> {
+    data_packet_with(timestamp_us, frame, bodies, true)
+}
+
+/// Encodes a data packet with one 6DRes (`residuals`) or 6D component.
+pub fn data_packet_with(
+    timestamp_us: i64,
+    frame: u32,
+    bodies: &[FakeBody],
+    residuals: bool,
+) -> Vec<u8> {
+    let n = if residuals { 13 } else { 12 };
     let mut comp = Vec::new();
     comp.extend_from_slice(&(bodies.len() as u32).to_le_bytes());
     comp.extend_from_slice(&[0u8; 4]);
     for b in bodies {
         let vals: Vec<f32> = match b {
-            Some((p, r, res)) => p.iter().chain(r.iter()).copied().chain([*res]).collect(),
-            None => vec![f32::NAN; 13],
+            Some((p, r, res)) => p
+                .iter()
+                .chain(r.iter())
+                .copied()
+                .chain([*res])
+                .take(n)
+                .collect(),
+            None => vec![f32::NAN; n],
         };
         for v in vals {
             comp.extend_from_slice(&v.to_le_bytes());
@@ -374,7 +400,12 @@ pub fn data_packet(timestamp_us: i64, frame: u32, bodies: &[FakeBody]) -> Vec<u8
     body.extend_from_slice(&frame.to_le_bytes());
     body.extend_from_slice(&1u32.to_le_bytes());
     body.extend_from_slice(&((comp.len() + 8) as u32).to_le_bytes());
-    body.extend_from_slice(&component::SIX_D_RES.to_le_bytes());
+    let ctype = if residuals {
+        component::SIX_D_RES
+    } else {
+        component::SIX_D
+    };
+    body.extend_from_slice(&ctype.to_le_bytes());
     body.extend_from_slice(&comp);
     packet(kind::DATA, &body)
 }
@@ -446,12 +477,15 @@ impl FakeQtm {
                 );
                 s.write_all(&string_packet(kind::XML, &xml)).await?;
             } else if cmd.starts_with("StreamFrames") {
+                // Answer in the component the client asked for (6DRes or 6D).
+                let residuals = cmd.split_whitespace().any(|w| w == "6DRes");
                 let start = tokio::time::Instant::now();
                 for (k, f) in self.frames.iter().enumerate() {
                     let due = Duration::from_secs_f64(k as f64 / self.rate_hz);
                     tokio::time::sleep_until(start + due).await;
                     let ts = (k as f64 / self.rate_hz * 1e6) as i64;
-                    s.write_all(&data_packet(ts, k as u32, f)).await?;
+                    s.write_all(&data_packet_with(ts, k as u32, f, residuals))
+                        .await?;
                     if let Some((n, g)) = &self.garbage_after
                         && *n == k + 1
                     {
@@ -519,6 +553,17 @@ mod tests {
         let mut small = p;
         small[8 + 16..8 + 20].copy_from_slice(&3u32.to_le_bytes());
         assert!(parse_data(&small[8..]).is_err());
+    }
+
+    #[test]
+    fn plain_6d_packets_have_no_residual() {
+        let q = UnitQuaternion::from_euler_angles(-0.3, 0.5, 0.1);
+        let p = data_packet_with(5, 6, &[Some(([1.0, 2.0, 3.0], rot_cm(&q), 9.0))], false);
+        let f = parse_data(&p[8..]).unwrap();
+        let b = &f.bodies[0];
+        assert!((b.pose.unwrap().translation() - Vector3::new(0.001, 0.002, 0.003)).norm() < 1e-9);
+        assert_eq!(b.residual, None);
+        assert_eq!(stream_command(false), "StreamFrames AllFrames 6D");
     }
 
     #[test]
