@@ -220,10 +220,12 @@ impl Basis {
     /// Kernels around the first centre at or below `s`, index `k`.
     fn kernels_at(&self, s: f64, k: usize, out: &mut [f64]) -> Range<usize> {
         let n = self.centres.len().min(out.len());
+        // Equal-length slices: the loops below then need no bounds checks.
+        let (centres, widths, out) = (&self.centres[..n], &self.widths[..n], &mut out[..n]);
         let k = k.min(n);
         let arg = |i: usize| {
-            let d = s - self.centres[i];
-            self.widths[i] * d * d
+            let d = s - centres[i];
+            widths[i] * d * d
         };
         // From the first centre at or below s outwards while within the cutoff. Kernels are
         // unimodal in i around s (the spacing and the width scale together), so the active

@@ -339,7 +339,9 @@ fn twist_raw(p: &Udq) -> Vector6<f64> {
 fn phases(demo: &Demonstration, cs: &CanonicalSystem) -> (Vec<f64>, Vec<f64>) {
     let t0 = demo.times()[0];
     let t: Vec<f64> = demo.times().iter().map(|t| t - t0).collect();
-    let s = t.iter().map(|&t| cs.phase(t, 1.0)).collect();
+    // The phase exp(−α_s t) by the inlined exponential (within 2 ulp of libm's, and one
+    // libm call per sample was a tenth of learning); t ≥ 0 here.
+    let s = t.iter().map(|&t| exp_neg(cs.alpha_s * t)).collect();
     (t, s)
 }
 
