@@ -46,6 +46,12 @@ fn payload<T: Payload>(q: &Query) -> Result<T, ApiError> {
     decode::<T>(&bytes).map_err(|e| ApiError::invalid(format!("bad {} payload: {e}", T::NAME)))
 }
 
+/// A reply must carry a key that intersects the query's: operations (`learn`, `execute`,
+/// `cancel`) answer on the key they were asked on.
+fn own_key(q: &Query) -> zenoh::key_expr::KeyExpr<'static> {
+    q.key_expr().clone().into_owned()
+}
+
 async fn handle(api: Arc<dyn SkillsApi>, keys: Keys, q: Query) {
     let key = q.key_expr().as_str().to_owned();
     let parsed = keys.parse(&key);
@@ -63,18 +69,12 @@ async fn handle(api: Arc<dyn SkillsApi>, keys: Keys, q: Query) {
             Some(Key::SkillLearn { name }) => {
                 let req = payload(&q)?;
                 let s = api.learn(&name, req).await?;
-                let k = keys
-                    .skill(&name)
-                    .map_err(|e| ApiError::internal(e.to_string()))?;
-                reply(&q, k, &s).await;
+                reply(&q, own_key(&q), &s).await;
             }
             Some(Key::SkillExecute { name }) => {
                 let req = payload(&q)?;
                 let st = api.execute(&name, req).await?;
-                let k = keys
-                    .execution(&st.id)
-                    .map_err(|e| ApiError::internal(e.to_string()))?;
-                reply(&q, k, &st).await;
+                reply(&q, own_key(&q), &st).await;
             }
             Some(Key::Execution { id }) => {
                 let st = api.execution(&id).await?;
@@ -85,10 +85,7 @@ async fn handle(api: Arc<dyn SkillsApi>, keys: Keys, q: Query) {
             }
             Some(Key::ExecutionCancel { id }) => {
                 let st = api.cancel_execution(&id).await?;
-                let k = keys
-                    .execution(&id)
-                    .map_err(|e| ApiError::internal(e.to_string()))?;
-                reply(&q, k, &st).await;
+                reply(&q, own_key(&q), &st).await;
             }
             _ => {
                 // A wildcard (e.g. `<root>/skills/**`): every skill whose key it matches.
