@@ -155,8 +155,8 @@ fn mocap_and_filter_processes_stream_to_rust_and_python_clients() {
     for s in &sps {
         assert!(limit.ratio(&s.velocity_twist()) <= 1.0 + 1e-9);
     }
-    // The set-point follows the recording, lagging only where the hand outruns the 0.5 m/s
-    // limit (the recording peaks at 0.6 m/s, and frame-to-frame noise adds to the path).
+    // The set-point follows the recording: a critically damped follower (K = 50) lags a ramp
+    // of speed v by 2 v / √K (closed form), at most 0.17 m at the recording's 0.6 m/s peak.
     let last = sps.last().unwrap();
     let near = poses
         .iter()
@@ -164,7 +164,10 @@ fn mocap_and_filter_processes_stream_to_rust_and_python_clients() {
         .find(|p| Some(p.sequence) == last.source.map(|s| s.sequence));
     if let Some(p) = near {
         let d = (p.pose.unwrap().translation() - last.pose.translation()).norm();
-        assert!(d < 0.15, "set-point {d} m from its input");
+        assert!(
+            d < 2.0 * 0.61 / 50f64.sqrt() + 0.01,
+            "set-point {d} m from its input"
+        );
     }
 
     match std::env::var("DQDMP_PYTHON") {

@@ -50,6 +50,7 @@ struct Pipeline {
     filter: Node,
     watch: Node,
     tasks: Vec<tokio::task::JoinHandle<()>>,
+    mocap_cfg: Option<MocapConfig>,
 }
 
 impl Pipeline {
@@ -58,28 +59,32 @@ impl Pipeline {
         let mocap = node(ns, pm, &[]).await;
         let filter = node(ns, pf, &[pm]).await;
         let watch = node(ns, 0, &[pm, pf]).await;
-        let mctx = mocap.service("mocap").await.unwrap();
         let fctx = filter.service("filter").await.unwrap();
-        let tasks = vec![
-            tokio::spawn(async move {
-                if let Err(e) = dqdmp_filter::run(filter_cfg, fctx).await {
-                    panic!("filter: {e}");
-                }
-            }),
-            tokio::spawn(async move {
-                // Give the subscribers a moment so that the first samples are not lost.
-                tokio::time::sleep(Duration::from_millis(500)).await;
-                if let Err(e) = dqdmp_mocap::run(mocap_cfg, mctx).await {
-                    panic!("mocap: {e}");
-                }
-            }),
-        ];
+        let tasks = vec![tokio::spawn(async move {
+            if let Err(e) = dqdmp_filter::run(filter_cfg, fctx).await {
+                panic!("filter: {e}");
+            }
+        })];
         Self {
             mocap,
             filter,
             watch,
             tasks,
+            mocap_cfg: Some(mocap_cfg),
         }
+    }
+
+    /// Starts the mocap source once the test's subscribers are declared, after a pause for
+    /// the declarations to reach the publisher (so that the first samples are not missed).
+    async fn start_mocap(&mut self) {
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let cfg = self.mocap_cfg.take().unwrap();
+        let mctx = self.mocap.service("mocap").await.unwrap();
+        self.tasks.push(tokio::spawn(async move {
+            if let Err(e) = dqdmp_mocap::run(cfg, mctx).await {
+                panic!("mocap: {e}");
+            }
+        }));
     }
 
     async fn health(&self, service: &str, node: &Node) -> HealthSummary {
@@ -164,10 +169,11 @@ async fn tum_replay_reaches_a_subscriber_at_1khz_under_the_limit() {
     };
     let fcfg = filter_cfg("right", "wrist");
     let limit = fcfg.params.limit;
-    let p = Pipeline::start(ns, mocap_cfg, fcfg).await;
+    let mut p = Pipeline::start(ns, mocap_cfg, fcfg).await;
     let keys = Keys::new(ns).unwrap();
     let (poses, _s1) = collect::<PoseSample>(&p.watch, keys.mocap_pose("wrist").unwrap()).await;
     let (sps, _s2) = collect::<SetPoint>(&p.watch, keys.teleop_setpoint("right").unwrap()).await;
+    p.start_mocap().await;
     tokio::time::sleep(Duration::from_millis(3500)).await;
     let health = p.health("filter", &p.filter).await;
     let poses = std::mem::take(&mut *poses.lock().unwrap());
@@ -209,11 +215,24 @@ async fn tum_replay_reaches_a_subscriber_at_1khz_under_the_limit() {
             s.sequence
         );
     }
-    // The filter follows: the last set-point is near the last mocap pose it absorbed.
+    // The filter follows: a critically damped follower lags a ramp of speed v by 2 v / √K
+    // (closed form), so the last set-point is within that of the last pose it absorbed, with
+    // v the recording's peak speed (capped by the limit) plus one sample interval of motion.
+    let v_peak = frames
+        .windows(2)
+        .map(|w| {
+            let d = w[1].pose.unwrap().translation() - w[0].pose.unwrap().translation();
+            d.norm() / (w[1].t - w[0].t)
+        })
+        .fold(0.0f64, f64::max);
+    let bound = 2.0 * v_peak / default_params().stiffness.sqrt() + v_peak * 0.01 + 0.005;
     let last = sps.last().unwrap();
     let src = last.source.unwrap().sequence as usize;
     let gap = (last.pose.translation() - frames[src].pose.unwrap().translation()).norm();
-    assert!(gap < 0.05, "set-point {gap} m from the input");
+    assert!(
+        gap < bound,
+        "set-point {gap} m from the input (bound {bound})"
+    );
     assert_eq!(health.counter("malformed"), Some(0));
     assert!(
         health.counter("accepted").unwrap() as usize >= poses.len() - 2,
@@ -284,10 +303,11 @@ async fn fake_qtm_server_path_end_to_end_with_gaps_and_a_bad_packet() {
         bodies,
         ..Default::default()
     };
-    let p = Pipeline::start(ns, mocap_cfg, filter_cfg("right", "rh")).await;
+    let mut p = Pipeline::start(ns, mocap_cfg, filter_cfg("right", "rh")).await;
     let keys = Keys::new(ns).unwrap();
     let (poses, _s1) = collect::<PoseSample>(&p.watch, keys.mocap_pose("rh").unwrap()).await;
     let (sps, _s2) = collect::<SetPoint>(&p.watch, keys.teleop_setpoint("right").unwrap()).await;
+    p.start_mocap().await;
     // The fake streams 1.5 s after the handshake.
     tokio::time::sleep(Duration::from_millis(2600)).await;
     let health = p.health("mocap", &p.mocap).await;
@@ -328,9 +348,10 @@ async fn fake_qtm_server_path_end_to_end_with_gaps_and_a_bad_packet() {
 async fn garbage_on_a_pose_key_is_counted_and_dropped() {
     let ns = "t_garbage";
     let mocap_cfg = MocapConfig::default(); // synthetic left/right
-    let p = Pipeline::start(ns, mocap_cfg, filter_cfg("right", "right")).await;
+    let mut p = Pipeline::start(ns, mocap_cfg, filter_cfg("right", "right")).await;
     let keys = Keys::new(ns).unwrap();
     let (sps, _s) = collect::<SetPoint>(&p.watch, keys.teleop_setpoint("right").unwrap()).await;
+    p.start_mocap().await;
     tokio::time::sleep(Duration::from_millis(1200)).await;
     let before = sps.lock().unwrap().len();
     let key = keys.mocap_pose("right").unwrap();
