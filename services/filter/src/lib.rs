@@ -383,6 +383,7 @@ fn tick_loop(
     let period = Duration::from_secs_f64(1.0 / rate_hz);
     let mut start = Instant::now();
     let mut k: u64 = 0;
+    let mut rejections: u64 = 0;
     let seconds = |start: Instant, at: Instant| at.saturating_duration_since(start).as_secs_f64();
     while !stop.load(Ordering::Relaxed) {
         k += 1;
@@ -433,7 +434,16 @@ fn tick_loop(
                         receive_time_ns: msg.received_ns,
                     });
                 }
-                Err(e) => tracing::debug!(arm = arm.name, error = %e, "sample rejected"),
+                Err(e) => {
+                    // Logged at warn for the first ones and then every 1000th, so a broken
+                    // source is visible without flooding the log at 100 Hz.
+                    rejections += 1;
+                    if rejections <= 10 || rejections % 1000 == 0 {
+                        tracing::warn!(arm = arm.name, error = %e, rejections, "sample rejected");
+                    } else {
+                        tracing::debug!(arm = arm.name, error = %e, "sample rejected");
+                    }
+                }
             }
         }
         for _ in 0..steps {
