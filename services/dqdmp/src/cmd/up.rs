@@ -51,7 +51,8 @@ impl std::fmt::Debug for Embedded {
 }
 
 impl Embedded {
-    /// Starts the arm service, the filter service (when `filter` is given or configured) and
+    /// Starts the arm service, the mocap service (when configured), the filter service (when
+    /// `filter` is given or configured) and
     /// the skills service (store under `data_dir`, Zenoh queryables) on `node`. With
     /// `direct_arms: Some(realtime)`, executions drive an in-process simulated dual arm step by
     /// step instead of the arm service (deterministic, independent of scheduling; paced at
@@ -77,6 +78,24 @@ impl Embedded {
                 "arm",
                 tokio::spawn(
                     async move { dqdmp_arm::run(arm_cfg, ctx).await.context("arm service") },
+                ),
+            ));
+        }
+        // The mocap service runs when the configuration has a [mocap] section (it needs a
+        // source: a file, a Qualisys server or a generator).
+        let mocap: Option<dqdmp_mocap::MocapConfig> = node
+            .file
+            .section("mocap")
+            .context("reading the [mocap] section")?;
+        if let Some(mcfg) = mocap {
+            let ctx = node
+                .service("mocap")
+                .await
+                .context("declaring the mocap service")?;
+            tasks.push((
+                "mocap",
+                tokio::spawn(
+                    async move { dqdmp_mocap::run(mcfg, ctx).await.context("mocap service") },
                 ),
             ));
         }
