@@ -538,11 +538,48 @@ async fn second_execution_on_a_leased_arm_is_409_and_cancel_stops() {
     assert_eq!((s, code(&v)), (StatusCode::CONFLICT, "arm_leased"), "{v}");
     let (s, v) = call(&f, "DELETE", "/v1/skills/foam", None).await;
     assert_eq!(s, StatusCode::CONFLICT, "{v}");
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    // Follow the live progress stream while it runs; it ends with the cancelled state.
+    let state = f.state.clone();
+    let events_uri = format!("/v1/executions/{id}/events");
+    let sse = tokio::spawn(async move {
+        let req = Request::builder()
+            .uri(events_uri)
+            .body(Body::empty())
+            .unwrap();
+        let resp = app(state).oneshot(req).await.unwrap();
+        assert_eq!(
+            resp.headers()[header::CONTENT_TYPE].to_str().unwrap(),
+            "text/event-stream"
+        );
+        let b = axum::body::to_bytes(resp.into_body(), usize::MAX)
+            .await
+            .unwrap();
+        String::from_utf8(b.to_vec()).unwrap()
+    });
+    tokio::time::sleep(Duration::from_millis(400)).await;
     let (s, _) = call(&f, "POST", &format!("/v1/executions/{id}/cancel"), None).await;
     assert_eq!(s, StatusCode::OK);
     let done = poll_done(&f, &id).await;
     assert_eq!(done["state"], "cancelled");
+    let events = tokio::time::timeout(Duration::from_secs(10), sse)
+        .await
+        .unwrap()
+        .unwrap();
+    let progress: Vec<f64> = events
+        .lines()
+        .filter_map(|l| l.strip_prefix("data: "))
+        .filter_map(|d| serde_json::from_str::<Value>(d).ok())
+        .filter_map(|v| v["progress"].as_f64())
+        .collect();
+    assert!(
+        events.contains("event: progress") && events.contains("event: done"),
+        "{events}"
+    );
+    assert!(events.contains("\"cancelled\""), "{events}");
+    assert!(
+        progress.len() >= 2 && progress.windows(2).all(|w| w[1] >= w[0]),
+        "{progress:?}"
+    );
     let p = done["progress"].as_f64().unwrap();
     assert!(p > 0.0 && p < 1.0, "{p}");
     // Nothing stored changed, and the arms are free again.
