@@ -744,6 +744,34 @@ mod tests {
     }
 
     #[test]
+    fn inspect_reports_the_documented_fields_and_skips_gaps_for_first() {
+        let csv = "t,x,y,z,qw,qx,qy,qz\n\
+                   0.00,nan,nan,nan,nan,nan,nan,nan\n\
+                   0.01,0.1,0.2,0.3,0,0,0,1\n\
+                   0.02,0.1,0.2,0.4,0,0,0,1\n";
+        let rec = io::parse(csv, Format::Csv).unwrap();
+        let v = serde_json::to_value(inspect(&rec)).unwrap();
+        assert_eq!(v["format"], "csv");
+        assert_eq!(v["bodies"], serde_json::json!(["body"]));
+        assert_eq!(v["frames"], 3);
+        assert_eq!(v["gaps"], 1);
+        assert!((v["rate_hz"].as_f64().unwrap() - 100.0).abs() < 1e-6);
+        assert!((v["duration_s"].as_f64().unwrap() - 0.02).abs() < 1e-12);
+        let first = &v["first"];
+        assert_eq!(first["body"], "body");
+        assert!((first["t"].as_f64().unwrap() - 0.01).abs() < 1e-12);
+        let t: Vec<f64> = serde_json::from_value(first["translation"].clone()).unwrap();
+        let r: Vec<f64> = serde_json::from_value(first["rotation"].clone()).unwrap();
+        for (a, b) in t.iter().zip([0.1, 0.2, 0.3]) {
+            assert!((a - b).abs() < 1e-12);
+        }
+        // 180° about z, [w, x, y, z] with w first.
+        for (a, b) in r.iter().zip([0.0, 0.0, 0.0, 1.0]) {
+            assert!((a.abs() - b).abs() < 1e-12, "{r:?}");
+        }
+    }
+
+    #[test]
     fn column_major_rotation_matches_nalgebra() {
         let q = UnitQuaternion::from_euler_angles(0.3, -0.2, 1.1);
         let m = q.to_rotation_matrix();
