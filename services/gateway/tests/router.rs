@@ -603,3 +603,51 @@ async fn second_execution_on_a_leased_arm_is_409_and_cancel_stops() {
     assert_eq!(s, StatusCode::OK);
     poll_done(&f, e2["id"].as_str().unwrap()).await;
 }
+
+#[tokio::test]
+async fn goal_override_moves_the_end_of_one_arm() {
+    let f = fixture(None, false);
+    let (left, right, foam) = foam_at_arms(&f.link, 3.0);
+    let (_, d) = call(&f, "POST", "/v1/demonstrations", Some(json!({"name": "foam", "arms": {"left": {"format": "csv", "data": left}, "right": {"format": "csv", "data": right}}}))).await;
+    let (s, _) = call(
+        &f,
+        "POST",
+        "/v1/skills",
+        Some(json!({"name": "foam", "demonstration": d["id"], "basis": 40, "k": 25.0})),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED);
+    // The demonstrated end of the left hand, 3 cm further forward.
+    let (lg, rg) = foam.poses(foam.duration);
+    let t = lg.translation();
+    let q = lg.real();
+    let goal =
+        json!({"left": {"translation": [t.x + 0.03, t.y, t.z], "rotation": [q.w, q.i, q.j, q.k]}});
+    let (s, e) = call(
+        &f,
+        "POST",
+        "/v1/skills/foam/executions",
+        Some(json!({"tau": "auto", "start": "current", "goal": goal})),
+    )
+    .await;
+    assert_eq!(s, StatusCode::ACCEPTED, "{e}");
+    let done = poll_done(&f, e["id"].as_str().unwrap()).await;
+    assert_eq!(done["state"], "succeeded", "{done}");
+    let (_, arms) = call(&f, "GET", "/v1/arms", None).await;
+    let end = |arm: &str| {
+        let a = arms["arms"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|a| a["arm"] == arm)
+            .unwrap();
+        let p = &a["state"]["pose"]["translation"];
+        (0..3).map(|i| p[i].as_f64().unwrap()).collect::<Vec<_>>()
+    };
+    let (l, r) = (end("left"), end("right"));
+    let rt = rg.translation();
+    let dl = ((l[0] - t.x - 0.03).powi(2) + (l[1] - t.y).powi(2) + (l[2] - t.z).powi(2)).sqrt();
+    let dr = ((r[0] - rt.x).powi(2) + (r[1] - rt.y).powi(2) + (r[2] - rt.z).powi(2)).sqrt();
+    assert!(dl < 3e-3, "left ends {dl} m from its new goal");
+    assert!(dr < 3e-3, "right ends {dr} m from its demonstrated goal");
+}
