@@ -350,9 +350,7 @@ fn pose_from_quat(
 }
 
 fn parse_tum(text: &str) -> Result<Recording, IoError> {
-    let mut frames = Vec::new();
-    let mut renormalised = 0;
-    let mut prev = None;
+    let mut rows = SingleBody::default();
     for (i, raw) in text.lines().enumerate() {
         let line = i + 1;
         let l = raw.trim();
@@ -373,32 +371,41 @@ fn parse_tum(text: &str) -> Result<Recording, IoError> {
         for (k, s) in f.iter().enumerate() {
             v[k] = num(line, s, "field")?;
         }
-        check_time(line, v[0], prev)?;
-        prev = Some(v[0]);
-        let pose = pose_from_quat(
-            line,
-            [v[7], v[4], v[5], v[6]],
-            [v[1], v[2], v[3]],
-            &mut renormalised,
-        )?;
-        frames.push(Frame {
-            t: v[0],
+        rows.push(line, v[0], [v[7], v[4], v[5], v[6]], [v[1], v[2], v[3]])?;
+    }
+    Ok(rows.finish(Format::Tum))
+}
+
+/// The frames of a single-body file (TUM, CSV), checked row by row as they are read.
+#[derive(Default)]
+struct SingleBody {
+    frames: Vec<Frame>,
+    renormalised: usize,
+}
+
+impl SingleBody {
+    /// One row: time, quaternion (w, x, y, z) and translation in metres.
+    fn push(&mut self, line: usize, t: f64, q: [f64; 4], p: [f64; 3]) -> Result<(), IoError> {
+        check_time(line, t, self.frames.last().map(|f| f.t))?;
+        let pose = pose_from_quat(line, q, p, &mut self.renormalised)?;
+        self.frames.push(Frame {
+            t,
             pose,
             residual: None,
         });
+        Ok(())
     }
-    Ok(single(Format::Tum, frames, renormalised))
-}
 
-fn single(format: Format, frames: Vec<Frame>, renormalised: usize) -> Recording {
-    Recording {
-        format,
-        tracks: vec![Track {
-            body: DEFAULT_BODY.to_owned(),
-            frames,
-        }],
-        declared_rate_hz: None,
-        renormalised,
+    fn finish(self, format: Format) -> Recording {
+        Recording {
+            format,
+            tracks: vec![Track {
+                body: DEFAULT_BODY.to_owned(),
+                frames: self.frames,
+            }],
+            declared_rate_hz: None,
+            renormalised: self.renormalised,
+        }
     }
 }
 
@@ -421,9 +428,7 @@ fn parse_csv(text: &str) -> Result<Recording, IoError> {
             header.trim()
         )));
     }
-    let mut frames = Vec::new();
-    let mut renormalised = 0;
-    let mut prev = None;
+    let mut rows = SingleBody::default();
     for (i, raw) in lines {
         let line = i + 1;
         let f: Vec<&str> = raw.split(',').collect();
@@ -437,21 +442,9 @@ fn parse_csv(text: &str) -> Result<Recording, IoError> {
         for (k, s) in f.iter().enumerate() {
             v[k] = num(line, s, WANT[k])?;
         }
-        check_time(line, v[0], prev)?;
-        prev = Some(v[0]);
-        let pose = pose_from_quat(
-            line,
-            [v[4], v[5], v[6], v[7]],
-            [v[1], v[2], v[3]],
-            &mut renormalised,
-        )?;
-        frames.push(Frame {
-            t: v[0],
-            pose,
-            residual: None,
-        });
+        rows.push(line, v[0], [v[4], v[5], v[6], v[7]], [v[1], v[2], v[3]])?;
     }
-    Ok(single(Format::Csv, frames, renormalised))
+    Ok(rows.finish(Format::Csv))
 }
 
 /// Column layout of one QTM body group (16 columns, offsets from the group's first column).

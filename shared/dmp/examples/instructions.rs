@@ -1,0 +1,98 @@
+//! Repeats one DMP operation on the bench's 5001-sample demonstration, for instruction counts
+//! under callgrind or CPU time with `/usr/bin/time`, which a loaded machine does not distort
+//! the way it distorts wall-clock benchmarks:
+//!
+//! ```sh
+//! cargo build --release -p dqdmp-dmp --example instructions
+//! valgrind --tool=callgrind --callgrind-out-file=/dev/null \
+//!     target/release/examples/instructions learn coupled 1 10
+//! /usr/bin/time -f %U target/release/examples/instructions rollout coupled 1 300
+//! ```
+//! Arguments: `setup|learn|rollout|step`, `coupled|decoupled`, arms (1 or 2), repetitions
+//! (steps for `step`). Subtract the `setup` run and divide by the repetitions.
+
+use dqdmp_dmp::Demonstration;
+use dqdmp_dmp::skill::{LearnConfig, Method, RolloutOptions, Skill};
+use dqdmp_dq::Udq;
+use dqdmp_dq::nalgebra::{UnitQuaternion, Vector3};
+use std::hint::black_box;
+
+/// The same demonstration as `benches/dmp.rs`.
+fn demo(duration: f64, variant: f64) -> Demonstration {
+    let n = (duration * 1000.0).round() as usize;
+    Demonstration::new((0..=n).map(|i| {
+        let t = i as f64 / 1000.0;
+        let u = t / duration;
+        let sigma = u * u * u * (10.0 - 15.0 * u + 6.0 * u * u);
+        let bump = (std::f64::consts::PI * t / 5.0).sin().powi(2);
+        let p = Vector3::new(0.4, -0.2 + variant, 0.3)
+            + Vector3::new(0.3, 0.2, -0.1) * sigma
+            + Vector3::new(0.0, 0.05, 0.08) * bump;
+        let r = UnitQuaternion::from_scaled_axis(
+            Vector3::new(0.8, -0.4, 1.2) * sigma + Vector3::new(0.3, 0.2, 0.0) * bump,
+        );
+        (t, Udq::from_rt(&r, &p))
+    }))
+    .expect("valid demonstration")
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let usage = "usage: instructions setup|learn|rollout|step coupled|decoupled ARMS REPS";
+    let [op, method, arms, reps] = args.as_slice() else {
+        eprintln!("{usage}");
+        std::process::exit(2);
+    };
+    let method = match method.as_str() {
+        "coupled" => Method::Coupled,
+        "decoupled" => Method::Decoupled,
+        _ => {
+            eprintln!("{usage}");
+            std::process::exit(2);
+        }
+    };
+    let (Ok(arms @ 1..=2), Ok(reps)) = (arms.parse::<usize>(), reps.parse::<usize>()) else {
+        eprintln!("{usage}");
+        std::process::exit(2);
+    };
+    let demos = [demo(5.0, 0.0), demo(5.0, 0.2)];
+    let d = &demos[..arms];
+    let cfg = LearnConfig {
+        method,
+        basis: 50,
+        evaluate: false,
+        ..LearnConfig::default()
+    };
+    let skill = Skill::learn(d, &cfg).expect("learn");
+    let mut acc = 0.0;
+    match op.as_str() {
+        "setup" => {}
+        "learn" => {
+            for _ in 0..reps {
+                acc += Skill::learn(black_box(d), &cfg).expect("learn").duration;
+            }
+        }
+        "rollout" => {
+            let opts = RolloutOptions::default();
+            for _ in 0..reps {
+                black_box(skill.rollout(black_box(&opts)).expect("rollout"));
+            }
+        }
+        "step" => {
+            let fresh = skill.runner(1.0).expect("runner");
+            let mut runner = fresh.clone();
+            for _ in 0..reps {
+                if runner.time() >= skill.duration {
+                    runner = fresh.clone();
+                }
+                runner.step(black_box(1e-3));
+                acc += runner.poses()[0].real().w;
+            }
+        }
+        _ => {
+            eprintln!("{usage}");
+            std::process::exit(2);
+        }
+    }
+    println!("{acc}");
+}
