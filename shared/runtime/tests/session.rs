@@ -53,16 +53,24 @@ async fn liveliness_and_health_over_loopback() {
     let key = a.keys.health("filter", &a.settings.instance).unwrap();
     assert_eq!(up.key_expr().as_str(), key.as_str());
 
-    // The health queryable on the same key answers with the counter's current value.
-    let replies = tokio::time::timeout(T, b.session.get(key.clone()).timeout(T))
-        .await
-        .unwrap()
-        .unwrap();
-    let reply = tokio::time::timeout(T, replies.recv_async())
-        .await
-        .unwrap()
-        .unwrap();
-    let sample = reply.result().unwrap();
+    // The health queryable on the same key answers with the counter's current value. The
+    // liveliness token can reach b before the queryable's declaration does, so ask again
+    // until it answers (bounded by T).
+    let deadline = tokio::time::Instant::now() + T;
+    let sample = loop {
+        let replies = tokio::time::timeout(T, b.session.get(key.clone()).timeout(T))
+            .await
+            .unwrap()
+            .unwrap();
+        if let Ok(Ok(reply)) = tokio::time::timeout(T, replies.recv_async()).await {
+            break reply.result().unwrap().clone();
+        }
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "health queryable never answered"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
     let h: HealthSummary = decode(&sample.payload().to_bytes()).unwrap();
     assert_eq!(h.service, "filter");
     assert_eq!(h.counter("rejected_samples"), Some(3));
