@@ -7,12 +7,21 @@
 //! controller: it is the clock, the plumbing and the bookkeeping around them.
 //!
 //! # Timing
-//! A dedicated thread ticks at `k / f_c` after start (absolute deadlines, so the period never
-//! drifts). At each tick it feeds the samples received since the last tick (stamped with their
-//! arrival time on the same clock) and steps every arm once. A tick that comes late (the thread
-//! was preempted) is caught up by stepping the missed ticks, so the filter clock stays on the
-//! wall clock and no set-point sequence number is skipped; more than [`MAX_CATCH_UP`] missed
-//! ticks resynchronise instead (counted in `resyncs`).
+//! Set-points lie on a fixed grid: slot `k` is due at `start + k / f_c` (absolute deadlines,
+//! so the grid never drifts), and a set-point's `time` is its slot. Each arm's output stands at
+//! a slot and advances one slot per step:
+//! - a dedicated thread wakes at every deadline and steps every arm to the slot due (after a
+//!   late wake-up, the missed slots in order, so no sequence number is skipped);
+//! - a sample is fed to its filter the moment it arrives (stamped with its arrival on the same
+//!   clock), and the arm's next slot is stepped and published right away, ahead of its
+//!   deadline. That set-point is exactly the one the tick would have produced (the new ScLERP
+//!   segment starts at the arm's current slot either way); publishing it early takes the wait
+//!   for the next tick (0-1 ms, 0.5 ms on average) out of the mocap-to-set-point latency. An
+//!   arm is never more than one slot ahead of the clock; the tick thread skips slots already
+//!   published.
+//!
+//! After a stall of more than [`MAX_CATCH_UP`] slots the older steps are computed but not
+//! published (consumers see the sequence gap); after [`MAX_STALL_S`] the filter restarts.
 //!
 //! # Stale input
 //! A body that is lost (`pose: None`) or silent for longer than the filter's `timeout_s` makes
@@ -36,15 +45,17 @@ use dqdmp_runtime::{Counter, Health, ServiceContext};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use thiserror::Error;
 use zenoh::Wait;
 use zenoh::qos::{CongestionControl, Priority};
 
-/// Most missed ticks replayed after a stall; beyond this the clock resynchronises.
+/// Most missed slots published after a stall; older ones are stepped but not published.
 pub const MAX_CATCH_UP: u64 = 200;
+
+/// A stall longer than this (seconds) restarts the filters instead of stepping through it.
+pub const MAX_STALL_S: f64 = 10.0;
 
 /// Why the service cannot start.
 #[derive(Debug, Error)]
@@ -191,14 +202,6 @@ impl FilterServiceConfig {
     }
 }
 
-/// What the subscriber callbacks hand to the tick thread.
-struct Inbound {
-    arm: usize,
-    sample: PoseSample,
-    received_ns: u64,
-    received: Instant,
-}
-
 #[derive(Clone)]
 struct Counters {
     samples_in: Counter,
@@ -209,11 +212,13 @@ struct Counters {
     holds: Counter,
     projections: Counter,
     setpoints: Counter,
+    on_arrival: Counter,
     commands: Counter,
     publish_errors: Counter,
     late_ticks: Counter,
     max_lateness_us: Counter,
-    resyncs: Counter,
+    unpublished_steps: Counter,
+    restarts: Counter,
 }
 
 impl Counters {
@@ -227,12 +232,35 @@ impl Counters {
             holds: h.counter("holds"),
             projections: h.counter("projections"),
             setpoints: h.counter("setpoints"),
+            on_arrival: h.counter("setpoints_on_arrival"),
             commands: h.counter("commands"),
             publish_errors: h.counter("publish_errors"),
             late_ticks: h.counter("late_ticks"),
             max_lateness_us: h.counter("max_lateness_us"),
-            resyncs: h.counter("resyncs"),
+            unpublished_steps: h.counter("unpublished_steps"),
+            restarts: h.counter("restarts"),
         }
+    }
+}
+
+/// The controller grid: slot `k` is due at `start + k / f_c`. `start` never moves, so the
+/// grid cannot drift.
+#[derive(Clone, Copy)]
+struct Clock {
+    start: Instant,
+    rate_hz: f64,
+}
+
+impl Clock {
+    /// The last slot due at `at`.
+    fn slot(&self, at: Instant) -> u64 {
+        (at.saturating_duration_since(self.start).as_secs_f64() * self.rate_hz) as u64
+    }
+    fn due(&self, slot: u64) -> Instant {
+        self.start + Duration::from_secs_f64(slot as f64 / self.rate_hz)
+    }
+    fn seconds(&self, at: Instant) -> f64 {
+        at.saturating_duration_since(self.start).as_secs_f64()
     }
 }
 
@@ -245,9 +273,29 @@ struct ArmLoop {
     arm_pose: Arc<Mutex<Option<Udq>>>,
     /// `arm pose ← set-point` offset, fixed at the first command (relative teleoperation).
     offset: Option<Udq>,
+    /// Set-point sequence: one per filter step, so unpublished steps show as a gap.
     sequence: u64,
+    /// The slot the arm's output stands at (at most one ahead of the clock).
+    stepped: u64,
+    /// A sample arrived while the arm was already one slot ahead: step it ahead again at the
+    /// next slot instead of waiting for the one after.
+    fresh: bool,
     last_source: Option<SourceRef>,
     last_stats: dqdmp_dmp::filter::FilterStats,
+}
+
+/// Everything the tick thread and the subscriber callbacks share, behind one mutex: a step
+/// costs a few hundred nanoseconds, so neither side ever waits long for the other.
+struct Loop {
+    clock: Clock,
+    arms: Vec<ArmLoop>,
+    method: Method,
+    params: FilterConfig,
+    frame: String,
+    mode: TeleopMode,
+    owner: String,
+    counters: Counters,
+    rejections: u64,
 }
 
 /// Runs until `ctx.shutdown` is cancelled.
@@ -259,10 +307,10 @@ pub async fn run(cfg: FilterServiceConfig, ctx: ServiceContext) -> Result<(), Fi
         .owner
         .clone()
         .unwrap_or_else(|| format!("teleop/{}", ctx.health.instance()));
-    let (tx, rx) = mpsc::channel::<Inbound>();
     let mut arms = Vec::new();
     let mut subscribers = Vec::new();
-    for (i, (arm, input)) in cfg.arms.iter().enumerate() {
+    let mut inputs = Vec::new();
+    for (arm, input) in &cfg.arms {
         let filter = Filter::new(cfg.method, cfg.params)
             .map_err(|e| FilterServiceError::Config(e.to_string()))?;
         let setpoints = ctx
@@ -305,24 +353,51 @@ pub async fn run(cfg: FilterServiceConfig, ctx: ServiceContext) -> Result<(), Fi
                 .map_err(zerr)?;
             subscribers.push(sub);
         }
-        let tx = tx.clone();
+        inputs.push((arm.clone(), ctx.keys.mocap_pose(&input.body)?));
+        arms.push(ArmLoop {
+            name: arm.clone(),
+            filter,
+            setpoints,
+            commands,
+            arm_pose,
+            offset: None,
+            sequence: 0,
+            stepped: 0,
+            fresh: false,
+            last_source: None,
+            last_stats: Default::default(),
+        });
+    }
+    let shared = Arc::new(Mutex::new(Loop {
+        clock: Clock {
+            start: Instant::now(),
+            rate_hz: cfg.params.control_rate_hz,
+        },
+        arms,
+        method: cfg.method,
+        params: cfg.params,
+        frame: cfg.frame.clone(),
+        mode: cfg.teleop.mode,
+        owner,
+        counters: counters.clone(),
+        rejections: 0,
+    }));
+    for (i, (arm, key)) in inputs.into_iter().enumerate() {
         let c = counters.clone();
-        let key = ctx.keys.mocap_pose(&input.body)?;
+        let shared = shared.clone();
         let arm_name = arm.clone();
         let sub = ctx
             .session
             .declare_subscriber(key.clone())
             .callback(move |s| {
                 let received = Instant::now();
+                let received_ns = unix_ns();
                 c.samples_in.inc();
                 match decode_sample::<PoseSample>(&s) {
                     Ok(sample) => {
-                        let _ = tx.send(Inbound {
-                            arm: i,
-                            sample,
-                            received_ns: unix_ns(),
-                            received,
-                        });
+                        if let Ok(mut g) = shared.lock() {
+                            g.on_sample(i, &sample, received, received_ns);
+                        }
                     }
                     Err(e) => {
                         c.malformed.inc();
@@ -334,28 +409,14 @@ pub async fn run(cfg: FilterServiceConfig, ctx: ServiceContext) -> Result<(), Fi
             .map_err(zerr)?;
         tracing::info!(arm, key = %key, method = cfg.method.as_str(), "filtering");
         subscribers.push(sub);
-        arms.push(ArmLoop {
-            name: arm.clone(),
-            filter,
-            setpoints,
-            commands,
-            arm_pose,
-            offset: None,
-            sequence: 0,
-            last_source: None,
-            last_stats: Default::default(),
-        });
     }
-    drop(tx);
     let stop = Arc::new(AtomicBool::new(false));
     let ticker = {
         let stop = stop.clone();
-        let frame = cfg.frame.clone();
-        let mode = cfg.teleop.mode;
-        let rate = cfg.params.control_rate_hz;
+        let shared = shared.clone();
         std::thread::Builder::new()
             .name("dqdmp-filter-tick".into())
-            .spawn(move || tick_loop(arms, rx, rate, &frame, mode, &owner, &counters, &stop))
+            .spawn(move || tick_loop(&shared, &stop))
             .map_err(|e| FilterServiceError::Config(format!("cannot spawn the tick thread: {e}")))?
     };
     ctx.shutdown.cancelled().await;
@@ -369,92 +430,144 @@ pub async fn run(cfg: FilterServiceConfig, ctx: ServiceContext) -> Result<(), Fi
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
-fn tick_loop(
-    mut arms: Vec<ArmLoop>,
-    rx: mpsc::Receiver<Inbound>,
-    rate_hz: f64,
-    frame: &str,
-    mode: TeleopMode,
-    owner: &str,
-    c: &Counters,
-    stop: &AtomicBool,
-) {
-    let period = Duration::from_secs_f64(1.0 / rate_hz);
-    let mut start = Instant::now();
-    let mut k: u64 = 0;
-    let mut rejections: u64 = 0;
-    let seconds = |start: Instant, at: Instant| at.saturating_duration_since(start).as_secs_f64();
+/// Steps every arm at its slot. The thread sleeps to the absolute deadline of the next slot;
+/// after a late wake-up, [`Loop::advance`] steps the missed slots in order.
+fn tick_loop(shared: &Mutex<Loop>, stop: &AtomicBool) {
+    let Ok(clock) = shared.lock().map(|g| g.clock) else {
+        return;
+    };
+    let period = Duration::from_secs_f64(1.0 / clock.rate_hz);
+    let mut next: u64 = 1;
     while !stop.load(Ordering::Relaxed) {
-        k += 1;
-        let deadline = start + period.mul_f64(k as f64);
+        let deadline = clock.due(next);
         let now = Instant::now();
         if deadline > now {
             std::thread::sleep(deadline - now);
         }
         let woke = Instant::now();
-        let late = woke.saturating_duration_since(deadline);
-        c.max_lateness_us.max(late.as_micros() as u64);
-        if late > period / 2 {
-            c.late_ticks.inc();
-        }
-        let missed = (late.as_secs_f64() * rate_hz) as u64;
-        let steps = if missed > MAX_CATCH_UP {
-            // A long stall (suspended process): restart the grid here rather than replay it.
-            c.resyncs.inc();
-            tracing::warn!(missed, "tick loop stalled; resynchronising");
-            let elapsed = woke.saturating_duration_since(start);
-            k = (elapsed.as_secs_f64() * rate_hz) as u64;
-            start = woke - period.mul_f64(k as f64).min(elapsed);
-            1
-        } else {
-            // The missed ticks are stepped now; the grid continues after them.
-            k += missed;
-            1 + missed
+        let Ok(mut g) = shared.lock() else {
+            return;
         };
-        // Samples first: a sample is stamped with its arrival on the filter clock.
-        while let Ok(msg) = rx.try_recv() {
-            let Some(arm) = arms.get_mut(msg.arm) else {
-                continue;
-            };
-            let Some(pose) = msg.sample.pose else {
-                c.gaps_in.inc();
-                continue;
-            };
-            let t = match arm.filter.now() {
-                Some(_) => seconds(start, msg.received),
-                // The first sample places the filter on the tick grid.
-                None => (k - steps) as f64 / rate_hz,
-            };
-            match arm.filter.push_sample(t, &pose) {
-                Ok(_) => {
-                    arm.last_source = Some(SourceRef {
-                        sequence: msg.sample.sequence,
-                        publish_time_ns: msg.sample.publish_time_ns,
-                        receive_time_ns: msg.received_ns,
-                    });
+        let late = woke.saturating_duration_since(deadline);
+        g.counters.max_lateness_us.max(late.as_micros() as u64);
+        if late > period / 2 {
+            g.counters.late_ticks.inc();
+        }
+        let slot = clock.slot(woke).max(next);
+        for i in 0..g.arms.len() {
+            g.advance(i, slot);
+            if std::mem::take(&mut g.arms[i].fresh) {
+                g.advance(i, slot + 1);
+            }
+        }
+        drop(g);
+        next = slot + 1;
+    }
+}
+
+impl Loop {
+    /// A sample for arm `i`: the slots already due are stepped first (they could not know
+    /// it), then the sample starts its segment and the next slot is stepped and published at
+    /// once, ahead of its deadline. The set-point is the same one the tick would have produced
+    /// (the segment starts at the arm's current slot either way); only its publication moves
+    /// earlier, so the latency is transport plus one step instead of up to a whole period.
+    fn on_sample(&mut self, i: usize, sample: &PoseSample, received: Instant, received_ns: u64) {
+        let slot = self.clock.slot(received);
+        let rate = self.clock.rate_hz;
+        let at = self.clock.seconds(received);
+        self.advance(i, slot);
+        let Some(arm) = self.arms.get_mut(i) else {
+            return;
+        };
+        let Some(pose) = sample.pose else {
+            self.counters.gaps_in.inc();
+            return;
+        };
+        let t = match arm.filter.now() {
+            Some(_) => at,
+            // The first sample places the filter on the slot it stands at.
+            None => arm.stepped as f64 / rate,
+        };
+        match arm.filter.push_sample(t, &pose) {
+            Ok(_) => {
+                arm.last_source = Some(SourceRef {
+                    sequence: sample.sequence,
+                    publish_time_ns: sample.publish_time_ns,
+                    receive_time_ns: received_ns,
+                });
+                if arm.stepped <= slot {
+                    self.counters.on_arrival.inc();
+                    self.advance(i, slot + 1);
+                } else {
+                    arm.fresh = true;
                 }
-                Err(e) => {
-                    // Logged at warn for the first ones and then every 1000th, so a broken
-                    // source is visible without flooding the log at 100 Hz.
-                    rejections += 1;
-                    if rejections <= 10 || rejections % 1000 == 0 {
-                        tracing::warn!(arm = arm.name, error = %e, rejections, "sample rejected");
-                    } else {
-                        tracing::debug!(arm = arm.name, error = %e, "sample rejected");
-                    }
+            }
+            Err(e) => {
+                // Logged at warn for the first ones and then every 1000th, so a broken source
+                // is visible without flooding the log at 100 Hz.
+                self.rejections += 1;
+                let n = self.rejections;
+                if n <= 10 || n % 1000 == 0 {
+                    tracing::warn!(arm = arm.name, error = %e, rejections = n, "sample rejected");
+                } else {
+                    tracing::debug!(arm = arm.name, error = %e, "sample rejected");
                 }
             }
         }
-        for _ in 0..steps {
-            for arm in arms.iter_mut() {
-                step_arm(arm, frame, mode, owner, c);
+    }
+
+    /// Steps arm `i` up to `slot`. Beyond [`MAX_CATCH_UP`] missed slots (the process was
+    /// stopped) the older steps are still computed, so the filter's motion and clock stay
+    /// continuous, but not published: their sequence numbers are skipped, which consumers
+    /// see as a gap. A stall longer than [`MAX_STALL_S`] restarts the filter: it waits for the
+    /// next sample and starts at rest there.
+    fn advance(&mut self, i: usize, slot: u64) {
+        let rate = self.clock.rate_hz;
+        let Some(arm) = self.arms.get_mut(i) else {
+            return;
+        };
+        if arm.stepped >= slot {
+            return;
+        }
+        let missed = slot - arm.stepped;
+        if missed as f64 > MAX_STALL_S * rate {
+            if let Ok(f) = Filter::new(self.method, self.params) {
+                tracing::warn!(
+                    arm = arm.name,
+                    stalled_s = missed as f64 / rate,
+                    "stalled; filter restarted, the next sample places it at rest"
+                );
+                arm.filter = f;
+                arm.last_stats = Default::default();
+                self.counters.restarts.inc();
             }
+            arm.stepped = slot;
+            return;
+        }
+        let published_from = slot.saturating_sub(MAX_CATCH_UP);
+        while arm.stepped < slot {
+            arm.stepped += 1;
+            let publish = arm.stepped > published_from;
+            step_arm(
+                arm,
+                publish,
+                &self.frame,
+                self.mode,
+                &self.owner,
+                &self.counters,
+            );
         }
     }
 }
 
-fn step_arm(arm: &mut ArmLoop, frame: &str, mode: TeleopMode, owner: &str, c: &Counters) {
+fn step_arm(
+    arm: &mut ArmLoop,
+    publish_it: bool,
+    frame: &str,
+    mode: TeleopMode,
+    owner: &str,
+    c: &Counters,
+) {
     let Some(out) = arm.filter.step() else {
         return;
     };
@@ -465,8 +578,14 @@ fn step_arm(arm: &mut ArmLoop, frame: &str, mode: TeleopMode, owner: &str, c: &C
     c.holds.add(stats.holds - prev.holds);
     c.projections.add(stats.projections - prev.projections);
     arm.last_stats = stats;
+    let sequence = arm.sequence;
+    arm.sequence += 1;
+    if !publish_it {
+        c.unpublished_steps.inc();
+        return;
+    }
     let sp = SetPoint {
-        sequence: arm.sequence,
+        sequence,
         time: out.t.max(0.0),
         publish_time_ns: unix_ns(),
         frame: frame.to_owned(),
@@ -480,7 +599,6 @@ fn step_arm(arm: &mut ArmLoop, frame: &str, mode: TeleopMode, owner: &str, c: &C
         },
         source: arm.last_source,
     };
-    arm.sequence += 1;
     publish(&arm.setpoints, &sp, &c.setpoints, &c.publish_errors);
     if let Some(cmd_pub) = &arm.commands {
         let target = match mode {

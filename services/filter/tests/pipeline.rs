@@ -234,9 +234,15 @@ async fn tum_replay_reaches_a_subscriber_at_1khz_under_the_limit() {
         "set-point {gap} m from the input (bound {bound})"
     );
     assert_eq!(health.counter("malformed"), Some(0));
+    let accepted = health.counter("accepted").unwrap();
+    assert!(accepted as usize >= poses.len() - 2, "{health:?}");
+    // Samples at 100 Hz arrive one per 10 slots, so (nearly) each one gets its set-point
+    // published on arrival; the grid checks above show that this left the slots contiguous.
+    // Only two samples delivered in one burst make the second wait for the next slot.
+    let on_arrival = health.counter("setpoints_on_arrival").unwrap();
     assert!(
-        health.counter("accepted").unwrap() as usize >= poses.len() - 2,
-        "{health:?}"
+        on_arrival * 2 >= accepted && on_arrival <= accepted,
+        "{on_arrival} of {accepted} on arrival"
     );
 }
 

@@ -332,6 +332,15 @@ impl Keys {
         ke(format!("{}/@health/**", self.root))
     }
 
+    /// `<root>/@bench/ping` and `<root>/@bench/pong`: the transport baseline of
+    /// `dqdmp bench pipeline` (raw bytes, no payload type).
+    pub fn bench_ping_pong(&self) -> Result<(KeyExpr<'static>, KeyExpr<'static>), KeyError> {
+        Ok((
+            ke(format!("{}/@bench/ping", self.root))?,
+            ke(format!("{}/@bench/pong", self.root))?,
+        ))
+    }
+
     /// Parses a concrete key under this root. `None` for keys outside the root, outside the
     /// scheme, or with invalid names (so a wildcard in a name chunk is never reported as a name).
     pub fn parse(&self, key: &str) -> Option<Key> {

@@ -2,11 +2,12 @@
 //! measured from a third session (this process).
 //!
 //! Figures: latency from the mocap publish to the filter's first set-point reflecting that
-//! sample (both stamps on this host's wall clock, carried in the payloads), split into the
-//! transport part (mocap publish → filter receive) and the wait for the next 1 kHz tick; Zenoh's
-//! own one-way latency (64-byte ping-pong between two sessions over TCP loopback, half the round
-//! trip) measured in the same run; the set-point period jitter; lost set-points (sequence gaps);
-//! CPU and RSS of each process.
+//! sample (both stamps on this host's wall clock, carried in the payloads), with its transport
+//! part (mocap publish → filter receive); Zenoh's own one-way latency (64-byte ping-pong between
+//! two sessions over TCP loopback, half the round trip) measured in the same run; the period
+//! jitter of the slot-scheduled set-points and how far ahead of its slot each set-point
+//! published on a sample's arrival went out; lost set-points (sequence gaps); CPU and RSS of
+//! each process.
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
@@ -24,6 +25,20 @@ use std::time::{Duration, Instant};
 pub enum BenchCmd {
     /// Mocap → filter latency, jitter, loss, CPU and RSS, two processes on loopback.
     Pipeline(PipelineArgs),
+    /// The echo process of the pipeline bench's cross-process ping-pong (started by it).
+    #[command(hide = true)]
+    Pong(PongArgs),
+}
+
+/// `dqdmp bench pong`.
+#[derive(Debug, Args)]
+pub struct PongArgs {
+    /// Loopback TCP port to listen on.
+    #[arg(long)]
+    port: u16,
+    /// Key root.
+    #[arg(long)]
+    namespace: String,
 }
 
 /// `dqdmp bench pipeline`.
@@ -44,6 +59,7 @@ pub struct PipelineArgs {
 pub fn run(cmd: BenchCmd) -> anyhow::Result<ExitCode> {
     match cmd {
         BenchCmd::Pipeline(a) => pipeline(&a),
+        BenchCmd::Pong(a) => pong(&a),
     }
 }
 
@@ -80,14 +96,23 @@ struct ProcStats {
 struct ArmReport {
     received: u64,
     lost: u64,
+    /// `|period − 1 ms|` between consecutive slot-scheduled set-points.
     period_jitter_receive: Dist,
     period_jitter_publish: Dist,
+    /// Set-points published on a sample's arrival: how far ahead of their slot.
+    on_arrival: u64,
+    ahead_of_slot: Dist,
 }
 
 #[derive(Debug, Serialize)]
 struct Report {
     duration_s: f64,
+    /// Half the round trip of 64-byte pings at the mocap rate (every 10 ms) to an echo in
+    /// another process: the same hops and the same idle-then-wake pattern as a pose sample.
     zenoh_one_way: Dist,
+    /// Half the round trip of back-to-back pings between two sessions of this process (hot
+    /// threads, no process wake-up): the floor of what Zenoh can do on this machine.
+    zenoh_one_way_in_process: Dist,
     mocap_to_setpoint: Dist,
     mocap_to_filter_receive: Dist,
     arms: BTreeMap<String, ArmReport>,
@@ -141,10 +166,18 @@ struct ArmAcc {
     last_seq: u64,
     received: u64,
     last_source: Option<u64>,
-    last_rx: Option<Instant>,
-    last_pub: Option<u64>,
+    prev: Option<Prev>,
     jitter_rx: Vec<f64>,
     jitter_pub: Vec<f64>,
+    ahead: Vec<f64>,
+}
+
+#[derive(Clone, Copy)]
+struct Prev {
+    sequence: u64,
+    publish_ns: u64,
+    rx: Instant,
+    on_arrival: bool,
 }
 
 fn pipeline(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
@@ -153,7 +186,7 @@ fn pipeline(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
     }
     let exe = std::env::current_exe().context("locating the dqdmp binary")?;
     let ns = format!("bench{}", std::process::id());
-    let (p_mocap, p_filter) = (free_local_port()?, free_local_port()?);
+    let (p_mocap, p_filter, p_pong) = (free_local_port()?, free_local_port()?, free_local_port()?);
     let spawn = |args: &[String]| -> anyhow::Result<Child> {
         Command::new(&exe)
             .args(args)
@@ -180,8 +213,16 @@ fn pipeline(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
         s("--connect"),
         format!("tcp/127.0.0.1:{p_mocap}"),
     ])?;
+    let echo = spawn(&[
+        s("bench"),
+        s("pong"),
+        s("--port"),
+        p_pong.to_string(),
+        s("--namespace"),
+        ns.clone(),
+    ])?;
     let (mocap_pid, filter_pid) = (mocap.id(), filter.id());
-    let _guard = Kill(vec![mocap, filter]);
+    let _guard = Kill(vec![mocap, filter, echo]);
 
     let rt = tokio::runtime::Runtime::new()?;
     let report = rt.block_on(async {
@@ -218,23 +259,16 @@ fn pipeline(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
                 arm_acc.first_seq.get_or_insert(sp.sequence);
                 arm_acc.last_seq = sp.sequence;
                 arm_acc.received += 1;
-                if let Some(prev) = arm_acc.last_rx {
-                    arm_acc
-                        .jitter_rx
-                        .push((rx.duration_since(prev).as_secs_f64() * 1e6 - 1000.0).abs());
-                }
-                if let Some(prev) = arm_acc.last_pub {
-                    let d = sp.publish_time_ns.saturating_sub(prev) as f64 / 1e3;
-                    arm_acc.jitter_pub.push((d - 1000.0).abs());
-                }
-                arm_acc.last_rx = Some(rx);
-                arm_acc.last_pub = Some(sp.publish_time_ns);
+                // The first set-point carrying a new sample is published on its arrival, ahead
+                // of its slot; the others at their slot's deadline.
+                let mut on_arrival = false;
                 if let Some(src) = sp.source
                     && arm_acc.last_source != Some(src.sequence)
                 {
                     let fresh = arm_acc.last_source.is_some();
                     arm_acc.last_source = Some(src.sequence);
                     if fresh {
+                        on_arrival = true;
                         g.latency.push(
                             sp.publish_time_ns.saturating_sub(src.publish_time_ns) as f64 / 1e3,
                         );
@@ -243,6 +277,25 @@ fn pipeline(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
                         );
                     }
                 }
+                if let Some(prev) = arm_acc.prev
+                    && prev.sequence + 1 == sp.sequence
+                {
+                    let d_pub = sp.publish_time_ns.saturating_sub(prev.publish_ns) as f64 / 1e3;
+                    let d_rx = rx.duration_since(prev.rx).as_secs_f64() * 1e6;
+                    if !prev.on_arrival && !on_arrival {
+                        arm_acc.jitter_pub.push((d_pub - 1000.0).abs());
+                        arm_acc.jitter_rx.push((d_rx - 1000.0).abs());
+                    } else if prev.on_arrival && !on_arrival {
+                        // This one is due 1 ms after the previous one's slot.
+                        arm_acc.ahead.push((d_pub - 1000.0).max(0.0));
+                    }
+                }
+                arm_acc.prev = Some(Prev {
+                    sequence: sp.sequence,
+                    publish_ns: sp.publish_time_ns,
+                    rx,
+                    on_arrival,
+                });
             })
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -267,7 +320,11 @@ fn pipeline(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
         let (c0m, c0f) = (cpu_ticks(mocap_pid), cpu_ticks(filter_pid));
         let w0 = Instant::now();
         eprintln!("measuring for {} s ...", a.duration);
-        let one_way = ping_pong(a.pings).await?;
+        let keys_pp = keys.bench_ping_pong()?;
+        let in_process = ping_pong_in_process(&keys_pp, a.pings).await?;
+        // At the mocap's 100 Hz, for most of the window.
+        let paced_n = ((a.duration - w0.elapsed().as_secs_f64() - 1.5) * 100.0).max(10.0) as usize;
+        let one_way = ping_pong_paced(&keys_pp, p_pong, &ns, paced_n).await?;
         let rest = Duration::from_secs_f64(a.duration).saturating_sub(w0.elapsed());
         tokio::time::sleep(rest).await;
         recording.store(false, std::sync::atomic::Ordering::Relaxed);
@@ -295,6 +352,8 @@ fn pipeline(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
                         lost: expected.saturating_sub(x.received),
                         period_jitter_receive: dist(x.jitter_rx),
                         period_jitter_publish: dist(x.jitter_pub),
+                        on_arrival: x.ahead.len() as u64,
+                        ahead_of_slot: dist(x.ahead),
                     },
                 )
             })
@@ -302,6 +361,7 @@ fn pipeline(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
         let report = Report {
             duration_s: window,
             zenoh_one_way: dist(one_way),
+            zenoh_one_way_in_process: dist(in_process),
             mocap_to_setpoint: dist(g.latency),
             mocap_to_filter_receive: dist(g.transport),
             arms,
@@ -327,7 +387,11 @@ fn print_report(r: &Report) {
         );
     };
     println!("window {:.1} s", r.duration_s);
-    row("zenoh one-way (ping-pong / 2, 64 B)", &r.zenoh_one_way);
+    row(
+        "zenoh one-way, in process, back to back",
+        &r.zenoh_one_way_in_process,
+    );
+    row("zenoh one-way, 2 processes, at 100 Hz", &r.zenoh_one_way);
     row(
         "mocap publish -> filter receive",
         &r.mocap_to_filter_receive,
@@ -346,6 +410,7 @@ fn print_report(r: &Report) {
             "  |period - 1 ms| at the filter (stamps)",
             &a.period_jitter_publish,
         );
+        row("  on arrival: ahead of the slot", &a.ahead_of_slot);
     }
     for (name, p) in [("mocap", &r.mocap), ("filter", &r.filter)] {
         println!(
@@ -355,65 +420,124 @@ fn print_report(r: &Report) {
     }
 }
 
-/// One-way latency samples (µs): half the round trip of 64-byte ping-pongs between two
-/// sessions over TCP loopback.
-async fn ping_pong(n: usize) -> anyhow::Result<Vec<f64>> {
-    let port = free_local_port()?;
-    let ponger = zenoh::open(
-        loopback_settings(port, &[], "pingpong")
-            .zenoh_config()
-            .map_err(|e| anyhow::anyhow!("{e}"))?,
-    )
-    .await
-    .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let pinger = zenoh::open(
-        loopback_settings(0, &[port], "pingpong")
-            .zenoh_config()
-            .map_err(|e| anyhow::anyhow!("{e}"))?,
-    )
-    .await
-    .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let z = |e: zenoh::Error| anyhow::anyhow!("{e}");
-    let pong_pub = ponger
-        .declare_publisher("pingpong/pong")
+type PingPongKeys = (
+    zenoh::key_expr::KeyExpr<'static>,
+    zenoh::key_expr::KeyExpr<'static>,
+);
+
+fn z(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("{e}")
+}
+
+/// Echoes every ping back as a pong, from inside the subscriber callback (no task hop), until
+/// the parent kills the process.
+async fn echo(session: &zenoh::Session, keys: &PingPongKeys) -> anyhow::Result<()> {
+    let pong_pub = session
+        .declare_publisher(keys.1.clone())
         .express(true)
         .await
         .map_err(z)?;
-    let _pong_sub = ponger
-        .declare_subscriber("pingpong/ping")
+    session
+        .declare_subscriber(keys.0.clone())
         .callback(move |s| {
             use zenoh::Wait;
             let _ = pong_pub.put(s.payload().clone()).wait();
         })
+        .background()
         .await
         .map_err(z)?;
+    Ok(())
+}
+
+/// `dqdmp bench pong`: the echo process.
+fn pong(a: &PongArgs) -> anyhow::Result<ExitCode> {
+    let keys = Keys::new(&a.namespace)?.bench_ping_pong()?;
+    let rt = tokio::runtime::Runtime::new()?;
+    rt.block_on(async {
+        let config = loopback_settings(a.port, &[], &a.namespace)
+            .zenoh_config()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let session = zenoh::open(config).await.map_err(z)?;
+        echo(&session, &keys).await?;
+        std::future::pending::<()>().await;
+        Ok::<(), anyhow::Error>(())
+    })?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Times `n` round trips from `pinger` (µs, halved), each stamped when the pong reaches the
+/// subscriber callback, as the pipeline's receive stamps are; one ping every `interval`
+/// (zero: back to back).
+async fn ping(
+    pinger: &zenoh::Session,
+    keys: &PingPongKeys,
+    n: usize,
+    interval: Duration,
+) -> anyhow::Result<Vec<f64>> {
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<Instant>();
     let ping_pub = pinger
-        .declare_publisher("pingpong/ping")
+        .declare_publisher(keys.0.clone())
         .express(true)
         .await
         .map_err(z)?;
-    let pong_rx = pinger
-        .declare_subscriber("pingpong/pong")
+    let _pong_sub = pinger
+        .declare_subscriber(keys.1.clone())
+        .callback(move |_| {
+            let _ = tx.send(Instant::now());
+        })
         .await
         .map_err(z)?;
-    // Let the declarations propagate, then warm up.
+    // Let the declarations propagate, then warm up with 100 pings.
     tokio::time::sleep(Duration::from_millis(300)).await;
     let payload = vec![0u8; 64];
     let mut out = Vec::with_capacity(n);
+    let mut next = Instant::now();
     for i in 0..n + 100 {
+        if !interval.is_zero() {
+            next += interval;
+            tokio::time::sleep_until(next.into()).await;
+        }
+        while rx.try_recv().is_ok() {}
         let t = Instant::now();
         ping_pub.put(payload.clone()).await.map_err(z)?;
-        match tokio::time::timeout(Duration::from_secs(1), pong_rx.recv_async()).await {
-            Ok(Ok(_)) => {
-                if i >= 100 {
-                    out.push(t.elapsed().as_secs_f64() * 1e6 / 2.0);
-                }
-            }
-            _ => continue,
+        if let Ok(Some(at)) = tokio::time::timeout(Duration::from_secs(1), rx.recv()).await
+            && i >= 100
+        {
+            out.push(at.duration_since(t).as_secs_f64() * 1e6 / 2.0);
         }
     }
-    drop(pong_rx);
+    Ok(out)
+}
+
+/// Back-to-back ping-pong between two sessions of this process over TCP loopback.
+async fn ping_pong_in_process(keys: &PingPongKeys, n: usize) -> anyhow::Result<Vec<f64>> {
+    let port = free_local_port()?;
+    let open = |listen: u16, connect: &[u16]| {
+        loopback_settings(listen, connect, "pingpong")
+            .zenoh_config()
+            .map_err(|e| anyhow::anyhow!("{e}"))
+    };
+    let ponger = zenoh::open(open(port, &[])?).await.map_err(z)?;
+    let pinger = zenoh::open(open(0, &[port])?).await.map_err(z)?;
+    echo(&ponger, keys).await?;
+    let out = ping(&pinger, keys, n, Duration::ZERO).await?;
     pinger.close().await.map_err(z)?;
     ponger.close().await.map_err(z)?;
+    Ok(out)
+}
+
+/// Ping-pong with the echo process, one ping per mocap period (10 ms).
+async fn ping_pong_paced(
+    keys: &PingPongKeys,
+    port: u16,
+    ns: &str,
+    n: usize,
+) -> anyhow::Result<Vec<f64>> {
+    let config = loopback_settings(0, &[port], ns)
+        .zenoh_config()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let pinger = zenoh::open(config).await.map_err(z)?;
+    let out = ping(&pinger, keys, n, Duration::from_millis(10)).await?;
+    pinger.close().await.map_err(z)?;
     Ok(out)
 }
