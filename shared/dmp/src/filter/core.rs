@@ -176,3 +176,55 @@ pub(super) fn fraction(k: u64, k0: u64, dt: f64, len: f64) -> f64 {
         1.0
     }
 }
+
+/// The sample side of a filter and its bookkeeping, the same for both methods: validation and
+/// ordering live in [`Core`], and each filter only says how an admitted sample starts its
+/// segment (its `apply`). Expects fields `cfg: FilterConfig`, `core: Core` and
+/// `fn apply(&mut self, Admit, &Udq) -> Accepted`.
+macro_rules! sample_api {
+    ($ty:ident, $method:literal) => {
+        impl $ty {
+            /// The configuration.
+            pub fn config(&self) -> &FilterConfig {
+                &self.cfg
+            }
+
+            /// Counters.
+            pub fn stats(&self) -> FilterStats {
+                self.core.stats
+            }
+
+            /// Time of the last output, `None` before the first sample.
+            pub fn now(&self) -> Option<f64> {
+                self.core.now()
+            }
+
+            #[doc = concat!("A new tracker sample `x_d` taken at `t` (seconds, same clock as the ",
+                $method, " filter). The first accepted sample places the filter at rest there and ",
+                "starts its clock at `t`; later ones start a segment from the current reference ",
+                "pose at the filter's current time.")]
+            pub fn push_sample(&mut self, t: f64, pose: &Udq) -> Result<Accepted, Rejected> {
+                let admit = self.core.admit(t, pose)?;
+                Ok(self.apply(admit, &pose.renormalize()))
+            }
+
+            /// As `push_sample` from `[rw rx ry rz dw dx dy dz]`, checked.
+            pub fn push_array(&mut self, t: f64, a: [f64; 8]) -> Result<Accepted, Rejected> {
+                let (admit, pose) = self.core.admit_array(t, a)?;
+                Ok(self.apply(admit, &pose))
+            }
+
+            /// As `push_sample` from a quaternion `[w x y z]` and a translation.
+            pub fn push_pose(
+                &mut self,
+                t: f64,
+                q_wxyz: [f64; 4],
+                p: [f64; 3],
+            ) -> Result<Accepted, Rejected> {
+                let (admit, pose) = self.core.admit_pose(t, q_wxyz, p)?;
+                Ok(self.apply(admit, &pose))
+            }
+        }
+    };
+}
+pub(super) use sample_api;

@@ -32,6 +32,8 @@ pub struct CoupledFilter {
     pose: Udq,
 }
 
+super::core::sample_api!(CoupledFilter, "coupled");
+
 impl CoupledFilter {
     /// A filter that waits for its first sample.
     pub fn new(config: FilterConfig) -> Result<Self, DmpError> {
@@ -52,21 +54,6 @@ impl CoupledFilter {
         })
     }
 
-    /// The configuration.
-    pub fn config(&self) -> &FilterConfig {
-        &self.cfg
-    }
-
-    /// Counters.
-    pub fn stats(&self) -> FilterStats {
-        self.core.stats
-    }
-
-    /// Time of the last output, `None` before the first sample.
-    pub fn now(&self) -> Option<f64> {
-        self.core.now()
-    }
-
     /// The current filtered pose.
     pub fn pose(&self) -> Udq {
         self.pose
@@ -75,31 +62,6 @@ impl CoupledFilter {
     /// The current body velocity twist.
     pub fn velocity(&self) -> Twist {
         Twist::from_vector6(&self.ts.velocity(self.cfg.tau))
-    }
-
-    /// A new tracker sample `x_d` taken at `t` (seconds, same clock as the filter). The first
-    /// accepted sample places the filter at rest there and starts its clock at `t`; later ones
-    /// start a ScLERP segment from the current reference pose at the filter's current time.
-    pub fn push_sample(&mut self, t: f64, pose: &Udq) -> Result<Accepted, Rejected> {
-        let admit = self.core.admit(t, pose)?;
-        Ok(self.apply(admit, &pose.renormalize()))
-    }
-
-    /// As [`CoupledFilter::push_sample`] from `[rw rx ry rz dw dx dy dz]`, checked.
-    pub fn push_array(&mut self, t: f64, a: [f64; 8]) -> Result<Accepted, Rejected> {
-        let (admit, pose) = self.core.admit_array(t, a)?;
-        Ok(self.apply(admit, &pose))
-    }
-
-    /// As [`CoupledFilter::push_sample`] from a quaternion `[w x y z]` and a translation.
-    pub fn push_pose(
-        &mut self,
-        t: f64,
-        q_wxyz: [f64; 4],
-        p: [f64; 3],
-    ) -> Result<Accepted, Rejected> {
-        let (admit, pose) = self.core.admit_pose(t, q_wxyz, p)?;
-        Ok(self.apply(admit, &pose))
     }
 
     fn apply(&mut self, admit: Admit, x_d: &Udq) -> Accepted {

@@ -45,6 +45,8 @@ pub struct DecoupledFilter {
     q: Udq,
 }
 
+super::core::sample_api!(DecoupledFilter, "decoupled");
+
 impl DecoupledFilter {
     /// A filter that waits for its first sample.
     pub fn new(config: FilterConfig) -> Result<Self, DmpError> {
@@ -72,47 +74,9 @@ impl DecoupledFilter {
         })
     }
 
-    /// The configuration.
-    pub fn config(&self) -> &FilterConfig {
-        &self.cfg
-    }
-
-    /// Counters.
-    pub fn stats(&self) -> FilterStats {
-        self.core.stats
-    }
-
-    /// Time of the last output, `None` before the first sample.
-    pub fn now(&self) -> Option<f64> {
-        self.core.now()
-    }
-
     /// The current filtered pose.
     pub fn pose(&self) -> Udq {
         Udq::from_rt(&self.q.rotation(), &self.p)
-    }
-
-    /// See [`super::CoupledFilter::push_sample`].
-    pub fn push_sample(&mut self, t: f64, pose: &Udq) -> Result<Accepted, Rejected> {
-        let admit = self.core.admit(t, pose)?;
-        Ok(self.apply(admit, &pose.renormalize()))
-    }
-
-    /// See [`super::CoupledFilter::push_array`].
-    pub fn push_array(&mut self, t: f64, a: [f64; 8]) -> Result<Accepted, Rejected> {
-        let (admit, pose) = self.core.admit_array(t, a)?;
-        Ok(self.apply(admit, &pose))
-    }
-
-    /// See [`super::CoupledFilter::push_pose`].
-    pub fn push_pose(
-        &mut self,
-        t: f64,
-        q_wxyz: [f64; 4],
-        p: [f64; 3],
-    ) -> Result<Accepted, Rejected> {
-        let (admit, pose) = self.core.admit_pose(t, q_wxyz, p)?;
-        Ok(self.apply(admit, &pose))
     }
 
     fn apply(&mut self, admit: Admit, x_d: &Udq) -> Accepted {
