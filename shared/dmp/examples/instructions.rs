@@ -11,30 +11,12 @@
 //! Arguments: `setup|learn|rollout|step`, `coupled|decoupled`, arms (1 or 2), repetitions
 //! (steps for `step`). Subtract the `setup` run and divide by the repetitions.
 
-use dqdmp_dmp::Demonstration;
 use dqdmp_dmp::skill::{LearnConfig, Method, RolloutOptions, Skill};
-use dqdmp_dq::Udq;
-use dqdmp_dq::nalgebra::{UnitQuaternion, Vector3};
 use std::hint::black_box;
 
-/// The same demonstration as `benches/dmp.rs`.
-fn demo(duration: f64, variant: f64) -> Demonstration {
-    let n = (duration * 1000.0).round() as usize;
-    Demonstration::new((0..=n).map(|i| {
-        let t = i as f64 / 1000.0;
-        let u = t / duration;
-        let sigma = u * u * u * (10.0 - 15.0 * u + 6.0 * u * u);
-        let bump = (std::f64::consts::PI * t / 5.0).sin().powi(2);
-        let p = Vector3::new(0.4, -0.2 + variant, 0.3)
-            + Vector3::new(0.3, 0.2, -0.1) * sigma
-            + Vector3::new(0.0, 0.05, 0.08) * bump;
-        let r = UnitQuaternion::from_scaled_axis(
-            Vector3::new(0.8, -0.4, 1.2) * sigma + Vector3::new(0.3, 0.2, 0.0) * bump,
-        );
-        (t, Udq::from_rt(&r, &p))
-    }))
-    .expect("valid demonstration")
-}
+#[path = "../benches/common/mod.rs"]
+mod common;
+use common::demo;
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
