@@ -11,8 +11,12 @@ use std::cell::Cell;
 use thiserror::Error;
 use zenoh::bytes::Encoding;
 
-/// No payload may exceed this many bytes, whatever its type.
+/// No payload may exceed this many bytes unless its type says otherwise ([`Payload::MAX_LEN`]).
 pub const MAX_PAYLOAD_LEN: usize = 256 * 1024;
+
+/// Largest encoded demonstration upload or plot: the gateway's default HTTP body limit, so
+/// every upload the HTTP API accepts also fits a Zenoh query (Zenoh fragments it).
+pub const MAX_UPLOAD_LEN: usize = 16 * 1024 * 1024;
 
 /// Longest accepted free-text field (messages, owner ids, JSON reports), in bytes.
 pub const MAX_TEXT_LEN: usize = 64 * 1024;
@@ -26,6 +30,9 @@ pub trait Payload: Serialize + DeserializeOwned {
     const NAME: &'static str;
     /// Format version, written as the first byte of every encoding.
     const VERSION: u8;
+    /// Largest accepted encoding, bytes. Streamed types keep the small default, so a corrupt
+    /// or hostile sample cannot make a subscriber buffer megabytes; file uploads raise it.
+    const MAX_LEN: usize = MAX_PAYLOAD_LEN;
     /// Checks what serde cannot: finiteness, ranges, name syntax.
     fn validate(&self) -> Result<(), ValidationError>;
 }
@@ -115,7 +122,7 @@ pub enum EncodeError {
     /// The value breaks a field rule.
     #[error(transparent)]
     Invalid(#[from] ValidationError),
-    /// The encoding exceeds [`MAX_PAYLOAD_LEN`].
+    /// The encoding exceeds the type's [`Payload::MAX_LEN`].
     #[error("encoded payload of {len} bytes exceeds the limit of {max}")]
     TooLarge {
         /// Encoded length.
@@ -143,10 +150,10 @@ pub fn encode<T: Payload>(value: &T) -> Result<Vec<u8>, EncodeError> {
     value.validate()?;
     let out = postcard::to_extend(value, vec![T::VERSION])
         .map_err(|e| EncodeError::Postcard(e.to_string()))?;
-    if out.len() > MAX_PAYLOAD_LEN {
+    if out.len() > T::MAX_LEN {
         return Err(EncodeError::TooLarge {
             len: out.len(),
-            max: MAX_PAYLOAD_LEN,
+            max: T::MAX_LEN,
         });
     }
     Ok(out)
@@ -155,10 +162,10 @@ pub fn encode<T: Payload>(value: &T) -> Result<Vec<u8>, EncodeError> {
 /// Decodes and validates a `T` from exactly `bytes`.
 pub fn decode<T: Payload>(bytes: &[u8]) -> Result<T, DecodeError> {
     let (&version, body) = bytes.split_first().ok_or(DecodeError::Empty)?;
-    if bytes.len() > MAX_PAYLOAD_LEN {
+    if bytes.len() > T::MAX_LEN {
         return Err(DecodeError::TooLarge {
             len: bytes.len(),
-            max: MAX_PAYLOAD_LEN,
+            max: T::MAX_LEN,
         });
     }
     if version != T::VERSION {
@@ -322,6 +329,18 @@ pub(crate) fn text(field: &'static str, s: &str) -> Result<(), ValidationError> 
         return Err(ValidationError::Invalid {
             field,
             reason: "contains control characters".into(),
+        });
+    }
+    Ok(())
+}
+
+/// User-given free text (a demonstration's name): bounded length only. The service decides
+/// what it accepts; the wire must not refuse what the service stored.
+pub(crate) fn bounded(field: &'static str, s: &str) -> Result<(), ValidationError> {
+    if s.len() > MAX_TEXT_LEN {
+        return Err(ValidationError::Invalid {
+            field,
+            reason: format!("{} bytes exceed {MAX_TEXT_LEN}", s.len()),
         });
     }
     Ok(())

@@ -11,15 +11,24 @@
 //! <root>/skills/<name>/version/<n>         query → SkillSummary (version n)
 //! <root>/skills/<name>/learn               query, LearnRequest → SkillSummary
 //! <root>/skills/<name>/execute             query, ExecuteRequest → ExecutionStatus
+//! <root>/skills/<name>/delete              query → SkillDeleted (every version)
+//! <root>/skills/<name>[/version/<n>]/plot  query → SkillPlot (SVG)
 //! <root>/executions/<id>                   query → ExecutionStatus; also pub/sub progress
 //! <root>/executions/<id>/cancel            query → ExecutionStatus
+//! <root>/demonstrations                    query, CreateDemonstration → DemonstrationInfo
+//! <root>/demonstrations/<id>               query → DemonstrationInfo (`get …/demonstrations/*` lists)
+//! <root>/recordings                        query, StartRecording → RecordingInfo
+//! <root>/recordings/<id>/stop              query → DemonstrationInfo (the stored recording)
 //! <root>/@health/<service>/<instance>      liveliness token + query → HealthSummary
 //! ```
 //!
 //! Names (`<body>`, `<arm>`, `<name>`, `<service>`, ...) are single key chunks: 1 to 64 bytes of
 //! ASCII letters, digits, `_`, `-` and `.`. That excludes `/`, the wildcards `*` `**` `$*`, the
 //! selector characters `?` `#` and the `@` prefix that Zenoh reserves for verbatim chunks, so a
-//! name can never widen or escape a key. The health chunk starts with `@` on purpose: a `**`
+//! name can never widen or escape a key. Resources are nouns, operations on them a last verb
+//! chunk (`learn`, `execute`, `delete`, `plot`, `cancel`, `stop`); an operation that creates
+//! a resource whose id the service assigns is a query with a payload on the collection key.
+//! The health chunk starts with `@` on purpose: a `**`
 //! subscriber on the root never sees liveliness keys by accident.
 
 use std::fmt;
@@ -156,6 +165,33 @@ pub enum Key {
     SkillExecute {
         /// Skill to execute.
         name: String,
+    },
+    /// `<root>/skills/<name>/delete`
+    SkillDelete {
+        /// Skill whose versions are deleted.
+        name: String,
+    },
+    /// `<root>/skills/<name>/plot` (version `None` = latest) or
+    /// `<root>/skills/<name>/version/<n>/plot`
+    SkillPlot {
+        /// Skill name.
+        name: String,
+        /// Requested version.
+        version: Option<u32>,
+    },
+    /// `<root>/demonstrations`: create (with a payload).
+    Demonstrations,
+    /// `<root>/demonstrations/<id>`
+    Demonstration {
+        /// Demonstration id.
+        id: String,
+    },
+    /// `<root>/recordings`: start (with a payload).
+    Recordings,
+    /// `<root>/recordings/<id>/stop`
+    RecordingStop {
+        /// Recording id.
+        id: String,
     },
     /// `<root>/executions/<id>`
     Execution {
@@ -304,6 +340,61 @@ impl Keys {
         self.named("skills", name, "execute")
     }
 
+    /// `<root>/skills/<name>/delete`
+    pub fn skill_delete(&self, name: &str) -> Result<KeyExpr<'static>, KeyError> {
+        self.named("skills", name, "delete")
+    }
+
+    /// `<root>/skills/<name>/plot` (`None`: latest) or `<root>/skills/<name>/version/<n>/plot`
+    pub fn skill_plot(
+        &self,
+        name: &str,
+        version: Option<u32>,
+    ) -> Result<KeyExpr<'static>, KeyError> {
+        validate_name(name)?;
+        match version {
+            Some(v) => ke(format!("{}/skills/{name}/version/{v}/plot", self.root)),
+            None => ke(format!("{}/skills/{name}/plot", self.root)),
+        }
+    }
+
+    /// `<root>/demonstrations`: a query with a `CreateDemonstration` payload creates one.
+    pub fn demonstrations(&self) -> Result<KeyExpr<'static>, KeyError> {
+        ke(format!("{}/demonstrations", self.root))
+    }
+
+    /// `<root>/demonstrations/*`: every demonstration, one reply each on its own key.
+    pub fn demonstrations_any(&self) -> Result<KeyExpr<'static>, KeyError> {
+        ke(format!("{}/demonstrations/*", self.root))
+    }
+
+    /// `<root>/demonstrations/<id>`
+    pub fn demonstration(&self, id: &str) -> Result<KeyExpr<'static>, KeyError> {
+        validate_name(id)?;
+        ke(format!("{}/demonstrations/{id}", self.root))
+    }
+
+    /// `<root>/demonstrations/**`: the skills service's queryable for demonstrations (also
+    /// matches `<root>/demonstrations`).
+    pub fn demonstrations_queryable(&self) -> Result<KeyExpr<'static>, KeyError> {
+        ke(format!("{}/demonstrations/**", self.root))
+    }
+
+    /// `<root>/recordings`: a query with a `StartRecording` payload starts one.
+    pub fn recordings(&self) -> Result<KeyExpr<'static>, KeyError> {
+        ke(format!("{}/recordings", self.root))
+    }
+
+    /// `<root>/recordings/<id>/stop`
+    pub fn recording_stop(&self, id: &str) -> Result<KeyExpr<'static>, KeyError> {
+        self.named("recordings", id, "stop")
+    }
+
+    /// `<root>/recordings/**`: the skills service's queryable for recordings.
+    pub fn recordings_queryable(&self) -> Result<KeyExpr<'static>, KeyError> {
+        ke(format!("{}/recordings/**", self.root))
+    }
+
     /// `<root>/executions/<id>`
     pub fn execution(&self, id: &str) -> Result<KeyExpr<'static>, KeyError> {
         validate_name(id)?;
@@ -357,6 +448,19 @@ impl Keys {
             },
             ["skills", n, "learn"] => Key::SkillLearn { name: name(n)? },
             ["skills", n, "execute"] => Key::SkillExecute { name: name(n)? },
+            ["skills", n, "delete"] => Key::SkillDelete { name: name(n)? },
+            ["skills", n, "plot"] => Key::SkillPlot {
+                name: name(n)?,
+                version: None,
+            },
+            ["skills", n, "version", v, "plot"] => Key::SkillPlot {
+                name: name(n)?,
+                version: Some(parse_u32(v)?),
+            },
+            ["demonstrations"] => Key::Demonstrations,
+            ["demonstrations", id] => Key::Demonstration { id: name(id)? },
+            ["recordings"] => Key::Recordings,
+            ["recordings", id, "stop"] => Key::RecordingStop { id: name(id)? },
             ["executions", id] => Key::Execution { id: name(id)? },
             ["executions", id, "cancel"] => Key::ExecutionCancel { id: name(id)? },
             ["@health", service, instance] => Key::Health {
@@ -444,6 +548,38 @@ mod tests {
                 },
             ),
             (
+                k.skill_delete("foam").unwrap(),
+                Key::SkillDelete {
+                    name: "foam".into(),
+                },
+            ),
+            (
+                k.skill_plot("foam", None).unwrap(),
+                Key::SkillPlot {
+                    name: "foam".into(),
+                    version: None,
+                },
+            ),
+            (
+                k.skill_plot("foam", Some(2)).unwrap(),
+                Key::SkillPlot {
+                    name: "foam".into(),
+                    version: Some(2),
+                },
+            ),
+            (k.demonstrations().unwrap(), Key::Demonstrations),
+            (
+                k.demonstration("demo-4").unwrap(),
+                Key::Demonstration {
+                    id: "demo-4".into(),
+                },
+            ),
+            (k.recordings().unwrap(), Key::Recordings),
+            (
+                k.recording_stop("rec-1").unwrap(),
+                Key::RecordingStop { id: "rec-1".into() },
+            ),
+            (
                 k.execution("e-1").unwrap(),
                 Key::Execution { id: "e-1".into() },
             ),
@@ -491,8 +627,35 @@ mod tests {
             k.skill_version("s", 2).unwrap(),
             k.skill_learn("s").unwrap(),
             k.skill_execute("s").unwrap(),
+            k.skill_delete("s").unwrap(),
+            k.skill_plot("s", None).unwrap(),
+            k.skill_plot("s", Some(1)).unwrap(),
         ] {
             assert!(skills.intersects(&key), "{key}");
+        }
+        let demos = k.demonstrations_queryable().unwrap();
+        for key in [
+            k.demonstrations().unwrap(),
+            k.demonstration("demo-1").unwrap(),
+            k.demonstrations_any().unwrap(),
+        ] {
+            assert!(demos.intersects(&key), "{key}");
+            assert!(!skills.intersects(&key), "{key}");
+        }
+        assert!(
+            k.demonstrations_any()
+                .unwrap()
+                .intersects(&k.demonstration("demo-1").unwrap())
+        );
+        // The list wildcard is not the create key: a list never uploads by accident.
+        assert!(
+            !k.demonstrations_any()
+                .unwrap()
+                .intersects(&k.demonstrations().unwrap())
+        );
+        let recs = k.recordings_queryable().unwrap();
+        for key in [k.recordings().unwrap(), k.recording_stop("r").unwrap()] {
+            assert!(recs.intersects(&key), "{key}");
         }
         // `**` never reaches into the verbatim `@health` chunk.
         let all = KeyExpr::try_from("dqdmp/**").unwrap();
@@ -540,6 +703,12 @@ mod tests {
             "dqdmp/skills/s/version/-1",
             "dqdmp/skills/s/version/+1",
             "dqdmp/skills/s/version/99999999999",
+            "dqdmp/skills/s/version/x/plot",
+            "dqdmp/skills/s/plot/extra",
+            "dqdmp/demonstrations/*",
+            "dqdmp/demonstrations/a/b",
+            "dqdmp/recordings/r",
+            "dqdmp/recordings/*/stop",
             "dqdmp",
         ] {
             assert_eq!(k.parse(key), None, "{key}");

@@ -22,8 +22,8 @@ pub mod keys;
 pub mod types;
 
 pub use codec::{
-    DecodeError, ENCODING_PREFIX, EncodeError, MAX_PAYLOAD_LEN, Payload, ValidationError, decode,
-    decode_sample, encode, encoding, encoding_matches, schema,
+    DecodeError, ENCODING_PREFIX, EncodeError, MAX_PAYLOAD_LEN, MAX_UPLOAD_LEN, Payload,
+    ValidationError, decode, decode_sample, encode, encoding, encoding_matches, schema,
 };
 pub use keys::{ArmControlOp, DEFAULT_ROOT, Key, KeyError, Keys, validate_name};
 pub use types::*;

@@ -55,6 +55,48 @@ fn set_point() -> SetPoint {
     }
 }
 
+fn create_demonstration() -> CreateDemonstration {
+    CreateDemonstration {
+        name: "foam in the box".into(),
+        arms: [
+            (
+                "left".to_owned(),
+                ArmFile {
+                    format: "tum".into(),
+                    data: "# t x y z qx qy qz qw\n0.0 1 2 3 0 0 0 1\n".into(),
+                    body: None,
+                },
+            ),
+            (
+                "right".to_owned(),
+                ArmFile {
+                    format: "qtm".into(),
+                    data: "NO_OF_FRAMES\t2\n".into(),
+                    body: Some("wrist_r".into()),
+                },
+            ),
+        ]
+        .into_iter()
+        .collect(),
+    }
+}
+
+fn demonstration_info() -> DemonstrationInfo {
+    DemonstrationInfo {
+        id: "demo-3".into(),
+        name: "foam".into(),
+        created_unix_ms: 1_700_000_000_000,
+        source: DemoSource::Recording,
+        arms: vec![DemoArmInfo {
+            arm: "left".into(),
+            format: "setpoint".into(),
+            samples: 301,
+            duration_s: 3.0,
+            rate_hz: 100.0,
+        }],
+    }
+}
+
 fn roundtrip<T: Payload + PartialEq + std::fmt::Debug>(v: &T) {
     let bytes = encode(v).expect("encodes");
     assert_eq!(bytes[0], T::VERSION);
@@ -135,6 +177,38 @@ fn every_type_round_trips() {
         progress: 0.25,
         message: String::new(),
         report_json: Some("{\"ok\":true}".into()),
+    });
+    roundtrip(&SkillsError {
+        code: "plan_rejected".into(),
+        message: "too fast".into(),
+        min_tau: Some(1.37),
+    });
+    roundtrip(&create_demonstration());
+    roundtrip(&StartRecording {
+        name: "live".into(),
+        arms: None,
+        bodies: Some(
+            [("left".to_owned(), "wrist_l".to_owned())]
+                .into_iter()
+                .collect(),
+        ),
+        source: RecordingSource::Mocap,
+        decimate: Some(10),
+    });
+    roundtrip(&RecordingInfo {
+        id: "rec-1-1".into(),
+        name: "live".into(),
+        state: "recording".into(),
+        source: RecordingSource::Setpoint,
+        samples: [("left".to_owned(), 12usize)].into_iter().collect(),
+    });
+    roundtrip(&demonstration_info());
+    roundtrip(&SkillDeleted {
+        name: "foam".into(),
+        versions: 3,
+    });
+    roundtrip(&SkillPlot {
+        svg: "<svg xmlns=\"http://www.w3.org/2000/svg\"/>".into(),
     });
     roundtrip(&HealthSummary {
         service: "filter".into(),
@@ -324,6 +398,13 @@ fn try_all(bytes: &[u8]) {
     one::<ExecuteRequest>(bytes);
     one::<ExecutionStatus>(bytes);
     one::<HealthSummary>(bytes);
+    one::<SkillsError>(bytes);
+    one::<CreateDemonstration>(bytes);
+    one::<StartRecording>(bytes);
+    one::<RecordingInfo>(bytes);
+    one::<DemonstrationInfo>(bytes);
+    one::<SkillDeleted>(bytes);
+    one::<SkillPlot>(bytes);
 }
 
 proptest! {
@@ -339,14 +420,16 @@ proptest! {
 
     #[test]
     fn mutated_valid_payloads_never_panic(
-        which in 0usize..3,
+        which in 0usize..5,
         flips in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..6),
         cut in any::<usize>(),
     ) {
         let mut b = match which {
             0 => encode(&pose_sample()).unwrap(),
             1 => encode(&set_point()).unwrap(),
-            _ => encode(&arm_state()).unwrap(),
+            2 => encode(&arm_state()).unwrap(),
+            3 => encode(&create_demonstration()).unwrap(),
+            _ => encode(&demonstration_info()).unwrap(),
         };
         for (at, x) in flips {
             let n = b.len();
@@ -356,4 +439,63 @@ proptest! {
         b.truncate(1 + cut % n);
         try_all(&b);
     }
+}
+
+#[test]
+fn uploads_may_exceed_the_stream_limit_and_stay_bounded() {
+    // Two arms of the 200 kB TUM recording are more than a streamed payload may be, and must
+    // still travel; the upload limit itself holds in both directions.
+    let mut big = create_demonstration();
+    let data = "0.0 1 2 3 0 0 0 1\n".repeat(MAX_PAYLOAD_LEN / 10);
+    for f in big.arms.values_mut() {
+        f.data = data.clone();
+    }
+    let bytes = encode(&big).unwrap();
+    assert!(bytes.len() > 2 * MAX_PAYLOAD_LEN);
+    assert_eq!(decode::<CreateDemonstration>(&bytes).unwrap(), big);
+    let mut huge = create_demonstration();
+    huge.arms
+        .values_mut()
+        .for_each(|f| f.data = "x".repeat(MAX_UPLOAD_LEN));
+    assert!(matches!(
+        encode(&huge),
+        Err(EncodeError::TooLarge {
+            max: MAX_UPLOAD_LEN,
+            ..
+        })
+    ));
+    let mut over = vec![1u8; MAX_UPLOAD_LEN + 1];
+    over[0] = CreateDemonstration::VERSION;
+    assert!(matches!(
+        decode::<CreateDemonstration>(&over),
+        Err(DecodeError::TooLarge { .. })
+    ));
+    // A streamed type keeps the small limit.
+    assert!(matches!(
+        decode::<DemonstrationInfo>(&bytes),
+        Err(DecodeError::TooLarge {
+            max: MAX_PAYLOAD_LEN,
+            ..
+        })
+    ));
+}
+
+#[test]
+fn skills_replies_reject_what_a_client_could_not_use() {
+    let mut d = demonstration_info();
+    d.arms[0].rate_hz = f64::NAN;
+    assert!(matches!(encode(&d), Err(EncodeError::Invalid(_))));
+    let mut d = demonstration_info();
+    d.id = "a/b".into();
+    assert!(matches!(encode(&d), Err(EncodeError::Invalid(_))));
+    let e = SkillsError {
+        code: "plan_rejected".into(),
+        message: String::new(),
+        min_tau: Some(-1.0),
+    };
+    assert!(matches!(encode(&e), Err(EncodeError::Invalid(_))));
+    // A demonstration name is the user's text: the wire carries what the service stored.
+    let mut d = demonstration_info();
+    d.name = "tab\there, ünïcode".into();
+    roundtrip(&d);
 }

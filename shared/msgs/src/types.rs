@@ -9,11 +9,12 @@
 //! host can subtract them; `0` means unknown.
 
 use crate::codec::{
-    Payload, ValidationError, finite, finite_all, ident, name, non_negative, positive, text,
-    udq_wire, udq_wire_opt,
+    MAX_UPLOAD_LEN, Payload, ValidationError, bounded, finite, finite_all, ident, name,
+    non_negative, positive, text, udq_wire, udq_wire_opt,
 };
 use dqdmp_dq::{Twist, Udq};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
 /// Number of joints of a Franka Panda arm.
 pub const JOINTS: usize = 7;
@@ -546,6 +547,231 @@ impl Payload for HealthSummary {
         for c in &self.counters {
             name("counters.name", &c.name)?;
         }
+        Ok(())
+    }
+}
+
+// The skills service's demonstration, recording and skill-management payloads. They double as
+// the HTTP JSON bodies of the gateway (the serde field names are that API), so only bounds are
+// checked here (finite numbers, lengths): the skills service makes the semantic checks
+// (name syntax, formats, arm counts) itself, and a request then fails with the same error code
+// whether it came over HTTP in process or over Zenoh. No `skip_serializing_if`: postcard has
+// no field names, so every field is always written.
+
+/// Errors of the skills queryables (`query.reply_err`): the `Error` fields plus the detail an
+/// HTTP client gets in process, so a gateway over Zenoh answers exactly the same.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SkillsError {
+    /// Stable machine-readable code (`not_found`, `invalid_request`, `plan_rejected`, ...).
+    pub code: String,
+    /// Human-readable explanation.
+    pub message: String,
+    /// For `plan_rejected`: the smallest τ that passes, when one was found.
+    pub min_tau: Option<f64>,
+}
+
+impl Payload for SkillsError {
+    const NAME: &'static str = "SkillsError";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        ident("code", &self.code)?;
+        text("message", &self.message)?;
+        if let Some(t) = self.min_tau {
+            positive("min_tau", t)?;
+        }
+        Ok(())
+    }
+}
+
+/// One arm's file in a demonstration upload.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArmFile {
+    /// `tum`, `csv` or `qtm`.
+    pub format: String,
+    /// The file's text.
+    pub data: String,
+    /// QTM only: which body of the file to use (default: the first).
+    #[serde(default)]
+    pub body: Option<String>,
+}
+
+/// Request payload of `<root>/demonstrations` (and the body of `POST /v1/demonstrations`):
+/// one file per arm.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CreateDemonstration {
+    /// Name of the demonstration.
+    pub name: String,
+    /// One file per arm, keyed by arm name (`left`, `right`).
+    pub arms: BTreeMap<String, ArmFile>,
+}
+
+impl Payload for CreateDemonstration {
+    const NAME: &'static str = "CreateDemonstration";
+    const VERSION: u8 = 1;
+    const MAX_LEN: usize = MAX_UPLOAD_LEN;
+    fn validate(&self) -> Result<(), ValidationError> {
+        // The whole encoding is bounded by MAX_LEN; the file text is the user's, checked by
+        // the parsers of the service.
+        Ok(())
+    }
+}
+
+/// What a live recording records.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RecordingSource {
+    /// The filter's 1 kHz set-points (`<root>/teleop/<arm>/setpoint`): clean, bounded velocity.
+    #[default]
+    Setpoint,
+    /// The raw mocap poses (`<root>/mocap/<body>/pose`).
+    Mocap,
+}
+
+/// Request payload of `<root>/recordings` (and the body of `POST /v1/recordings`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StartRecording {
+    /// Name of the demonstration it becomes.
+    pub name: String,
+    /// Arms to record (for `setpoint`), default `["left", "right"]`.
+    #[serde(default)]
+    pub arms: Option<Vec<String>>,
+    /// For `mocap`: the body recorded as each arm, e.g. `{"left": "wrist_l"}`.
+    #[serde(default)]
+    pub bodies: Option<BTreeMap<String, String>>,
+    /// What to record.
+    #[serde(default)]
+    pub source: RecordingSource,
+    /// Keep every n-th sample (default 1); 1 kHz set-points are usually decimated to 10.
+    #[serde(default)]
+    pub decimate: Option<u32>,
+}
+
+impl Payload for StartRecording {
+    const NAME: &'static str = "StartRecording";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        Ok(())
+    }
+}
+
+/// A live recording (reply of `<root>/recordings`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecordingInfo {
+    /// Id (`rec-<n>`).
+    pub id: String,
+    /// Name of the demonstration it becomes.
+    pub name: String,
+    /// `recording` or `stopped`.
+    pub state: String,
+    /// What it records.
+    pub source: RecordingSource,
+    /// Samples so far, per arm.
+    pub samples: BTreeMap<String, usize>,
+}
+
+impl Payload for RecordingInfo {
+    const NAME: &'static str = "RecordingInfo";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        name("id", &self.id)?;
+        bounded("name", &self.name)?;
+        ident("state", &self.state)
+    }
+}
+
+/// Where a demonstration came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DemoSource {
+    /// Uploaded as a file (TUM, CSV, QTM).
+    Upload,
+    /// Recorded live from the Zenoh streams.
+    Recording,
+    /// Generated (the demo's synthetic foam-in-the-box motion).
+    Synthetic,
+}
+
+/// What is known about one arm of a stored demonstration, without its samples.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DemoArmInfo {
+    /// Arm name.
+    pub arm: String,
+    /// Origin format.
+    pub format: String,
+    /// Number of samples.
+    pub samples: usize,
+    /// Last minus first sample time, s.
+    pub duration_s: f64,
+    /// Median sample rate, Hz (0 for fewer than 2 samples).
+    pub rate_hz: f64,
+}
+
+/// A stored demonstration's metadata (reply of `<root>/demonstrations[/<id>]` and of
+/// `<root>/recordings/<id>/stop`; the JSON of `GET /v1/demonstrations/{id}`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DemonstrationInfo {
+    /// Id (`demo-<n>`).
+    pub id: String,
+    /// Name given at creation.
+    pub name: String,
+    /// Creation time, UNIX ms.
+    pub created_unix_ms: u64,
+    /// Where it came from.
+    pub source: DemoSource,
+    /// Per-arm metadata, in arm-name order.
+    pub arms: Vec<DemoArmInfo>,
+}
+
+impl Payload for DemonstrationInfo {
+    const NAME: &'static str = "DemonstrationInfo";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        name("id", &self.id)?;
+        bounded("name", &self.name)?;
+        for a in &self.arms {
+            bounded("arms.arm", &a.arm)?;
+            bounded("arms.format", &a.format)?;
+            finite("arms.duration_s", a.duration_s)?;
+            finite("arms.rate_hz", a.rate_hz)?;
+        }
+        Ok(())
+    }
+}
+
+/// Reply of `<root>/skills/<name>/delete`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SkillDeleted {
+    /// The skill name.
+    pub name: String,
+    /// How many versions were deleted.
+    pub versions: u64,
+}
+
+impl Payload for SkillDeleted {
+    const NAME: &'static str = "SkillDeleted";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        name("name", &self.name)
+    }
+}
+
+/// Reply of `<root>/skills/<name>[/version/<n>]/plot`: demonstration against learned
+/// rollout, per arm, as an SVG document.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SkillPlot {
+    /// The SVG text.
+    pub svg: String,
+}
+
+impl Payload for SkillPlot {
+    const NAME: &'static str = "SkillPlot";
+    const VERSION: u8 = 1;
+    // A plot of a long two-arm demonstration is a few hundred kilobytes.
+    const MAX_LEN: usize = MAX_UPLOAD_LEN;
+    fn validate(&self) -> Result<(), ValidationError> {
         Ok(())
     }
 }
