@@ -2,13 +2,17 @@
 //!
 //! The gateway serves HTTP from any `SkillsApi`: the in-process service ([`crate::Skills`],
 //! what `dqdmp up` uses) or the Zenoh client ([`crate::client::ZenohSkills`], what a gateway on
-//! another machine uses). The request types here are also the HTTP JSON bodies, so they reject
-//! unknown fields.
+//! another machine uses). The request types (defined in `dqdmp-msgs`, since they also travel
+//! over Zenoh) are the HTTP JSON bodies too, so they reject unknown fields.
 
 use crate::store::DemonstrationInfo;
 use dqdmp_msgs::{ArmState, ExecuteRequest, ExecutionStatus, LearnRequest, SkillSummary};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
+
+// The request and reply bodies are wire payloads too, so they live in the msgs crate.
+pub use dqdmp_msgs::{
+    ArmFile, CreateDemonstration, RecordingInfo, RecordingSource, StartRecording,
+};
 
 /// What kind of failure an [`ApiError`] is; the gateway maps it to an HTTP status and the
 /// Zenoh queryable sends [`ErrorCode::as_str`] as the `ErrorReply` code.
@@ -105,75 +109,6 @@ impl From<crate::store::StoreError> for ApiError {
         tracing::error!(error = %e, "storage failure");
         Self::internal(format!("storage failure: {e}"))
     }
-}
-
-/// One arm's file in a demonstration upload.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ArmFile {
-    /// `tum`, `csv` or `qtm`.
-    pub format: String,
-    /// The file's text.
-    pub data: String,
-    /// QTM only: which body of the file to use (default: the first).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub body: Option<String>,
-}
-
-/// `POST /v1/demonstrations`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CreateDemonstration {
-    /// Name of the demonstration.
-    pub name: String,
-    /// One file per arm, keyed by arm name (`left`, `right`).
-    pub arms: BTreeMap<String, ArmFile>,
-}
-
-/// What a live recording records.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum RecordingSource {
-    /// The filter's 1 kHz set-points (`<root>/teleop/<arm>/setpoint`): clean, bounded velocity.
-    #[default]
-    Setpoint,
-    /// The raw mocap poses (`<root>/mocap/<body>/pose`).
-    Mocap,
-}
-
-/// `POST /v1/recordings`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct StartRecording {
-    /// Name of the demonstration it becomes.
-    pub name: String,
-    /// Arms to record (for `setpoint`), default `["left", "right"]`.
-    #[serde(default)]
-    pub arms: Option<Vec<String>>,
-    /// For `mocap`: the body recorded as each arm, e.g. `{"left": "wrist_l"}`.
-    #[serde(default)]
-    pub bodies: Option<BTreeMap<String, String>>,
-    /// What to record.
-    #[serde(default)]
-    pub source: RecordingSource,
-    /// Keep every n-th sample (default 1); 1 kHz set-points are usually decimated to 10.
-    #[serde(default)]
-    pub decimate: Option<u32>,
-}
-
-/// A live recording.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RecordingInfo {
-    /// Id (`rec-<n>`).
-    pub id: String,
-    /// Name of the demonstration it becomes.
-    pub name: String,
-    /// `recording` or `stopped`.
-    pub state: String,
-    /// What it records.
-    pub source: RecordingSource,
-    /// Samples so far, per arm.
-    pub samples: BTreeMap<String, usize>,
 }
 
 /// One arm's latest state as the skills service sees it.

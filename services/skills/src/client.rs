@@ -1,9 +1,10 @@
 //! [`ZenohSkills`]: the skills API over Zenoh queries, for a gateway (or any client) in
 //! another process than the skills service.
 //!
-//! Skills, learning, executions and cancel go through the skills service's queryables; arm
-//! states come from the arm state stream. Demonstration uploads, recordings, deletes and plots
-//! have no Zenoh key yet: they answer `unavailable` (run the gateway inside `dqdmp up` for them).
+//! Every operation but [`SkillsApi::arms`] is one query to the skills service's queryables
+//! (see [`crate::queryable`]); errors come back as `SkillsError` replies and become the same
+//! [`ApiError`] the in-process service returns, so a gateway using this client answers
+//! exactly as one inside `dqdmp up`. Arm states come from the arm state stream.
 
 use crate::api::{
     ApiError, ArmView, CreateDemonstration, ErrorCode, RecordingInfo, SkillsApi, StartRecording,
@@ -11,11 +12,12 @@ use crate::api::{
 use crate::store::DemonstrationInfo;
 use dqdmp_msgs::{
     ArmState, ErrorReply, ExecuteRequest, ExecutionStatus, Keys, LearnRequest, Payload,
-    SkillSummary, decode, encode,
+    SkillDeleted, SkillPlot, SkillSummary, SkillsError, decode, encode, encoding,
 };
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use zenoh::query::ConsolidationMode;
 
 type States = Arc<Mutex<BTreeMap<String, (ArmState, Instant)>>>;
 
@@ -34,15 +36,6 @@ impl std::fmt::Debug for ZenohSkills {
             .field("root", &self.keys.root())
             .finish_non_exhaustive()
     }
-}
-
-fn unavailable(what: &str) -> ApiError {
-    ApiError::new(
-        ErrorCode::Unavailable,
-        format!(
-            "{what} is not reachable over Zenoh yet: run the gateway in the skills service's process (dqdmp up)"
-        ),
-    )
 }
 
 impl ZenohSkills {
@@ -80,11 +73,17 @@ impl ZenohSkills {
     async fn query<T: Payload>(
         &self,
         key: zenoh::key_expr::KeyExpr<'static>,
-        body: Option<Vec<u8>>,
+        body: Option<(Vec<u8>, zenoh::bytes::Encoding)>,
     ) -> Result<Vec<T>, ApiError> {
-        let mut get = self.session.get(key).timeout(self.timeout);
-        if let Some(b) = body {
-            get = get.payload(b);
+        // No consolidation: a list's replies then arrive as sent (in the store's order), not
+        // buffered per key until the query ends.
+        let mut get = self
+            .session
+            .get(key)
+            .consolidation(ConsolidationMode::None)
+            .timeout(self.timeout);
+        if let Some((b, enc)) = body {
+            get = get.payload(b).encoding(enc);
         }
         let replies = get
             .await
@@ -96,11 +95,7 @@ impl ZenohSkills {
                     decode::<T>(&sample.payload().to_bytes())
                         .map_err(|e| ApiError::internal(format!("bad reply: {e}")))?,
                 ),
-                Err(err) => {
-                    let r = decode::<ErrorReply>(&err.payload().to_bytes())
-                        .map_err(|e| ApiError::internal(format!("bad error reply: {e}")))?;
-                    return Err(ApiError::new(ErrorCode::parse(&r.code), r.message));
-                }
+                Err(err) => return Err(error_reply(err)),
             }
         }
         Ok(out)
@@ -109,7 +104,7 @@ impl ZenohSkills {
     async fn one<T: Payload>(
         &self,
         key: zenoh::key_expr::KeyExpr<'static>,
-        body: Option<Vec<u8>>,
+        body: Option<(Vec<u8>, zenoh::bytes::Encoding)>,
     ) -> Result<T, ApiError> {
         self.query::<T>(key, body)
             .await?
@@ -119,15 +114,50 @@ impl ZenohSkills {
     }
 }
 
+/// The `ApiError` of an error reply: a `SkillsError` (with `min_tau`), or the plain `Error`
+/// of an older skills service.
+fn error_reply(err: &zenoh::query::ReplyError) -> ApiError {
+    let bytes = err.payload().to_bytes();
+    if *err.encoding() != encoding::<ErrorReply>()
+        && let Ok(r) = decode::<SkillsError>(&bytes)
+    {
+        return ApiError {
+            code: ErrorCode::parse(&r.code),
+            message: r.message,
+            min_tau: r.min_tau,
+        };
+    }
+    match decode::<ErrorReply>(&bytes) {
+        Ok(r) => ApiError::new(ErrorCode::parse(&r.code), r.message),
+        // A timeout or a transport failure comes from Zenoh itself, as text.
+        Err(_) => match err.payload().try_to_string() {
+            Ok(text) => ApiError::new(
+                ErrorCode::Unavailable,
+                format!(
+                    "query failed: {}",
+                    text.chars().take(200).collect::<String>()
+                ),
+            ),
+            Err(_) => ApiError::internal("undecodable error reply"),
+        },
+    }
+}
+
+/// An id or name that cannot be a key chunk names nothing the service stores: the same 404 the
+/// in-process service gives for it (a lookup that finds nothing), not a 400.
+fn not_found(what: &str, id: &str) -> ApiError {
+    ApiError::not_found(format!("no {what} {id:?}"))
+}
+
 fn key(
     k: Result<zenoh::key_expr::KeyExpr<'static>, dqdmp_msgs::KeyError>,
 ) -> Result<zenoh::key_expr::KeyExpr<'static>, ApiError> {
     k.map_err(|e| ApiError::invalid(e.to_string()))
 }
 
-fn body<T: Payload>(v: &T) -> Result<Option<Vec<u8>>, ApiError> {
+fn body<T: Payload>(v: &T) -> Result<Option<(Vec<u8>, zenoh::bytes::Encoding)>, ApiError> {
     encode(v)
-        .map(Some)
+        .map(|b| Some((b, encoding::<T>())))
         .map_err(|e| ApiError::invalid(e.to_string()))
 }
 
@@ -135,21 +165,36 @@ fn body<T: Payload>(v: &T) -> Result<Option<Vec<u8>>, ApiError> {
 impl SkillsApi for ZenohSkills {
     async fn create_demonstration(
         &self,
-        _: CreateDemonstration,
+        req: CreateDemonstration,
     ) -> Result<DemonstrationInfo, ApiError> {
-        Err(unavailable("uploading a demonstration"))
+        self.one(key(self.keys.demonstrations())?, body(&req)?)
+            .await
     }
     async fn list_demonstrations(&self) -> Result<Vec<DemonstrationInfo>, ApiError> {
-        Err(unavailable("listing demonstrations"))
+        let mut v: Vec<DemonstrationInfo> = self
+            .query(key(self.keys.demonstrations_any())?, None)
+            .await?;
+        // Two skills services on one root would both answer; keep each id once.
+        let mut seen = std::collections::BTreeSet::new();
+        v.retain(|d| seen.insert(d.id.clone()));
+        Ok(v)
     }
-    async fn demonstration(&self, _: &str) -> Result<DemonstrationInfo, ApiError> {
-        Err(unavailable("reading a demonstration"))
+    async fn demonstration(&self, id: &str) -> Result<DemonstrationInfo, ApiError> {
+        self.one(
+            key(self.keys.demonstration(id)).map_err(|_| not_found("demonstration", id))?,
+            None,
+        )
+        .await
     }
-    async fn start_recording(&self, _: StartRecording) -> Result<RecordingInfo, ApiError> {
-        Err(unavailable("recording"))
+    async fn start_recording(&self, req: StartRecording) -> Result<RecordingInfo, ApiError> {
+        self.one(key(self.keys.recordings())?, body(&req)?).await
     }
-    async fn stop_recording(&self, _: &str) -> Result<DemonstrationInfo, ApiError> {
-        Err(unavailable("recording"))
+    async fn stop_recording(&self, id: &str) -> Result<DemonstrationInfo, ApiError> {
+        self.one(
+            key(self.keys.recording_stop(id)).map_err(|_| not_found("active recording", id))?,
+            None,
+        )
+        .await
     }
     async fn learn(&self, name: &str, req: LearnRequest) -> Result<SkillSummary, ApiError> {
         self.one(key(self.keys.skill_learn(name))?, body(&req)?)
@@ -166,23 +211,47 @@ impl SkillsApi for ZenohSkills {
             Some(v) => self.keys.skill_version(name, v),
             None => self.keys.skill(name),
         };
-        self.one(key(k)?, None).await
-    }
-    async fn delete_skill(&self, _: &str) -> Result<usize, ApiError> {
-        Err(unavailable("deleting a skill"))
-    }
-    async fn skill_plot(&self, _: &str, _: Option<u32>) -> Result<String, ApiError> {
-        Err(unavailable("plotting a skill"))
-    }
-    async fn execute(&self, name: &str, req: ExecuteRequest) -> Result<ExecutionStatus, ApiError> {
-        self.one(key(self.keys.skill_execute(name))?, body(&req)?)
+        self.one(key(k).map_err(|_| not_found("skill", name))?, None)
             .await
     }
+    async fn delete_skill(&self, name: &str) -> Result<usize, ApiError> {
+        let d: SkillDeleted = self
+            .one(
+                key(self.keys.skill_delete(name)).map_err(|_| not_found("skill", name))?,
+                None,
+            )
+            .await?;
+        Ok(usize::try_from(d.versions).unwrap_or(usize::MAX))
+    }
+    async fn skill_plot(&self, name: &str, version: Option<u32>) -> Result<String, ApiError> {
+        let p: SkillPlot = self
+            .one(
+                key(self.keys.skill_plot(name, version)).map_err(|_| not_found("skill", name))?,
+                None,
+            )
+            .await?;
+        Ok(p.svg)
+    }
+    async fn execute(&self, name: &str, req: ExecuteRequest) -> Result<ExecutionStatus, ApiError> {
+        self.one(
+            key(self.keys.skill_execute(name)).map_err(|_| not_found("skill", name))?,
+            body(&req)?,
+        )
+        .await
+    }
     async fn execution(&self, id: &str) -> Result<ExecutionStatus, ApiError> {
-        self.one(key(self.keys.execution(id))?, None).await
+        self.one(
+            key(self.keys.execution(id)).map_err(|_| not_found("execution", id))?,
+            None,
+        )
+        .await
     }
     async fn cancel_execution(&self, id: &str) -> Result<ExecutionStatus, ApiError> {
-        self.one(key(self.keys.execution_cancel(id))?, None).await
+        self.one(
+            key(self.keys.execution_cancel(id)).map_err(|_| not_found("execution", id))?,
+            None,
+        )
+        .await
     }
     async fn arms(&self) -> Result<Vec<ArmView>, ApiError> {
         let s = self.states.lock().unwrap_or_else(|p| p.into_inner());

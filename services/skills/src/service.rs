@@ -53,14 +53,12 @@ impl Default for SkillsConfig {
 
 /// Lowercase name of an execution state.
 pub fn state_name(s: ExecutionState) -> &'static str {
-    match s {
-        ExecutionState::Pending => "pending",
-        ExecutionState::Running => "running",
-        ExecutionState::Succeeded => "succeeded",
-        ExecutionState::Failed => "failed",
-        ExecutionState::Cancelled => "cancelled",
-    }
+    crate::store::state_str(s)
 }
+
+/// Progress of a running execution reaches the store at most this often; state changes and
+/// the final report are written at once. At 1 kHz every tick would be a transaction.
+pub const PERSIST_PERIOD: Duration = Duration::from_secs(1);
 
 #[derive(Debug)]
 struct Recording {
@@ -79,6 +77,8 @@ pub struct Skills {
     leases: Arc<Mutex<BTreeMap<String, String>>>,
     recordings: Mutex<BTreeMap<String, Recording>>,
     counter: AtomicU64,
+    /// Number of the last execution, continued from the store so ids never repeat.
+    exec_counter: AtomicU64,
     epoch: String,
 }
 
@@ -174,6 +174,16 @@ impl Skills {
         zenoh: Option<(zenoh::Session, Keys)>,
     ) -> Result<Arc<Self>, ApiError> {
         let store = Store::open(&cfg.data_dir)?;
+        // Nothing executes before `open` returns, so an unfinished row is one a crash cut off;
+        // leaving it `running` would make a client wait for an end that never comes.
+        let interrupted = store.fail_unfinished_executions()?;
+        if !interrupted.is_empty() {
+            tracing::warn!(
+                ids = ?interrupted,
+                "executions left unfinished by the previous run are marked failed"
+            );
+        }
+        let last_exec = store.max_execution_seq()?;
         Ok(Arc::new(Self {
             store: Arc::new(store),
             link,
@@ -183,7 +193,9 @@ impl Skills {
             leases: Arc::default(),
             recordings: Mutex::default(),
             counter: AtomicU64::new(0),
-            // Ids stay unique across restarts on the same data directory.
+            exec_counter: AtomicU64::new(last_exec),
+            // Recording ids (not stored) stay distinct across restarts on the same data
+            // directory, so a stale id from before a restart is not mistaken for a new one.
             epoch: format!("{:x}", now_ms() % 0x1_0000_0000),
         }))
     }
@@ -214,6 +226,12 @@ impl Skills {
             ApiError::internal(format!("stored skill {name:?} does not decode: {e}"))
         })?;
         Ok((stored.summary, skill))
+    }
+
+    fn stored_execution(&self, id: &str) -> Result<ExecutionStatus, ApiError> {
+        self.store
+            .execution(id)?
+            .ok_or_else(|| ApiError::not_found(format!("no execution {id:?}")))
     }
 
     fn load_demo(&self, id: &str) -> Result<Demonstration, ApiError> {
@@ -395,7 +413,8 @@ impl Skills {
                 )));
             }
         }
-        let id = self.next_id("exec");
+        let seq = self.exec_counter.fetch_add(1, Ordering::SeqCst) + 1;
+        let id = format!("exec-{seq}");
         // Take the leases first, so a concurrent request for the same arm is refused.
         {
             let mut leases = lock(&self.leases);
@@ -489,6 +508,11 @@ impl Skills {
             _ => Vec::new(),
         };
         let handle = ExecHandle::new(&id, &summary.name, summary.version);
+        // Recorded before anything moves: an execution that cannot be recorded does not run.
+        if let Err(e) = self.store.insert_execution(seq, &handle.snapshot()) {
+            release(&self.leases, &summary.arms, &id);
+            return Err(e.into());
+        }
         lock(&self.executions).insert(id.clone(), handle.clone());
         let job = Job {
             id: id.clone(),
@@ -507,12 +531,26 @@ impl Skills {
         let leases = self.leases.clone();
         let arms = summary.arms.clone();
         let publisher = self.zenoh.clone();
+        let store = self.store.clone();
         let h = handle.clone();
         let id2 = id.clone();
-        std::thread::Builder::new()
-            .name(format!("exec-{id}"))
+        let spawned = std::thread::Builder::new()
+            .name(format!("run-{id}"))
             .spawn(move || {
+                let persisted = Mutex::new((ExecutionState::Pending, std::time::Instant::now()));
+                let persist = |st: &ExecutionStatus| {
+                    let mut last = lock(&persisted);
+                    let finished =
+                        !matches!(st.state, ExecutionState::Pending | ExecutionState::Running);
+                    if finished || st.state != last.0 || last.1.elapsed() >= PERSIST_PERIOD {
+                        *last = (st.state, std::time::Instant::now());
+                        if let Err(e) = store.update_execution(st) {
+                            tracing::error!(id = %st.id, error = %e, "cannot store the execution status");
+                        }
+                    }
+                };
                 let publish = |st: &ExecutionStatus| {
+                    persist(st);
                     if let Some((session, keys)) = &publisher
                         && let (Ok(key), Ok(bytes)) =
                             (keys.execution(&st.id), dqdmp_msgs::encode(st))
@@ -526,8 +564,21 @@ impl Skills {
                 };
                 exec::run(job, link, h, &publish);
                 release(&leases, &arms, &id2);
-            })
-            .map_err(|e| ApiError::internal(format!("cannot start the execution thread: {e}")))?;
+            });
+        if let Err(e) = spawned {
+            // The closure (and the leases' release in it) never ran.
+            release(&self.leases, &summary.arms, &id);
+            let msg = format!("cannot start the execution thread: {e}");
+            {
+                let mut st = lock(&handle.status);
+                st.state = ExecutionState::Failed;
+                st.message = msg.clone();
+            }
+            if let Err(e) = self.store.update_execution(&handle.snapshot()) {
+                tracing::error!(%id, error = %e, "cannot store the execution status");
+            }
+            return Err(ApiError::internal(msg));
+        }
         Ok(handle.snapshot())
     }
 }
@@ -785,19 +836,25 @@ impl SkillsApi for LocalSkills {
     }
 
     async fn execution(&self, id: &str) -> Result<ExecutionStatus, ApiError> {
-        lock(&self.0.executions)
-            .get(id)
-            .map(|h| h.snapshot())
-            .ok_or_else(|| ApiError::not_found(format!("no execution {id:?}")))
+        let live = lock(&self.0.executions).get(id).map(|h| h.snapshot());
+        match live {
+            Some(st) => Ok(st),
+            // One from before a restart: its last stored status.
+            None => self.0.stored_execution(id),
+        }
     }
 
     async fn cancel_execution(&self, id: &str) -> Result<ExecutionStatus, ApiError> {
-        let h = lock(&self.0.executions)
-            .get(id)
-            .cloned()
-            .ok_or_else(|| ApiError::not_found(format!("no execution {id:?}")))?;
-        h.cancel.store(true, Ordering::SeqCst);
-        Ok(h.snapshot())
+        let live = lock(&self.0.executions).get(id).cloned();
+        match live {
+            Some(h) => {
+                h.cancel.store(true, Ordering::SeqCst);
+                Ok(h.snapshot())
+            }
+            // Not running in this process, so finished (or interrupted): nothing to cancel,
+            // as for a live one that already ended.
+            None => self.0.stored_execution(id),
+        }
     }
 
     async fn arms(&self) -> Result<Vec<ArmView>, ApiError> {

@@ -9,13 +9,20 @@
 //! samples are a blob of little-endian `f64`s, 9 per sample (`t`, then the UDQ
 //! `[w x y z | w x y z]`); `skills` keyed by (name, version) with the summary and the full
 //! skill as JSON; `skill_names` remembers the last version ever given to a name, so a name that
-//! is deleted and learned again never reuses a version number.
+//! is deleted and learned again never reuses a version number; `executions` keeps each
+//! execution's status and final report, so a finished execution can be read after a restart.
+//!
+//! Schema changes are migrations: `meta.schema_version` says which have run, each later one
+//! runs once in its own transaction at [`Store::open`], and a file from a newer build is
+//! refused rather than misread.
 
 use dqdmp_dmp::io::Sample;
 use dqdmp_dq::Udq;
-use dqdmp_msgs::SkillSummary;
+use dqdmp_msgs::{ExecutionState, ExecutionStatus, SkillSummary};
+// Demonstration metadata is a wire payload (replies of the Zenoh queryables), so it is defined
+// in the msgs crate.
+pub use dqdmp_msgs::{DemoArmInfo, DemoSource, DemonstrationInfo};
 use rusqlite::{Connection, OptionalExtension, params};
-use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use thiserror::Error;
@@ -23,7 +30,11 @@ use thiserror::Error;
 /// File name of the database inside the data directory.
 pub const DB_FILE: &str = "skills.sqlite3";
 
-const SCHEMA_VERSION: i64 = 1;
+/// Version 1: demonstrations and skills. Version 2 adds `executions`.
+const SCHEMA_VERSION: i64 = 2;
+
+/// The message an execution gets when the service finds it unfinished at start-up.
+pub const INTERRUPTED: &str = "interrupted: the service stopped before the execution ended";
 
 /// Why a storage operation failed.
 #[derive(Debug, Error)]
@@ -59,18 +70,6 @@ pub enum StoreError {
     DuplicateArm(String),
 }
 
-/// Where a demonstration came from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum DemoSource {
-    /// Uploaded as a file (TUM, CSV, QTM).
-    Upload,
-    /// Recorded live from the Zenoh streams.
-    Recording,
-    /// Generated (the demo's synthetic foam-in-the-box motion).
-    Synthetic,
-}
-
 /// One arm of a demonstration to store.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DemoArm {
@@ -91,36 +90,6 @@ pub struct NewDemonstration {
     pub source: DemoSource,
     /// One entry per arm.
     pub arms: Vec<DemoArm>,
-}
-
-/// What is known about one arm of a stored demonstration, without its samples.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DemoArmInfo {
-    /// Arm name.
-    pub arm: String,
-    /// Origin format.
-    pub format: String,
-    /// Number of samples.
-    pub samples: usize,
-    /// Last minus first sample time, s.
-    pub duration_s: f64,
-    /// Median sample rate, Hz (0 for fewer than 2 samples).
-    pub rate_hz: f64,
-}
-
-/// A stored demonstration's metadata (the JSON of `GET /v1/demonstrations/{id}`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DemonstrationInfo {
-    /// Id (`demo-<n>`).
-    pub id: String,
-    /// Name given at creation.
-    pub name: String,
-    /// Creation time, UNIX ms.
-    pub created_unix_ms: u64,
-    /// Where it came from.
-    pub source: DemoSource,
-    /// Per-arm metadata, in arm-name order.
-    pub arms: Vec<DemoArmInfo>,
 }
 
 /// A stored demonstration with its samples.
@@ -156,6 +125,29 @@ fn now_ms() -> u64 {
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX))
         .unwrap_or(0)
+}
+
+/// The stored (and HTTP) name of an execution state.
+pub fn state_str(s: ExecutionState) -> &'static str {
+    match s {
+        ExecutionState::Pending => "pending",
+        ExecutionState::Running => "running",
+        ExecutionState::Succeeded => "succeeded",
+        ExecutionState::Failed => "failed",
+        ExecutionState::Cancelled => "cancelled",
+    }
+}
+
+fn parse_state(s: &str) -> Option<ExecutionState> {
+    [
+        ExecutionState::Pending,
+        ExecutionState::Running,
+        ExecutionState::Succeeded,
+        ExecutionState::Failed,
+        ExecutionState::Cancelled,
+    ]
+    .into_iter()
+    .find(|&st| state_str(st) == s)
 }
 
 /// Median rate of a sample list (0 when undefined).
@@ -253,6 +245,28 @@ impl Store {
         )?;
         if found > SCHEMA_VERSION {
             return Err(StoreError::SchemaTooNew { found });
+        }
+        if found < 2 {
+            // `seq` orders executions and keeps ids unique across restarts (see
+            // `max_execution_seq`); the status columns mirror `ExecutionStatus`.
+            conn.execute_batch(
+                "BEGIN;
+                 CREATE TABLE IF NOT EXISTS executions (
+                     id TEXT PRIMARY KEY,
+                     seq INTEGER NOT NULL,
+                     skill TEXT NOT NULL,
+                     version INTEGER NOT NULL,
+                     state TEXT NOT NULL,
+                     progress REAL NOT NULL,
+                     message TEXT NOT NULL,
+                     report TEXT,
+                     created_unix_ms INTEGER NOT NULL,
+                     updated_unix_ms INTEGER NOT NULL);
+                 CREATE INDEX IF NOT EXISTS executions_seq ON executions (seq);
+                 UPDATE meta SET value = 2 WHERE key = 'schema_version';
+                 COMMIT;",
+            )?;
+            tracing::info!(path = %path.display(), "skills database migrated to schema 2");
         }
         tracing::info!(path = %path.display(), "skills database open");
         Ok(Self {
@@ -580,6 +594,122 @@ impl Store {
         let n = tx.execute("DELETE FROM skills WHERE name = ?1", [name])?;
         tx.commit()?;
         Ok(n)
+    }
+
+    /// Records a new execution (normally `pending`); `seq` is its number, unique per store.
+    pub fn insert_execution(&self, seq: u64, st: &ExecutionStatus) -> Result<(), StoreError> {
+        let mut conn = self.conn();
+        let tx = conn.transaction()?;
+        let now = now_ms() as i64;
+        tx.execute(
+            "INSERT INTO executions
+               (id, seq, skill, version, state, progress, message, report, created_unix_ms, updated_unix_ms)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?9)",
+            params![
+                st.id,
+                i64::try_from(seq).unwrap_or(i64::MAX),
+                st.skill,
+                st.version,
+                state_str(st.state),
+                st.progress,
+                st.message,
+                st.report_json,
+                now
+            ],
+        )?;
+        tx.commit()?;
+        Ok(())
+    }
+
+    /// Overwrites an execution's state, progress, message and report; `false` when no such
+    /// execution is stored.
+    pub fn update_execution(&self, st: &ExecutionStatus) -> Result<bool, StoreError> {
+        let mut conn = self.conn();
+        let tx = conn.transaction()?;
+        let n = tx.execute(
+            "UPDATE executions SET state = ?2, progress = ?3, message = ?4, report = ?5,
+                 updated_unix_ms = ?6
+             WHERE id = ?1",
+            params![
+                st.id,
+                state_str(st.state),
+                st.progress,
+                st.message,
+                st.report_json,
+                now_ms() as i64
+            ],
+        )?;
+        tx.commit()?;
+        Ok(n == 1)
+    }
+
+    /// A stored execution's last recorded status.
+    pub fn execution(&self, id: &str) -> Result<Option<ExecutionStatus>, StoreError> {
+        let conn = self.conn();
+        let row = conn
+            .query_row(
+                "SELECT id, skill, version, state, progress, message, report FROM executions
+                 WHERE id = ?1",
+                [id],
+                |r| {
+                    Ok((
+                        r.get::<_, String>(0)?,
+                        r.get::<_, String>(1)?,
+                        r.get::<_, u32>(2)?,
+                        r.get::<_, String>(3)?,
+                        r.get::<_, f64>(4)?,
+                        r.get::<_, String>(5)?,
+                        r.get::<_, Option<String>>(6)?,
+                    ))
+                },
+            )
+            .optional()?;
+        row.map(
+            |(id, skill, version, state, progress, message, report_json)| {
+                Ok(ExecutionStatus {
+                    state: parse_state(&state).ok_or_else(|| StoreError::Corrupt {
+                        table: "executions",
+                        reason: format!("state {state:?}"),
+                    })?,
+                    id,
+                    skill,
+                    version,
+                    progress,
+                    message,
+                    report_json,
+                })
+            },
+        )
+        .transpose()
+    }
+
+    /// The largest execution number stored (0 when none): new ones continue after it.
+    pub fn max_execution_seq(&self) -> Result<u64, StoreError> {
+        let n: Option<i64> = self
+            .conn()
+            .query_row("SELECT MAX(seq) FROM executions", [], |r| r.get(0))?;
+        Ok(n.map_or(0, |n| u64::try_from(n).unwrap_or(0)))
+    }
+
+    /// Marks every execution still `pending` or `running` as `failed` with [`INTERRUPTED`]:
+    /// at start-up nothing is executing yet, so such a row was cut off by a crash or a kill.
+    /// Returns the ids.
+    pub fn fail_unfinished_executions(&self) -> Result<Vec<String>, StoreError> {
+        let mut conn = self.conn();
+        let tx = conn.transaction()?;
+        let ids: Vec<String> = tx
+            .prepare(
+                "SELECT id FROM executions WHERE state IN ('pending', 'running') ORDER BY seq",
+            )?
+            .query_map([], |r| r.get(0))?
+            .collect::<Result<_, _>>()?;
+        tx.execute(
+            "UPDATE executions SET state = 'failed', message = ?1, updated_unix_ms = ?2
+             WHERE state IN ('pending', 'running')",
+            params![INTERRUPTED, now_ms() as i64],
+        )?;
+        tx.commit()?;
+        Ok(ids)
     }
 
     #[cfg(test)]
