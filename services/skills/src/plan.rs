@@ -17,8 +17,10 @@ use dqdmp_dq::Udq;
 /// Control period of the command stream, s.
 pub const DT: f64 = 1e-3;
 
-/// Factor on the smallest passing τ that `"tau": "auto"` uses.
-pub const AUTO_HEADROOM: f64 = 1.25;
+/// τ is searched on a grid of this many steps per unit (hundredths): the smallest passing τ
+/// is a grid value, so the one a refusal names is exactly the one `"tau": "auto"` runs, prints
+/// and round-trips through JSON.
+pub const TAU_GRID: f64 = 100.0;
 
 /// Largest τ the search tries.
 pub const TAU_MAX: f64 = 50.0;
@@ -358,46 +360,79 @@ impl PlanInput {
         }
     }
 
-    /// The smallest τ ≥ `from` (to 1%, rounded up to 2 decimals) whose plan passes the full
-    /// check, or why none ≤ [`TAU_MAX`] does.
-    pub fn min_tau(&self, from: f64) -> Result<Result<f64, String>, PlanError> {
-        // Bracket with the cheap check.
-        let mut hi = from;
-        let mut last_reason;
-        if let Some((_, _, v)) = self.check(hi, false)? {
-            last_reason = v.to_string();
-            let mut lo;
-            loop {
-                lo = hi;
-                hi *= 1.5;
-                if hi > TAU_MAX {
-                    return Ok(Err(last_reason));
+    /// The smallest grid index `k ≥ k_from` (τ = k / [`TAU_GRID`]) for which `passes` holds,
+    /// or the last failure's reason when none up to [`TAU_MAX`] does. A slower rollout has
+    /// smaller velocities, accelerations and jerks, so `passes` is taken as monotone in τ:
+    /// bracket geometrically, then bisect on the integers, so the answer does not depend on
+    /// the bracket.
+    fn smallest_passing(
+        k_from: u64,
+        mut passes: impl FnMut(f64) -> Result<Option<String>, PlanError>,
+    ) -> Result<Result<u64, String>, PlanError> {
+        let tau = |k: u64| k as f64 / TAU_GRID;
+        let Some(mut reason) = passes(tau(k_from))? else {
+            return Ok(Ok(k_from));
+        };
+        let mut hi = k_from;
+        let mut lo;
+        loop {
+            lo = hi;
+            hi = ((hi as f64 * 1.5).ceil() as u64).max(hi + 1);
+            if tau(hi) > TAU_MAX {
+                // The last grid value within range gets a try before giving up.
+                let last = (TAU_MAX * TAU_GRID).floor() as u64;
+                if last <= lo {
+                    return Ok(Err(reason));
                 }
-                match self.check(hi, false)? {
-                    Some((_, _, v)) => last_reason = v.to_string(),
+                hi = last;
+                match passes(tau(hi))? {
+                    Some(r) => return Ok(Err(r)),
                     None => break,
                 }
             }
-            while hi / lo > 1.01 {
-                let mid = (lo * hi).sqrt();
-                if self.check(mid, false)?.is_some() {
-                    lo = mid;
-                } else {
-                    hi = mid;
-                }
+            match passes(tau(hi))? {
+                Some(r) => reason = r,
+                None => break,
             }
         }
-        // Confirm with the full check; joint limits may need more.
-        let mut tau = (hi * 100.0).ceil() / 100.0;
-        loop {
-            match self.check(tau, true)? {
-                None => return Ok(Ok(tau)),
-                Some((_, _, v)) => last_reason = v.to_string(),
+        while hi - lo > 1 {
+            let mid = lo + (hi - lo) / 2;
+            if passes(tau(mid))?.is_some() {
+                lo = mid;
+            } else {
+                hi = mid;
             }
-            tau = (tau * 1.1 * 100.0).ceil() / 100.0;
-            if tau > TAU_MAX {
-                return Ok(Err(last_reason));
-            }
+        }
+        Ok(Ok(hi))
+    }
+
+    /// The smallest grid τ ≥ `from` whose plan passes the full check, or why none ≤
+    /// [`TAU_MAX`] does. The cheap Cartesian check finds the bound first; the full check (the
+    /// arm's controller, IK and joint limits) then searches upward from there, so the τ
+    /// returned is always one that passed the full check.
+    pub fn min_tau(&self, from: f64) -> Result<Result<f64, String>, PlanError> {
+        // The epsilon keeps a grid value (1.0, 0.07) from rounding up past itself.
+        let k_from = ((from * TAU_GRID - 1e-9).ceil() as u64).max(1);
+        let reason = |v: Option<(usize, usize, Violation)>| v.map(|(_, _, v)| v.to_string());
+        let cheap = match Self::smallest_passing(k_from, |t| self.check(t, false).map(reason))? {
+            Ok(k) => k,
+            Err(r) => return Ok(Err(r)),
+        };
+        Ok(
+            Self::smallest_passing(cheap, |t| self.check(t, true).map(reason))?
+                .map(|k| k as f64 / TAU_GRID),
+        )
+    }
+
+    /// The τ a refusal at `tau` names: what `"tau": "auto"` would run whenever that is ≥ 1
+    /// (the same search from the same start), else the smallest passing τ below 1.
+    fn refusal_min_tau(&self, tau: f64) -> Result<Result<f64, String>, PlanError> {
+        if tau >= 1.0 {
+            return self.min_tau(1.0);
+        }
+        match self.min_tau(tau)? {
+            Ok(m) if m >= 1.0 => self.min_tau(1.0),
+            other => Ok(other),
         }
     }
 
@@ -409,7 +444,7 @@ impl PlanInput {
                     return Err(PlanError::Invalid(format!("tau {t} must be positive")));
                 }
                 if let Some((a, k, v)) = self.check(t, true)? {
-                    let found = self.min_tau(t)?;
+                    let found = self.refusal_min_tau(t)?;
                     let (min_tau, reason) = match found {
                         Ok(m) => (Some(m), None),
                         Err(r) => (None, Some(r)),
@@ -425,14 +460,8 @@ impl PlanInput {
                 }
                 t
             }
+            // Exactly the τ a refusal names: it passed the full check, which is the arm's own.
             None => match self.min_tau(1.0)? {
-                // At exactly the smallest passing τ some limit is met with no room; a real
-                // stream has timing jitter, so "auto" keeps AUTO_HEADROOM in hand (when the
-                // demonstration's own timing already passes, it is used as is).
-                Ok(t) if t > 1.0 => {
-                    let h = (t * AUTO_HEADROOM * 100.0).ceil() / 100.0;
-                    if self.check(h, true)?.is_none() { h } else { t }
-                }
                 Ok(t) => t,
                 Err(reason) => {
                     let (a, k, v) = self

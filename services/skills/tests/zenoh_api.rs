@@ -388,7 +388,10 @@ async fn demonstrations_and_recordings_over_zenoh_match_in_process() {
         (arm.arm.as_str(), arm.format.as_str()),
         ("left", "setpoint")
     );
-    assert!(arm.samples >= 3 && arm.samples <= sent.len(), "{arm:?}");
+    assert!(
+        arm.samples >= sent.len() / 2 && arm.samples <= sent.len(),
+        "{arm:?}"
+    );
     assert!((arm.rate_hz - 100.0).abs() < 1e-6, "{arm:?}");
     let got = s.skills.store().demonstration(&done.id).unwrap().unwrap();
     for (g, w) in got.arms[0].1.iter().zip(&sent) {

@@ -1,0 +1,255 @@
+//! Executions on the simulated dual arm (not real time): the status and report survive a
+//! restart of the service, an execution cut off by a crash reads back as failed, and
+//! `"tau": "auto"` runs at exactly the τ that a refusal names.
+
+#![allow(clippy::unwrap_used)]
+
+use dqdmp_arm::DualArmConfig;
+use dqdmp_msgs::{
+    DemoSource, ExecuteRequest, ExecutionState, ExecutionStatus, LearnMethod, LearnRequest, Start,
+    Tau,
+};
+use dqdmp_skills::api::{ErrorCode, SkillsApi};
+use dqdmp_skills::arms::{ArmLink, SimArms};
+use dqdmp_skills::store::{DemoArm, INTERRUPTED, NewDemonstration, Store};
+use dqdmp_skills::synthetic::Foam;
+use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Duration;
+
+const T: Duration = Duration::from_secs(60);
+
+async fn within<F: std::future::IntoFuture>(f: F) -> F::Output {
+    tokio::time::timeout(T, f).await.expect("timed out")
+}
+
+/// The service on `dir` with a fresh simulated dual arm (both arms at their ready poses).
+fn open(dir: &Path) -> (LocalSkills, Arc<SimArms>) {
+    let link = Arc::new(SimArms::new(DualArmConfig::default(), false).unwrap());
+    let skills = Skills::open(
+        SkillsConfig {
+            data_dir: dir.to_owned(),
+            ..SkillsConfig::default()
+        },
+        link.clone(),
+        None,
+    )
+    .unwrap();
+    (LocalSkills(skills), link)
+}
+
+/// Stores a foam demonstration of `duration` s starting at the arms and learns `foam` from it.
+async fn learn_foam(api: &LocalSkills, link: &SimArms, duration: f64) {
+    let l = link.latest("left").unwrap().0.pose;
+    let r = link.latest("right").unwrap().0.pose;
+    let (left, right) = Foam {
+        centre: 0.5 * (l.translation() + r.translation()),
+        width: (l.translation() - r.translation()).norm(),
+        duration,
+        ..Foam::default()
+    }
+    .sample(100.0, 0.0, 0.0, 5);
+    let demo = api
+        .0
+        .store_demonstration(NewDemonstration {
+            name: "foam".into(),
+            source: DemoSource::Synthetic,
+            arms: vec![
+                DemoArm {
+                    arm: "left".into(),
+                    format: "synthetic".into(),
+                    samples: left,
+                },
+                DemoArm {
+                    arm: "right".into(),
+                    format: "synthetic".into(),
+                    samples: right,
+                },
+            ],
+        })
+        .unwrap();
+    within(api.learn(
+        "foam",
+        LearnRequest {
+            demonstration: demo.id,
+            method: LearnMethod::Coupled,
+            basis: Some(30),
+            k: Some(25.0),
+            alpha_s: Some(0.1),
+        },
+    ))
+    .await
+    .unwrap();
+}
+
+fn request(tau: Tau) -> ExecuteRequest {
+    ExecuteRequest {
+        version: None,
+        tau,
+        start: Start::Current,
+        goals: vec![],
+    }
+}
+
+/// Polls to the end, then until the store holds the final status too (it is written right
+/// after the in-memory one).
+async fn finish(api: &LocalSkills, id: &str) -> ExecutionStatus {
+    for _ in 0..6000 {
+        let st = within(api.execution(id)).await.unwrap();
+        let stored = api.0.store().execution(id).unwrap().unwrap();
+        if !matches!(st.state, ExecutionState::Pending | ExecutionState::Running) && stored == st {
+            return st;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    panic!("execution {id} did not finish");
+}
+
+fn report(st: &ExecutionStatus) -> serde_json::Value {
+    serde_json::from_str(st.report_json.as_deref().unwrap()).unwrap()
+}
+
+fn seq(id: &str) -> u64 {
+    id.strip_prefix("exec-").unwrap().parse().unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_finished_execution_reads_back_unchanged_after_a_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let (first_id, done) = {
+        let (api, link) = open(dir.path());
+        learn_foam(&api, &link, 3.0).await;
+        let started = within(api.execute("foam", request(Tau::Default)))
+            .await
+            .unwrap();
+        assert_eq!(started.state, ExecutionState::Pending);
+        // Recorded before anything moved.
+        let row = api.0.store().execution(&started.id).unwrap().unwrap();
+        assert_eq!((row.skill.as_str(), row.version), ("foam", 1));
+        let done = finish(&api, &started.id).await;
+        assert_eq!(done.state, ExecutionState::Succeeded, "{}", done.message);
+        assert_eq!(done.progress, 1.0);
+        let r = report(&done);
+        assert_eq!(r["state"], "succeeded");
+        assert_eq!(r["tau"], 1.0);
+        assert!(r["commands"].as_u64().unwrap() > 3000, "{r}");
+        (started.id, done)
+    };
+    // A new process on the same data directory: nothing of the first one is in memory.
+    let (api, _link) = open(dir.path());
+    assert_eq!(within(api.execution(&first_id)).await.unwrap(), done);
+    // Cancelling what already ended changes nothing, as for a live one.
+    assert_eq!(within(api.cancel_execution(&first_id)).await.unwrap(), done);
+    assert_eq!(
+        within(api.execution("exec-999")).await.unwrap_err().code,
+        ErrorCode::NotFound
+    );
+    // New ids continue after the stored ones.
+    let second = within(api.execute("foam", request(Tau::Default)))
+        .await
+        .unwrap();
+    assert!(
+        seq(&second.id) > seq(&first_id),
+        "{} after {first_id}",
+        second.id
+    );
+    let second_done = finish(&api, &second.id).await;
+    assert_eq!(second_done.state, ExecutionState::Succeeded);
+    assert_eq!(within(api.execution(&first_id)).await.unwrap(), done);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_execution_cut_off_by_a_crash_reads_back_failed() {
+    let dir = tempfile::tempdir().unwrap();
+    let status = |id: &str, state, progress, report: Option<&str>| ExecutionStatus {
+        id: id.into(),
+        skill: "foam".into(),
+        version: 2,
+        state,
+        progress,
+        message: "running at tau = 1".into(),
+        report_json: report.map(str::to_owned),
+    };
+    let finished = status(
+        "exec-3",
+        ExecutionState::Succeeded,
+        1.0,
+        Some("{\"tau\":1.0}"),
+    );
+    {
+        // What a killed process leaves behind: rows still `running` and `pending`.
+        let store = Store::open(dir.path()).unwrap();
+        store.insert_execution(3, &finished).unwrap();
+        store
+            .insert_execution(7, &status("exec-7", ExecutionState::Pending, 0.0, None))
+            .unwrap();
+        store
+            .insert_execution(5, &status("exec-5", ExecutionState::Pending, 0.0, None))
+            .unwrap();
+        assert!(
+            store
+                .update_execution(&status("exec-5", ExecutionState::Running, 0.4, None))
+                .unwrap()
+        );
+    }
+    let (api, _link) = open(dir.path());
+    let cut = within(api.execution("exec-5")).await.unwrap();
+    assert_eq!(cut.state, ExecutionState::Failed);
+    assert_eq!(cut.message, INTERRUPTED);
+    // How far it got stays visible.
+    assert_eq!(cut.progress, 0.4);
+    assert_eq!((cut.skill.as_str(), cut.version), ("foam", 2));
+    let never_started = within(api.execution("exec-7")).await.unwrap();
+    assert_eq!(
+        (never_started.state, never_started.message.as_str()),
+        (ExecutionState::Failed, INTERRUPTED)
+    );
+    assert_eq!(within(api.execution("exec-3")).await.unwrap(), finished);
+    assert_eq!(api.0.store().max_execution_seq().unwrap(), 7);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn auto_runs_at_exactly_the_tau_a_refusal_names() {
+    let dir = tempfile::tempdir().unwrap();
+    let (api, link) = open(dir.path());
+    // A demonstration too fast for the arm at its own timing.
+    learn_foam(&api, &link, 0.8).await;
+    let refused = within(api.execute("foam", request(Tau::Default)))
+        .await
+        .unwrap_err();
+    assert_eq!(refused.code, ErrorCode::PlanRejected, "{refused}");
+    let m = refused.min_tau.expect("a passing tau was found");
+    assert!(m > 1.0, "{m}");
+    assert!(
+        refused
+            .message
+            .contains(&format!("smallest tau that passes is {m} ")),
+        "{}",
+        refused.message
+    );
+    // m is the smallest on the search grid: one step less is refused, naming m again.
+    let below = within(api.execute("foam", request(Tau::Value(m - 0.01))))
+        .await
+        .unwrap_err();
+    assert_eq!(
+        (below.code, below.min_tau),
+        (ErrorCode::PlanRejected, Some(m))
+    );
+
+    let auto = within(api.execute("foam", request(Tau::Auto)))
+        .await
+        .unwrap();
+    let done = finish(&api, &auto.id).await;
+    assert_eq!(done.state, ExecutionState::Succeeded, "{}", done.message);
+    assert_eq!(report(&done)["tau"].as_f64().unwrap(), m);
+
+    // The explicit value passes the check too, from the same (ready) start.
+    let (api, _link) = open(dir.path());
+    let explicit = within(api.execute("foam", request(Tau::Value(m))))
+        .await
+        .unwrap();
+    let done = finish(&api, &explicit.id).await;
+    assert_eq!(done.state, ExecutionState::Succeeded, "{}", done.message);
+    assert_eq!(report(&done)["tau"].as_f64().unwrap(), m);
+}
