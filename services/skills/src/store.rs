@@ -908,4 +908,66 @@ mod tests {
             .unwrap();
         assert_eq!(mode.to_lowercase(), "wal");
     }
+
+    #[test]
+    fn a_schema_1_file_gains_the_executions_table_and_keeps_its_skills() {
+        let dir = tempfile::tempdir().unwrap();
+        let first = {
+            let store = Store::open(dir.path()).unwrap();
+            let first = store
+                .put_skill(summary("pick"), |_| Ok("{}".into()))
+                .unwrap();
+            // Back to what a build before executions were stored wrote.
+            store
+                .conn()
+                .execute_batch(
+                    "DROP TABLE executions; UPDATE meta SET value = 1 WHERE key = 'schema_version';",
+                )
+                .unwrap();
+            first
+        };
+        let store = Store::open(dir.path()).unwrap();
+        let version: i64 = store
+            .conn()
+            .query_row(
+                "SELECT value FROM meta WHERE key = 'schema_version'",
+                [],
+                |r| r.get(0),
+            )
+            .unwrap();
+        assert_eq!(version, 2);
+        assert_eq!(store.skill("pick", None).unwrap().unwrap(), first);
+        assert_eq!(store.max_execution_seq().unwrap(), 0);
+        let st = ExecutionStatus {
+            id: "exec-1".into(),
+            skill: "pick".into(),
+            version: 1,
+            state: ExecutionState::Pending,
+            progress: 0.0,
+            message: "planned".into(),
+            report_json: None,
+        };
+        store.insert_execution(1, &st).unwrap();
+        assert_eq!(store.execution("exec-1").unwrap().unwrap(), st);
+        // An id is recorded once.
+        assert!(store.insert_execution(2, &st).is_err());
+        assert!(
+            !store
+                .update_execution(&ExecutionStatus {
+                    id: "exec-9".into(),
+                    ..st
+                })
+                .unwrap()
+        );
+        assert!(store.execution("exec-9").unwrap().is_none());
+        store
+            .conn()
+            .execute("UPDATE meta SET value = 3 WHERE key = 'schema_version'", [])
+            .unwrap();
+        drop(store);
+        assert!(matches!(
+            Store::open(dir.path()),
+            Err(StoreError::SchemaTooNew { found: 3 })
+        ));
+    }
 }
