@@ -67,11 +67,14 @@ pub enum FrankaError {
     JointMotionGeneratorAccelerationDiscontinuity,
     /// The first command of a joint motion is away from the current configuration.
     JointPositionMotionGeneratorStartPoseInvalid,
+    /// The command stream lost too many of its commands (success rate over the last 100 ticks
+    /// under the configured minimum; see [`crate::stream`]).
+    CommunicationConstraintsViolation,
 }
 
 impl FrankaError {
     /// Every variant, for documentation and tests.
-    pub const ALL: [FrankaError; 14] = [
+    pub const ALL: [FrankaError; 15] = [
         Self::CartesianMotionGeneratorVelocityLimitsViolation,
         Self::CartesianMotionGeneratorVelocityDiscontinuity,
         Self::CartesianMotionGeneratorAccelerationDiscontinuity,
@@ -86,6 +89,7 @@ impl FrankaError {
         Self::JointMotionGeneratorVelocityDiscontinuity,
         Self::JointMotionGeneratorAccelerationDiscontinuity,
         Self::JointPositionMotionGeneratorStartPoseInvalid,
+        Self::CommunicationConstraintsViolation,
     ];
 
     /// libfranka's name of the error.
@@ -133,6 +137,7 @@ impl FrankaError {
             Self::JointPositionMotionGeneratorStartPoseInvalid => {
                 "joint_position_motion_generator_start_pose_invalid"
             }
+            Self::CommunicationConstraintsViolation => "communication_constraints_violation",
         }
     }
 

@@ -17,6 +17,7 @@
 //! - [`sim`]: one arm's controller state machine ([`SimArm`], [`ArmBackend`]).
 //! - [`dual`]: two arms and their base poses. [`rollout`]: trajectory pre-flight check.
 //! - [`vectors`]: `dqdmp arm check-fk`.
+//! - [`stream`]: the per-arm jitter buffer that puts a command stream on the control ticks.
 //! - [`service`]: the Zenoh service ([`run`]): command and state keys, control lease,
 //!   control queryable.
 
@@ -32,6 +33,7 @@ pub mod panda;
 pub mod rollout;
 pub mod service;
 pub mod sim;
+pub mod stream;
 pub mod vectors;
 
 pub use checks::{FrankaError, Violation};

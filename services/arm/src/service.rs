@@ -7,11 +7,17 @@
 //!   owner holds it; commands of any other owner are refused and counted
 //!   (`refused_commands`). The lease expires when its owner sends nothing for
 //!   [`ArmServiceConfig::lease_timeout_ms`]; the next owner then starts from the current pose.
-//! - **Command timing**: the stream is sampled at 1 kHz, so the interval between two commands of
-//!   one owner is `Δsequence × 1 ms` (transport jitter does not distort the finite
-//!   differences); a command whose sequence is not newer than the last is stale and refused.
+//! - **Command timing**: the stream is sampled at 1 kHz: a command's `sequence` is its sample
+//!   index, and the arm executes it on the control tick that index names, through a jitter
+//!   buffer ([`crate::stream`], [`ArmServiceConfig::jitter_buffer_ms`]). A late or bursty
+//!   sender therefore never puts two commands into one tick or leaves a jump; a sender may also
+//!   stream ahead of time (up to [`ArmServiceConfig::max_lead_ms`]). A command whose sequence is
+//!   not newer than the last is stale and refused. Each state carries the sequence its tick
+//!   executed (`stream_sequence`) and the stream's timing statistics (`stream`).
 //! - **Watchdog**: per arm ([`crate::ArmConfig::watchdog_timeout`], default 20 ms) in the
-//!   simulation: the arm bridges gaps, then stops within the joint limits and holds.
+//!   simulation: the arm bridges missing commands, then stops within the joint limits and
+//!   holds. A stream that keeps losing commands aborts with
+//!   `communication_constraints_violation` ([`ArmServiceConfig::min_command_success_rate`]).
 //! - **Control queryable** `<root>/arm/<arm>/control/<op>`: `state` (an [`ArmState`]
 //!   snapshot), `reset` (clear a latched error), `move_to_joints` ([`MoveToJoints`], refused
 //!   with `arm_leased` while an owner holds the lease).
@@ -22,6 +28,7 @@
 use crate::dual::{ArmSide, DualArm, DualArmConfig};
 use crate::error::ArmError;
 use crate::sim::{ArmSnapshot, ArmStatus as SimStatus, SimArm};
+use crate::stream::{CommandStream, StreamConfig, StreamRefusal, TickCommand};
 use dqdmp_msgs::{
     ArmCommand, ArmControlOp, ArmControlReply, ArmState, ArmStatus, DecodeError, ErrorReply, Key,
     MoveToJoints, decode, decode_sample, encode, encoding,
@@ -46,6 +53,15 @@ pub struct ArmServiceConfig {
     /// Most control ticks run back to back after a late wake-up; older ones are dropped
     /// (the simulated clock then slips, logged).
     pub max_catch_up_ticks: u32,
+    /// Delay between the arrival of a stream's first command and its execution [ms]: how
+    /// late a sender that does not stream ahead may be before a command is missed. It adds
+    /// this latency to teleoperation.
+    pub jitter_buffer_ms: u64,
+    /// How far ahead of its tick a command may arrive [ms] (bounds the buffer).
+    pub max_lead_ms: u64,
+    /// A stream that resumes after missing commands with less than this fraction of the last
+    /// 100 ticks served aborts with `communication_constraints_violation`.
+    pub min_command_success_rate: f64,
 }
 
 impl Default for ArmServiceConfig {
@@ -55,6 +71,9 @@ impl Default for ArmServiceConfig {
             state_rate_hz: 1000.0,
             lease_timeout_ms: 200,
             max_catch_up_ticks: 50,
+            jitter_buffer_ms: 5,
+            max_lead_ms: 500,
+            min_command_success_rate: 0.8,
         }
     }
 }
@@ -95,10 +114,16 @@ struct Lease {
 struct Core {
     bench: DualArm<SimArm>,
     leases: [Lease; 2],
+    streams: [CommandStream; 2],
     refused: [u64; 2],
     sequence: [u64; 2],
+    /// Control ticks run.
     tick: u64,
     lease_ticks: u64,
+    /// Tick 0 of the control clock.
+    start: Instant,
+    /// Ticks dropped after stalls: the control clock is `start` + (tick + slip) ms.
+    slip: u64,
 }
 
 fn idx(side: ArmSide) -> usize {
@@ -122,6 +147,11 @@ pub fn wire_status(s: &ArmSnapshot) -> ArmStatus {
 }
 
 impl Core {
+    /// The control clock now, in (fractional) ticks: tick `k` runs once this reaches `k`.
+    fn clock(&self) -> f64 {
+        self.start.elapsed().as_secs_f64() / crate::panda::CONTROL_PERIOD - self.slip as f64
+    }
+
     fn state(&mut self, side: ArmSide) -> ArmState {
         let i = idx(side);
         let s = self.bench.arm(side).snapshot();
@@ -138,14 +168,18 @@ impl Core {
             error: s.error.as_ref().map(|v| v.error.name().to_owned()),
             owner: self.leases[i].owner.clone(),
             refused_commands: self.refused[i],
+            stream_sequence: self.streams[i].position(),
+            stream: self.streams[i].stats(),
         }
     }
 
-    /// One command from the wire. `Err` means refused (and counted).
+    /// One command from the wire, into the arm's jitter buffer. `Err` means refused (counted,
+    /// unless merely late: those count in the stream statistics).
     fn command(&mut self, side: ArmSide, cmd: &ArmCommand) -> Result<(), String> {
         let i = idx(side);
+        let now = self.clock();
         let lease = &mut self.leases[i];
-        let dt = match &lease.owner {
+        match &lease.owner {
             Some(o) if *o == cmd.owner => {
                 if cmd.sequence <= lease.last_sequence {
                     self.refused[i] += 1;
@@ -154,7 +188,6 @@ impl Core {
                         cmd.sequence, lease.last_sequence
                     ));
                 }
-                (cmd.sequence - lease.last_sequence) as f64 * crate::panda::CONTROL_PERIOD
             }
             Some(o) => {
                 self.refused[i] += 1;
@@ -163,21 +196,74 @@ impl Core {
             None => {
                 tracing::info!(arm = side.name(), owner = %cmd.owner, "lease acquired");
                 lease.owner = Some(cmd.owner.clone());
-                crate::panda::CONTROL_PERIOD
+                self.streams[i].end();
             }
-        };
+        }
         lease.last_sequence = cmd.sequence;
         lease.last_seen_tick = self.tick;
-        match self
-            .bench
-            .command_pose_world(side, &cmd.pose.to_array(), dt)
+        let arm = self.bench.arm(side);
+        if let Some(v) = arm.error() {
+            self.refused[i] += 1;
+            return Err(format!("error latched until reset: {v}"));
+        }
+        if !self.streams[i].is_active()
+            && !matches!(
+                arm.status(),
+                SimStatus::Idle | SimStatus::CartesianStreaming
+            )
         {
+            self.refused[i] += 1;
+            return Err(format!("arm is busy ({:?})", arm.status()));
+        }
+        match self.streams[i].push(cmd.sequence, cmd.pose, now) {
             Ok(()) => Ok(()),
+            Err(e @ StreamRefusal::Late { .. }) => Err(e.to_string()),
             Err(e) => {
                 self.refused[i] += 1;
                 Err(e.to_string())
             }
         }
+    }
+
+    /// One control tick: each arm executes the command due now (or bridges), then steps.
+    fn step(&mut self) {
+        let tick = self.tick + 1;
+        for side in ArmSide::BOTH {
+            let i = idx(side);
+            match self.streams[i].next(tick) {
+                Ok(TickCommand::Execute { pose, bridged }) => {
+                    let r = self.bench.command_pose_world(
+                        side,
+                        &pose.to_array(),
+                        crate::panda::CONTROL_PERIOD,
+                    );
+                    if let Err(e) = r {
+                        self.refused[i] += 1;
+                        self.streams[i].end();
+                        tracing::debug!(arm = side.name(), bridged, error = %e, "streamed command refused");
+                    }
+                }
+                Ok(TickCommand::Stop) => self.bench.arm_mut(side).watchdog_stop(),
+                Ok(TickCommand::Idle) => {}
+                Err(v) => {
+                    tracing::warn!(arm = side.name(), error = %v, "command stream aborted");
+                    self.bench.arm_mut(side).raise(v);
+                }
+            }
+        }
+        self.bench.step();
+        self.tick = tick;
+        for side in ArmSide::BOTH {
+            let i = idx(side);
+            // The watchdog or an error stopped the arm: the stream is over, and the owner's
+            // next command starts a new one from the pose the arm came to rest at.
+            if self.streams[i].has_started()
+                && self.bench.arm(side).status() != SimStatus::CartesianStreaming
+            {
+                self.streams[i].end();
+            }
+        }
+        self.expire_leases();
     }
 
     fn expire_leases(&mut self) {
@@ -186,6 +272,7 @@ impl Core {
             if l.owner.is_some() && self.tick.saturating_sub(l.last_seen_tick) > self.lease_ticks {
                 tracing::info!(arm = side.name(), owner = ?l.owner, "lease expired");
                 *l = Lease::default();
+                self.streams[idx(side)].end();
             }
         }
     }
@@ -262,14 +349,32 @@ pub async fn run(cfg: ArmServiceConfig, ctx: ServiceContext) -> Result<(), Servi
             cfg.state_rate_hz
         )));
     }
+    if !(cfg.min_command_success_rate >= 0.0 && cfg.min_command_success_rate <= 1.0) {
+        return Err(ServiceError::Config(format!(
+            "min_command_success_rate {} must be in [0, 1]",
+            cfg.min_command_success_rate
+        )));
+    }
     let publish_every = (1000.0 / cfg.state_rate_hz).round().max(1.0) as u64;
+    let stream = |side: ArmSide| {
+        let watchdog = cfg.arms.mount(side).arm.watchdog_timeout;
+        CommandStream::new(StreamConfig {
+            delay_ticks: cfg.jitter_buffer_ms,
+            max_lead_ticks: cfg.max_lead_ms,
+            min_success_rate: cfg.min_command_success_rate,
+            watchdog_ticks: (watchdog / crate::panda::CONTROL_PERIOD).round().max(1.0) as u64,
+        })
+    };
     let core = Arc::new(Mutex::new(Core {
         bench: DualArm::simulated(&cfg.arms)?,
         leases: Default::default(),
+        streams: [stream(ArmSide::Right), stream(ArmSide::Left)],
         refused: [0; 2],
         sequence: [0; 2],
         tick: 0,
         lease_ticks: cfg.lease_timeout_ms,
+        start: Instant::now(),
+        slip: 0,
     }));
     let accepted = ctx.health.counter("commands_accepted");
     let refused = ctx.health.counter("commands_refused");
@@ -362,6 +467,7 @@ pub async fn run(cfg: ArmServiceConfig, ctx: ServiceContext) -> Result<(), Servi
     tracing::info!(
         rate_hz = cfg.state_rate_hz,
         lease_timeout_ms = cfg.lease_timeout_ms,
+        jitter_buffer_ms = cfg.jitter_buffer_ms,
         "arm service running: right and left"
     );
 
@@ -410,6 +516,7 @@ fn on_undecodable(core: &Mutex<Core>, side: ArmSide, e: &DecodeError) {
     let mut c = lock(core);
     c.refused[idx(side)] += 1;
     if matches!(e, DecodeError::Pose(_)) && c.leases[idx(side)].owner.is_some() {
+        c.streams[idx(side)].end();
         let _ = c
             .bench
             .arm_mut(side)
@@ -443,7 +550,7 @@ fn control_loop(
     stop: &AtomicBool,
     dropped: &Counter,
 ) {
-    let start = Instant::now();
+    let start = lock(core).start;
     let mut done: u64 = 0;
     while !stop.load(Ordering::Relaxed) {
         let due = u64::try_from(start.elapsed().as_millis()).unwrap_or(u64::MAX);
@@ -458,15 +565,14 @@ fn control_loop(
                 skipped = behind - max_catch_up,
                 "control loop late; dropping ticks"
             );
+            lock(core).slip += behind - max_catch_up;
             done = due - max_catch_up;
             behind = max_catch_up;
         }
         for _ in 0..behind {
             let states = {
                 let mut c = lock(core);
-                c.bench.step();
-                c.tick += 1;
-                c.expire_leases();
+                c.step();
                 if c.tick % publish_every == 0 {
                     Some([c.state(ArmSide::Right), c.state(ArmSide::Left)])
                 } else {

@@ -319,6 +319,12 @@ impl SimArm {
         ArmError::Violation(v)
     }
 
+    /// Latch a fault found outside the command checks (the command transport, see
+    /// [`crate::stream`]) and stop, as the controller does on any error.
+    pub fn raise(&mut self, v: Violation) {
+        self.latch(v);
+    }
+
     fn begin_stop(&mut self, cause: StopCause) {
         self.last_stop = Some(cause);
         self.mode = Mode::Stopping;
@@ -445,6 +451,16 @@ impl SimArm {
         }
     }
 
+    /// Stop because the command stream went silent (a watchdog outside the arm, such as the
+    /// service's command buffer, decided it): the same jerk-limited stop, recorded as
+    /// [`StopCause::Watchdog`].
+    pub fn watchdog_stop(&mut self) {
+        if !matches!(self.mode, Mode::Idle | Mode::Stopping) {
+            tracing::info!("command stream silent: stopping");
+            self.begin_stop(StopCause::Watchdog);
+        }
+    }
+
     /// Clear the latched error. The arm keeps decelerating if it still is.
     pub fn reset_error(&mut self) -> Option<Violation> {
         let e = self.error.take();
@@ -549,16 +565,24 @@ impl SimArm {
         }
         let u_ff = Vector6::new(v.x, v.y, v.z, w.x, w.y, w.z);
         let sol = ik::solve(&j, &u, &u_ff, &self.null_vel, &ikp);
-        // The joint rules judge what the command itself demands: the feed-forward alone.
+        // The joint rules judge what the command itself demands: the feed-forward alone,
+        // differenced over the command timeline. A bridged tick executes no command, so it is
+        // not judged; the next command's interval (`span`, Δsequence) covers it, exactly as
+        // the Cartesian checks difference that command against the last one. Judging the
+        // frozen extrapolation instead would read every lost packet in an accelerating motion
+        // as a joint jerk (the acceleration drops to zero for a tick and comes back).
         let ff = sol.feedforward;
-        let span = if fresh { span.max(dt) } else { dt };
-        let ff_acc = match self.check_task(&ff, &prev_task, &prev_acc, span) {
-            Ok(a) => a,
-            Err(v) => {
-                self.latch(v);
-                self.step_stop(dt);
-                return;
+        let (prev_task, prev_acc) = if fresh {
+            match self.check_task(&ff, &prev_task, &prev_acc, span.max(dt)) {
+                Ok(a) => (ff, a),
+                Err(v) => {
+                    self.latch(v);
+                    self.step_stop(dt);
+                    return;
+                }
             }
+        } else {
+            (prev_task, prev_acc)
         };
         let mut dq = sol.total;
         let (lo, hi) = self.velocity_bounds(1.0);
@@ -575,8 +599,8 @@ impl SimArm {
             v,
             w,
             silent,
-            prev_task: ff,
-            prev_acc: ff_acc,
+            prev_task,
+            prev_acc,
             span: 0.0,
         };
     }

@@ -138,12 +138,20 @@ async fn one_owner_at_a_time_and_the_lease_expires_when_silent() {
     let p0 = s0.pose;
     // The world-frame pose: base (0, −0.5, 1) + ready TCP (0.3069, 0, 0.4869).
     assert!((p0.translation() - Vector3::new(0.3069, -0.5, 1.4869)).amax() < 6e-5);
-    for seq in 1..=40 {
-        b.send("right", "teleop/a", seq, &p0).await;
-        if seq % 8 == 0 {
-            b.send("right", "skill/b", seq, &p0).await;
+    // A 1 kHz stream: every sequence up to the sender's millisecond clock (the protocol: one
+    // sequence step per control period), whatever this task's wake-ups.
+    let start = tokio::time::Instant::now();
+    let mut last = 0;
+    while last < 40 {
+        let now = (start.elapsed().as_millis() as u64 + 1).min(40);
+        for seq in last + 1..=now {
+            b.send("right", "teleop/a", seq, &p0).await;
+            if seq % 8 == 0 {
+                b.send("right", "skill/b", seq, &p0).await;
+            }
         }
-        tokio::time::sleep(Duration::from_millis(1)).await;
+        last = last.max(now);
+        tokio::time::sleep(Duration::from_micros(500)).await;
     }
     let s = b.wait_for("right", |s| s.refused_commands >= 5).await;
     assert_eq!(s.owner.as_deref(), Some("teleop/a"));
@@ -193,19 +201,20 @@ async fn watchdog_stops_a_silent_owner_without_a_jump() {
     .await
     .expect("subscriber");
     // A 0.1 m quintic along world y over 1 s, cut off after 0.4 s (moving at ≈ 0.13 m/s).
-    // The sequence is the sender's millisecond clock, so a late wake-up of this task sends a
-    // pose that is consistent with the elapsed time.
+    // Every sequence up to the sender's millisecond clock plus 20 ms of lead: a late wake-up
+    // of this task sends the missed samples in a burst, which the arm's jitter buffer spreads
+    // over their ticks.
     let start = tokio::time::Instant::now();
     let mut last = 0;
     while last < 400 {
-        let seq = start.elapsed().as_millis() as u64 + 1;
-        if seq > last {
+        let now = (start.elapsed().as_millis() as u64 + 21).min(400);
+        for seq in last + 1..=now {
             let tau = (seq - 1) as f64 / 1000.0;
             let s = tau * tau * tau * (10.0 - 15.0 * tau + 6.0 * tau * tau);
             let pose = Udq::from_translation(&Vector3::new(0.0, 0.1 * s, 0.0)) * p0;
             b.send("left", "teleop/x", seq, &pose).await;
-            last = seq;
         }
+        last = last.max(now);
         tokio::time::sleep(Duration::from_micros(500)).await;
     }
     let s = b.wait_for("left", |s| s.status == ArmStatus::Idle).await;
@@ -364,6 +373,217 @@ async fn a_broken_pose_in_a_leased_stream_latches_invalid_frame() {
         Some("cartesian_position_motion_generator_invalid_frame")
     );
     assert_eq!(s.refused_commands, 1);
+    b.stop().await;
+}
+
+/// How a test sender misbehaves.
+#[derive(Clone, Copy)]
+struct Sender {
+    /// Samples sent ahead of the sender's clock.
+    lead: u64,
+    /// Every `.0` ms the sender stalls for `.1` ms, then sends what it owes in a burst.
+    stall: Option<(u64, u64)>,
+    /// Sequences never sent (lost).
+    lose: fn(u64) -> bool,
+}
+
+/// Streams `poses` (sample `k` has sequence `k + 1`) from a plain thread, on the sender's own
+/// millisecond clock, as a 1 kHz client would.
+fn spawn_sender(
+    b: &Bench,
+    arm: &str,
+    owner: &'static str,
+    poses: Vec<Udq>,
+    how: Sender,
+) -> std::thread::JoinHandle<()> {
+    use zenoh::Wait;
+    let session = b.node.session.clone();
+    let key = b.keys().arm_command(arm).expect("key");
+    std::thread::spawn(move || {
+        let start = std::time::Instant::now();
+        let n = poses.len() as u64;
+        let mut next = 0u64;
+        let mut stalled_at = 0u64;
+        while next < n {
+            let now = start.elapsed().as_millis() as u64;
+            if let Some((every, pause)) = how.stall
+                && now >= stalled_at + every
+            {
+                stalled_at = now;
+                std::thread::sleep(Duration::from_millis(pause));
+            }
+            let upto = (start.elapsed().as_millis() as u64 + 1 + how.lead).min(n);
+            while next < upto {
+                let sequence = next + 1;
+                if !(how.lose)(sequence) {
+                    let cmd = ArmCommand {
+                        owner: owner.into(),
+                        sequence,
+                        time_ns: dqdmp_msgs::unix_ns(),
+                        pose: poses[next as usize],
+                        velocity: None,
+                    };
+                    session
+                        .put(&key, encode(&cmd).expect("encodes"))
+                        .encoding(encoding::<ArmCommand>())
+                        .wait()
+                        .expect("put");
+                }
+                next += 1;
+            }
+            std::thread::sleep(Duration::from_micros(300));
+        }
+    })
+}
+
+/// Joint velocities and accelerations between consecutive published states stay within the
+/// Panda's limits; returns how many triples were checked.
+fn assert_continuous(states: &[ArmState]) -> usize {
+    let dt = 1e-3;
+    let mut checked = 0;
+    for w in states.windows(3) {
+        if w[1].sequence != w[0].sequence + 1 || w[2].sequence != w[1].sequence + 1 {
+            continue;
+        }
+        for i in 0..7 {
+            let v1 = (w[1].q[i] - w[0].q[i]) / dt;
+            let v2 = (w[2].q[i] - w[1].q[i]) / dt;
+            assert!(
+                v2.abs() <= PANDA_JOINT_LIMITS.dq_max[i] * 1.0001,
+                "joint {i} speed"
+            );
+            assert!(
+                ((v2 - v1) / dt).abs() <= PANDA_JOINT_LIMITS.ddq_max[i] * 1.0001,
+                "joint {i} accel {} at state {}",
+                (v2 - v1) / dt,
+                w[2].sequence
+            );
+        }
+        checked += 1;
+    }
+    checked
+}
+
+fn record(
+    b: &Bench,
+    arm: &str,
+) -> (
+    zenoh::pubsub::Subscriber<()>,
+    std::sync::Arc<std::sync::Mutex<Vec<ArmState>>>,
+) {
+    let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::<ArmState>::new()));
+    let sink = seen.clone();
+    use zenoh::Wait;
+    let sub = b
+        .node
+        .session
+        .declare_subscriber(b.keys().arm_state(arm).expect("key"))
+        .callback(move |sample| {
+            let s: ArmState = decode(&sample.payload().to_bytes()).expect("state decodes");
+            sink.lock().expect("lock").push(s);
+        })
+        .wait()
+        .expect("subscriber");
+    (sub, seen)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stalling_bursty_sender_is_executed_on_its_own_ticks() {
+    let b = Bench::start(ArmServiceConfig::default()).await;
+    let p0 = b.state("right").await.pose;
+    // A 0.1 m quintic along world x in 0.6 s, then 50 samples at rest. The sender streams
+    // 40 ms ahead and stalls for 10 ms every 50 ms, then catches up in a burst.
+    let n = 650;
+    let poses: Vec<Udq> = (0..n)
+        .map(|k| {
+            let tau = (k as f64 / 600.0).min(1.0);
+            let s = tau * tau * tau * (10.0 - 15.0 * tau + 6.0 * tau * tau);
+            Udq::from_translation(&Vector3::new(0.1 * s, 0.0, 0.0)) * p0
+        })
+        .collect();
+    let goal = poses[n - 1];
+    let (sub, seen) = record(&b, "right");
+    let how = Sender {
+        lead: 40,
+        stall: Some((50, 10)),
+        lose: |_| false,
+    };
+    let sender = spawn_sender(&b, "right", "skill/bursty", poses, how);
+    tokio::task::spawn_blocking(move || sender.join().expect("sender"))
+        .await
+        .expect("joined");
+    // The arm finishes the buffered samples, then its watchdog stops it at the goal.
+    let s = b
+        .wait_for("right", |s| {
+            s.stream_sequence.is_none() && s.stream.is_some_and(|st| st.executed == n as u64)
+        })
+        .await;
+    assert_eq!(s.error, None, "{s:?}");
+    let st = s.stream.expect("stream statistics");
+    // Every sample ran on its own tick: none late, none bridged, although the arrivals came
+    // with gaps of about the stall.
+    assert_eq!(
+        (st.received, st.executed, st.late),
+        (n as u64, n as u64, 0),
+        "{st:?}"
+    );
+    assert_eq!((st.bridged_ticks, st.success_rate), (0, 1.0), "{st:?}");
+    assert!(st.max_arrival_gap_ms > 5.0, "{st:?}");
+    assert!(st.min_margin_ms > 0.0, "{st:?}");
+    let s = b.wait_for("right", |s| s.status == ArmStatus::Idle).await;
+    assert!(
+        (s.pose.translation() - goal.translation()).norm() < 1e-4,
+        "{:?} vs {:?}",
+        s.pose.translation(),
+        goal.translation()
+    );
+    drop(sub);
+    let states = seen.lock().expect("lock").clone();
+    // Sub-millimetre tracking all along, and a continuous motion within the joint limits.
+    let streaming: Vec<&ArmState> = states
+        .iter()
+        .filter(|s| s.stream_sequence.is_some())
+        .collect();
+    assert!(streaming.len() > 500, "{}", streaming.len());
+    let worst = streaming
+        .iter()
+        .map(|s| s.tracking_error_m)
+        .fold(0.0, f64::max);
+    assert!(worst < 1e-4, "tracking {worst}");
+    // The sequences advance one per tick: states in order carry consecutive stream positions.
+    for w in streaming.windows(2) {
+        if w[1].sequence == w[0].sequence + 1 {
+            assert_eq!(w[1].stream_sequence, w[0].stream_sequence.map(|q| q + 1));
+        }
+    }
+    assert!(assert_continuous(&states) > 400);
+    b.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stream_that_keeps_losing_commands_aborts_with_communication_constraints_violation() {
+    let b = Bench::start(ArmServiceConfig::default()).await;
+    let p0 = b.state("left").await.pose;
+    // Every third command lost: the success rate over 100 ticks falls to 2/3.
+    let how = Sender {
+        lead: 20,
+        stall: None,
+        lose: |q| q % 3 == 0,
+    };
+    let sender = spawn_sender(&b, "left", "teleop/lossy", vec![p0; 400], how);
+    let s = b.wait_for("left", |s| s.error.is_some()).await;
+    assert_eq!(
+        s.error.as_deref(),
+        Some("communication_constraints_violation")
+    );
+    let st = s.stream.expect("stream statistics");
+    assert!(st.min_success_rate < 0.8, "{st:?}");
+    // 21 of the last 100 ticks lost: one bridged tick at a time.
+    assert!(st.bridged_ticks >= 21, "{st:?}");
+    assert_eq!(st.max_bridged_run, 1, "{st:?}");
+    tokio::task::spawn_blocking(move || sender.join().expect("sender"))
+        .await
+        .expect("joined");
     b.stop().await;
 }
 

@@ -2,6 +2,7 @@
 //! watchdog stop, joint motions, two arms, and the rollout pre-flight check.
 
 use dqdmp_arm::panda::{self, CONTROL_PERIOD, DOF, PANDA_JOINT_LIMITS, Q_READY, Vec7};
+use dqdmp_arm::stream::{CommandStream, StreamConfig, TickCommand};
 use dqdmp_arm::{
     ArmConfig, ArmError, ArmSide, ArmStatus, DualArm, DualArmConfig, FrankaError, RolloutOptions,
     SimArm, StopCause, check_cartesian_rollout,
@@ -333,6 +334,76 @@ fn cartesian_command_needing_too_much_joint_jerk_latches_joint_acceleration_disc
     assert_eq!(
         latched(&a),
         Some(FrankaError::CartesianMotionGeneratorJointAccelerationDiscontinuity)
+    );
+}
+
+/// Streams `poses` with every `lose`-th command lost, each command on its own tick. With
+/// `buffer`, through the service's command buffer (which bridges a lost tick with its
+/// constant-acceleration model); without, straight into the arm with the next command's
+/// interval spanning the gap. Returns the largest tracking error.
+fn stream_lossy(
+    arm: &mut SimArm,
+    poses: &[Udq],
+    lose: usize,
+    buffer: bool,
+) -> Result<f64, ArmError> {
+    let mut buf = CommandStream::new(StreamConfig {
+        delay_ticks: 0,
+        ..StreamConfig::default()
+    });
+    let mut et = 0.0_f64;
+    let mut gap = 0;
+    for (k, p) in poses.iter().enumerate() {
+        let lost = k % lose == lose - 1;
+        if buffer {
+            if !lost {
+                buf.push(k as u64, *p, k as f64).expect("in order");
+            }
+            match buf.next(k as u64 + 1).expect("no communication error") {
+                TickCommand::Execute { pose, .. } => arm.command_pose(&pose.to_array(), DT)?,
+                other => panic!("{other:?}"),
+            }
+        } else if lost {
+            gap += 1;
+        } else {
+            arm.command_pose(&p.to_array(), (gap + 1) as f64 * DT)?;
+            gap = 0;
+        }
+        arm.step();
+        if let Some(v) = arm.error() {
+            return Err(ArmError::Violation(v.clone()));
+        }
+        et = et.max(arm.snapshot().tracking_error_translation);
+    }
+    Ok(et)
+}
+
+#[test]
+fn lost_commands_in_an_accelerating_stream_are_bridged_not_mistaken_for_a_jerk() {
+    let x0 = arm().pose();
+    // The fast 0.3 m quintic (2.7 m/s², near the elbow's acceleration limit) with every
+    // fifth command lost.
+    let xi = Twist::new(Vector3::zeros(), Vector3::new(0.0, 0.0, 0.3));
+    let poses = screw_trajectory(&x0, &xi, 0.8);
+    let mut a = arm();
+    let et = stream_lossy(&mut a, &poses, 5, true).expect("a lossy smooth stream is accepted");
+    assert!(et < 1e-4, "translation tracking {et} m");
+    assert!(a.pose().dist_up_to_sign(poses.last().expect("poses")) < 1e-4);
+    // Why the buffer extrapolates: differencing the next command over the 2 ms gap puts its
+    // velocity half a period off, and the joint jerk of that reads over the elbow's limit.
+    let mut naive = arm();
+    assert!(stream_lossy(&mut naive, &poses, 5, false).is_err());
+    assert_eq!(
+        latched(&naive),
+        Some(FrankaError::CartesianMotionGeneratorJointAccelerationDiscontinuity)
+    );
+    // The rules keep their strength: the too-fast version is still refused through the buffer.
+    let mut b = arm();
+    let fast = screw_trajectory(&x0, &xi, 0.55);
+    assert!(stream_lossy(&mut b, &fast, 5, true).is_err());
+    assert_eq!(
+        latched(&b),
+        Some(FrankaError::CartesianMotionGeneratorJointVelocityDiscontinuity)
     );
 }
 

@@ -137,6 +137,8 @@ impl ArmLink for SimArms {
                 error: snap.error.map(|v| v.error.name().to_owned()),
                 owner: g.owners[Self::idx(s)].clone(),
                 refused_commands: g.refused[Self::idx(s)],
+                stream_sequence: None,
+                stream: None,
             },
             Instant::now(),
         ))

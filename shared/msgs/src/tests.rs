@@ -34,6 +34,18 @@ fn arm_state() -> ArmState {
         error: Some("cartesian_motion_generator_velocity_limits_violation".into()),
         owner: Some("teleop/filter.host1".into()),
         refused_commands: 3,
+        stream_sequence: Some(1234),
+        stream: Some(StreamStats {
+            received: 1240,
+            executed: 1230,
+            bridged_ticks: 4,
+            max_bridged_run: 3,
+            late: 1,
+            max_arrival_gap_ms: 12.5,
+            min_margin_ms: -0.5,
+            success_rate: 0.97,
+            min_success_rate: 0.96,
+        }),
     }
 }
 

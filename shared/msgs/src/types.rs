@@ -197,12 +197,52 @@ pub struct ArmState {
     pub owner: Option<String>,
     /// Commands refused since start (wrong owner, invalid, while in error).
     pub refused_commands: u64,
+    /// The owner's command sequence this control tick stands at (executed, or bridged when
+    /// its command was missing); `None` when no command stream runs. Lets a sender align what
+    /// the arm did with what it sent, whatever the transport and buffering delay.
+    pub stream_sequence: Option<u64>,
+    /// Timing of the current (or last) command stream as the arm saw it.
+    pub stream: Option<StreamStats>,
+}
+
+/// How a command stream reached the arm (`ArmState::stream`), counted from the stream's first
+/// command: the arm executes each command on the control tick its sequence names, after a
+/// short jitter buffer, so these show how much of the sender's jitter the buffer absorbed.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct StreamStats {
+    /// Commands accepted into the buffer.
+    pub received: u64,
+    /// Commands executed on their own tick.
+    pub executed: u64,
+    /// Ticks whose command was missing while later ones came (lost or late), bridged by
+    /// extrapolation. The silence after the last command is not counted.
+    pub bridged_ticks: u64,
+    /// Longest run of consecutive bridged ticks.
+    pub max_bridged_run: u64,
+    /// Commands that arrived after their tick had passed (dropped).
+    pub late: u64,
+    /// Largest interval between two consecutive arrivals, ms (1 for an even 1 kHz stream).
+    pub max_arrival_gap_ms: f64,
+    /// Smallest time by which a command arrived before its tick, ms (negative: late).
+    pub min_margin_ms: f64,
+    /// Fraction of the last 100 ticks that executed their own command (libfranka's
+    /// `control_command_success_rate`; ticks before the stream count as served).
+    pub success_rate: f64,
+    /// Lowest `success_rate` of the stream.
+    pub min_success_rate: f64,
 }
 
 impl Payload for ArmState {
     const NAME: &'static str = "ArmState";
-    const VERSION: u8 = 1;
+    // 2: `stream_sequence` and `stream`.
+    const VERSION: u8 = 2;
     fn validate(&self) -> Result<(), ValidationError> {
+        if let Some(st) = &self.stream {
+            finite("stream.max_arrival_gap_ms", st.max_arrival_gap_ms)?;
+            finite("stream.min_margin_ms", st.min_margin_ms)?;
+            finite("stream.success_rate", st.success_rate)?;
+            finite("stream.min_success_rate", st.min_success_rate)?;
+        }
         finite_all("q", &self.q)?;
         finite_all("dq", &self.dq)?;
         non_negative("tracking_error_m", self.tracking_error_m)?;
@@ -256,7 +296,8 @@ pub enum ArmControlReply {
 
 impl Payload for ArmControlReply {
     const NAME: &'static str = "ArmControlReply";
-    const VERSION: u8 = 1;
+    // 2: embeds ArmState 2.
+    const VERSION: u8 = 2;
     fn validate(&self) -> Result<(), ValidationError> {
         match self {
             Self::State(s) => s.validate(),

@@ -1,0 +1,561 @@
+//! The command stream of one arm: a jitter buffer between the transport and the 1 kHz tick.
+//!
+//! A pose stream reaches the arm over a network (or through a loaded machine's scheduler), so
+//! commands arrive late, early or in bursts, while the controller's finite-difference checks
+//! ([`crate::checks`]) must see one command per control period. Executing each command on
+//! arrival turns transport jitter into apparent jumps (two commands in one tick, then none).
+//! This buffer decouples the two clocks the way a robot bridge does:
+//!
+//! - **Timeline.** A command's `sequence` is its sample index in the sender's 1 kHz stream.
+//!   The first command of a stream is executed [`StreamConfig::delay_ticks`] control ticks
+//!   after it arrives; that anchors the stream, and command `s` then runs on tick
+//!   `s + offset`, exactly one sequence step per tick. Early commands (a sender that streams
+//!   ahead, or a burst after a stall) wait in the buffer; the arm executes them on their tick.
+//! - **Missing commands.** A tick whose command is not in the buffer is *bridged* the way the
+//!   FCI bridges a lost packet: with a constant-acceleration model. The buffer synthesises the
+//!   command from the last three (quadratic in translation, constant angular acceleration in
+//!   rotation), and that command goes through the arm's checks like any other, so the finite
+//!   differences stay on a uniform 1 ms grid (differencing the next command over a 2 ms gap
+//!   instead would misplace its velocity by half a period and read as a jerk). A command that
+//!   arrives after its tick has passed is dropped and counted as late.
+//! - **Watchdog.** After [`StreamConfig::watchdog_ticks`] bridged ticks in a row (the arm's
+//!   `watchdog_timeout`, 20 ms) the stream ends and the arm stops within its limits and holds.
+//! - **Communication rule.** libfranka reports `control_command_success_rate`, the fraction
+//!   of the last 100 ticks that received their command, and the controller aborts with
+//!   `communication_constraints_violation` when commands keep failing to arrive (20 in a row
+//!   on a real Panda) — one late packet is never an error. Here a tick counts as failed when
+//!   its command is missing although the stream goes on (a later command is executed); when a
+//!   command resumes the stream with the success rate below
+//!   [`StreamConfig::min_success_rate`], the stream is aborted with that error. A stream that
+//!   simply stops (its owner went silent) is not a communication failure: the watchdog stops
+//!   it and holds.
+//!
+//! The buffer only decides *when* a command is executed; every executed command still goes
+//! through the arm's full libfranka checks.
+
+use crate::checks::{FrankaError, Violation};
+use crate::panda::CONTROL_PERIOD;
+use dqdmp_dq::Udq;
+use dqdmp_msgs::StreamStats;
+use nalgebra::UnitQuaternion;
+use std::collections::{BTreeMap, VecDeque};
+
+/// Ticks in libfranka's success-rate window.
+pub const SUCCESS_WINDOW: usize = 100;
+
+/// Settings of a [`CommandStream`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StreamConfig {
+    /// Control ticks between the arrival of a stream's first command and its execution: the
+    /// jitter a sender without lead may have before its commands come late.
+    pub delay_ticks: u64,
+    /// A command due more than this many ticks after the next one is refused (bounds the
+    /// buffer and the motion that outlives a cancelled sender).
+    pub max_lead_ticks: u64,
+    /// A stream resuming with a success rate below this aborts with
+    /// `communication_constraints_violation`.
+    pub min_success_rate: f64,
+    /// Bridged ticks in a row after which the stream ends and the arm stops.
+    pub watchdog_ticks: u64,
+}
+
+impl Default for StreamConfig {
+    fn default() -> Self {
+        Self {
+            delay_ticks: 5,
+            max_lead_ticks: 500,
+            min_success_rate: 0.8,
+            watchdog_ticks: 20,
+        }
+    }
+}
+
+/// Why a command did not enter the buffer.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum StreamRefusal {
+    /// The command's tick has already run (the arm bridged it).
+    #[error("late: sequence {sequence} was due before the current position {position}")]
+    Late {
+        /// The command's sequence.
+        sequence: u64,
+        /// The stream position when it arrived.
+        position: u64,
+    },
+    /// A command with this sequence is already buffered.
+    #[error("duplicate sequence {0}")]
+    Duplicate(u64),
+    /// The command is due too far in the future.
+    #[error("sequence {sequence} is {ahead} ticks ahead (at most {max})")]
+    TooFarAhead {
+        /// The command's sequence.
+        sequence: u64,
+        /// Ticks ahead of the next tick.
+        ahead: i128,
+        /// The limit.
+        max: u64,
+    },
+}
+
+/// What the arm does with the stream on one tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum TickCommand {
+    /// No stream, or its first command is not due yet.
+    Idle,
+    /// Execute this world-frame pose, one control period after the previous one.
+    Execute {
+        /// The command's pose.
+        pose: Udq,
+        /// Whether the pose was extrapolated because the tick's command was missing.
+        bridged: bool,
+    },
+    /// The stream went silent for the watchdog time: stop the arm (the stream has ended).
+    Stop,
+}
+
+/// One arm's jitter buffer and its statistics (see the module docs).
+#[derive(Clone, Debug)]
+pub struct CommandStream {
+    cfg: StreamConfig,
+    /// `tick = sequence + offset` while a stream runs.
+    offset: Option<i128>,
+    buffer: BTreeMap<u64, Udq>,
+    position: Option<u64>,
+    last_executed: Option<u64>,
+    /// The last three executed poses (newest last), for the extrapolation.
+    history: VecDeque<Udq>,
+    /// Bridged ticks since the last received command.
+    run: u64,
+    last_arrival: Option<f64>,
+    window: VecDeque<bool>,
+    window_hits: usize,
+    stats: Option<StreamStats>,
+}
+
+impl CommandStream {
+    /// An idle stream.
+    pub fn new(cfg: StreamConfig) -> Self {
+        Self {
+            cfg,
+            offset: None,
+            buffer: BTreeMap::new(),
+            position: None,
+            last_executed: None,
+            history: VecDeque::with_capacity(3),
+            run: 0,
+            last_arrival: None,
+            window: VecDeque::with_capacity(SUCCESS_WINDOW),
+            window_hits: 0,
+            stats: None,
+        }
+    }
+
+    /// Whether a stream runs (anchored, not ended).
+    pub fn is_active(&self) -> bool {
+        self.offset.is_some()
+    }
+
+    /// Whether the running stream has executed a command yet.
+    pub fn has_started(&self) -> bool {
+        self.offset.is_some() && self.last_executed.is_some()
+    }
+
+    /// The sequence the last tick stood at, while a stream runs.
+    pub fn position(&self) -> Option<u64> {
+        self.position
+    }
+
+    /// Statistics of the running or last stream.
+    pub fn stats(&self) -> Option<StreamStats> {
+        self.stats
+    }
+
+    /// Commands waiting for their tick.
+    pub fn buffered(&self) -> usize {
+        self.buffer.len()
+    }
+
+    /// A command arrives. `now` is the arm's clock in ticks (fractional: tick `k` runs once
+    /// `now ≥ k`); the first command of a stream anchors it.
+    pub fn push(&mut self, sequence: u64, pose: Udq, now: f64) -> Result<(), StreamRefusal> {
+        let next_tick = now.floor() as i128 + 1;
+        let offset = match self.offset {
+            Some(o) => o,
+            None => {
+                let o = next_tick + i128::from(self.cfg.delay_ticks) - i128::from(sequence);
+                self.begin(o);
+                o
+            }
+        };
+        let due = i128::from(sequence) + offset;
+        let margin_ms = (due as f64 - now) * CONTROL_PERIOD * 1e3;
+        let stats = self.stats.get_or_insert_with(StreamStats::default);
+        if let Some(position) = self.position
+            && sequence <= position
+        {
+            stats.late += 1;
+            stats.min_margin_ms = stats.min_margin_ms.min(margin_ms);
+            return Err(StreamRefusal::Late { sequence, position });
+        }
+        let ahead = due - next_tick;
+        if ahead > i128::from(self.cfg.max_lead_ticks) {
+            return Err(StreamRefusal::TooFarAhead {
+                sequence,
+                ahead,
+                max: self.cfg.max_lead_ticks,
+            });
+        }
+        if self.buffer.contains_key(&sequence) {
+            return Err(StreamRefusal::Duplicate(sequence));
+        }
+        self.buffer.insert(sequence, pose);
+        stats.received += 1;
+        stats.min_margin_ms = if stats.received == 1 {
+            margin_ms
+        } else {
+            stats.min_margin_ms.min(margin_ms)
+        };
+        if let Some(prev) = self.last_arrival {
+            stats.max_arrival_gap_ms = stats
+                .max_arrival_gap_ms
+                .max((now - prev) * CONTROL_PERIOD * 1e3);
+        }
+        self.last_arrival = Some(now);
+        Ok(())
+    }
+
+    fn begin(&mut self, offset: i128) {
+        self.offset = Some(offset);
+        self.buffer.clear();
+        self.position = None;
+        self.last_executed = None;
+        self.history.clear();
+        self.run = 0;
+        self.last_arrival = None;
+        self.window.clear();
+        self.window_hits = 0;
+        self.stats = Some(StreamStats {
+            success_rate: 1.0,
+            min_success_rate: 1.0,
+            ..StreamStats::default()
+        });
+    }
+
+    fn record(&mut self, hit: bool) {
+        if self.window.len() == SUCCESS_WINDOW && self.window.pop_front() == Some(true) {
+            self.window_hits -= 1;
+        }
+        self.window.push_back(hit);
+        if hit {
+            self.window_hits += 1;
+        }
+    }
+
+    /// What tick `tick` (the tick about to run) does. `Err` aborts the stream with
+    /// `communication_constraints_violation` (the stream is then ended).
+    pub fn next(&mut self, tick: u64) -> Result<TickCommand, Violation> {
+        let Some(offset) = self.offset else {
+            return Ok(TickCommand::Idle);
+        };
+        let Ok(seq) = u64::try_from(i128::from(tick) - offset) else {
+            return Ok(TickCommand::Idle);
+        };
+        if self.position.is_none() && self.buffer.first_key_value().is_none_or(|(s, _)| *s > seq) {
+            // The first command is not due yet.
+            return Ok(TickCommand::Idle);
+        }
+        self.position = Some(seq);
+        // Anything older than this tick can no longer run.
+        while let Some((&s, _)) = self.buffer.first_key_value()
+            && s < seq
+        {
+            self.buffer.pop_first();
+        }
+        let Some(pose) = self.buffer.remove(&seq) else {
+            self.run += 1;
+            if self.run > self.cfg.watchdog_ticks {
+                self.end();
+                return Ok(TickCommand::Stop);
+            }
+            let pose = self.extrapolate();
+            self.executed(pose);
+            return Ok(TickCommand::Execute {
+                pose,
+                bridged: true,
+            });
+        };
+        let missed = std::mem::take(&mut self.run);
+        for _ in 0..missed.min(SUCCESS_WINDOW as u64) {
+            self.record(false);
+        }
+        self.record(true);
+        self.last_executed = Some(seq);
+        self.executed(pose);
+        // The window is 100 ticks from the start: ticks before the stream count as served, so
+        // a new stream is judged on its losses, not on its short history.
+        let rate =
+            (self.window_hits + SUCCESS_WINDOW - self.window.len()) as f64 / SUCCESS_WINDOW as f64;
+        if let Some(st) = &mut self.stats {
+            st.executed += 1;
+            st.bridged_ticks += missed;
+            st.max_bridged_run = st.max_bridged_run.max(missed);
+            st.success_rate = rate;
+            st.min_success_rate = st.min_success_rate.min(rate);
+        }
+        if missed > 0 && rate < self.cfg.min_success_rate {
+            self.end();
+            return Err(Violation::new(
+                FrankaError::CommunicationConstraintsViolation,
+                format!(
+                    "{missed} commands missing before sequence {seq}: success rate {rate:.2} over the last {} ticks (minimum {})",
+                    SUCCESS_WINDOW, self.cfg.min_success_rate
+                ),
+            ));
+        }
+        Ok(TickCommand::Execute {
+            pose,
+            bridged: false,
+        })
+    }
+
+    fn executed(&mut self, pose: Udq) {
+        if self.history.len() == 3 {
+            self.history.pop_front();
+        }
+        self.history.push_back(pose);
+    }
+
+    /// The next pose of the constant-acceleration model through the last three poses: the
+    /// translation's second difference and the rotation increment's change stay as they were.
+    fn extrapolate(&self) -> Udq {
+        let h: Vec<&Udq> = self.history.iter().collect();
+        match h.as_slice() {
+            [] => Udq::identity(),
+            [p] => **p,
+            [a, b] => {
+                let (ra, rb) = (a.rotation(), b.rotation());
+                let t = 2.0 * b.translation() - a.translation();
+                Udq::from_rt(&((rb * ra.inverse()) * rb), &t)
+            }
+            [a, b, c, ..] => {
+                let (ra, rb, rc) = (a.rotation(), b.rotation(), c.rotation());
+                let w0 = (rb * ra.inverse()).scaled_axis();
+                let w1 = (rc * rb.inverse()).scaled_axis();
+                let r = UnitQuaternion::from_scaled_axis(2.0 * w1 - w0) * rc;
+                let t = 3.0 * c.translation() - 3.0 * b.translation() + a.translation();
+                Udq::from_rt(&r, &t)
+            }
+        }
+    }
+
+    /// The stream is over (the arm stopped, the lease expired, an error): the next command
+    /// starts a new one. Statistics stay readable until then.
+    pub fn end(&mut self) {
+        self.offset = None;
+        self.buffer.clear();
+        self.position = None;
+        self.last_executed = None;
+        self.history.clear();
+        self.run = 0;
+        self.last_arrival = None;
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    /// A constant-acceleration screw: x = 1e-6 q² m and a turn of 1e-5 q² rad about z, so the
+    /// extrapolation is exact.
+    fn pose(seq: u64) -> Udq {
+        let q = seq as f64;
+        Udq::from_rt(
+            &UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 1e-5 * q * q),
+            &Vector3::new(1e-6 * q * q, 0.2, 0.3),
+        )
+    }
+
+    fn seq_of(p: &Udq) -> u64 {
+        (p.translation().x / 1e-6).sqrt().round() as u64
+    }
+
+    #[derive(Debug, PartialEq)]
+    enum Out {
+        Idle,
+        Run(u64),
+        Bridged(u64),
+        Stop,
+    }
+
+    fn run(s: &mut CommandStream, ticks: std::ops::RangeInclusive<u64>) -> Vec<Out> {
+        ticks
+            .map(|t| match s.next(t).unwrap() {
+                TickCommand::Execute { pose, bridged } => {
+                    let q = seq_of(&pose);
+                    // Real or extrapolated, the pose is the stream's pose for its tick.
+                    assert!(pose.dist_up_to_sign(&self::pose(q)) < 1e-12, "{q}");
+                    if bridged {
+                        Out::Bridged(q)
+                    } else {
+                        Out::Run(q)
+                    }
+                }
+                TickCommand::Idle => Out::Idle,
+                TickCommand::Stop => Out::Stop,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_burst_is_spread_over_its_own_ticks() {
+        let mut s = CommandStream::new(StreamConfig::default());
+        // Ten commands arrive at once at t = 100.3 (a sender that stalled).
+        for q in 10..20 {
+            s.push(q, pose(q), 100.3).unwrap();
+        }
+        // Anchored: sequence 10 runs on tick 101 + 5 = 106.
+        assert!(run(&mut s, 101..=105).iter().all(|o| *o == Out::Idle));
+        assert_eq!(s.position(), None);
+        let out = run(&mut s, 106..=115);
+        assert_eq!(out, (10..20).map(Out::Run).collect::<Vec<_>>());
+        assert_eq!(s.position(), Some(19));
+        let st = s.stats().unwrap();
+        assert_eq!(
+            (st.received, st.executed, st.bridged_ticks, st.late),
+            (10, 10, 0, 0)
+        );
+        assert_eq!(st.success_rate, 1.0);
+        // The tightest command arrived 5.7 ticks before its tick.
+        assert!((st.min_margin_ms - 5.7).abs() < 1e-9, "{st:?}");
+        assert_eq!(st.max_arrival_gap_ms, 0.0);
+    }
+
+    #[test]
+    fn missing_commands_are_bridged_with_constant_acceleration() {
+        let mut s = CommandStream::new(StreamConfig {
+            delay_ticks: 2,
+            ..StreamConfig::default()
+        });
+        for q in 0..3 {
+            s.push(q, pose(q), q as f64 + 0.5).unwrap(); // 0 due on tick 3
+        }
+        // 3 and 4 are lost; 5 arrives in time.
+        s.push(5, pose(5), 5.5).unwrap();
+        let out = run(&mut s, 3..=8);
+        assert_eq!(
+            out,
+            vec![
+                Out::Run(0),
+                Out::Run(1),
+                Out::Run(2),
+                Out::Bridged(3),
+                Out::Bridged(4),
+                Out::Run(5)
+            ]
+        );
+        // A late command (its tick passed) is dropped and counted.
+        assert_eq!(
+            s.push(4, pose(4), 8.2),
+            Err(StreamRefusal::Late {
+                sequence: 4,
+                position: 5
+            })
+        );
+        let st = s.stats().unwrap();
+        assert_eq!(
+            (
+                st.received,
+                st.executed,
+                st.bridged_ticks,
+                st.max_bridged_run,
+                st.late
+            ),
+            (4, 4, 2, 2, 1)
+        );
+        // Two of the (pre-filled) 100 ticks failed.
+        assert!((st.success_rate - 0.98).abs() < 1e-12);
+        // Arrival gaps 1 and 3 ticks; the late one does not count as an arrival.
+        assert!((st.max_arrival_gap_ms - 3.0).abs() < 1e-9);
+        assert!((st.min_margin_ms - (7.0 - 8.2)).abs() < 1e-9, "{st:?}");
+    }
+
+    #[test]
+    fn a_silent_end_stops_without_a_failure_but_sparse_losses_abort() {
+        // Silence after the last command: 20 extrapolated ticks, then the watchdog.
+        let mut s = CommandStream::new(StreamConfig::default());
+        for q in 0..50 {
+            s.push(q, pose(q), q as f64).unwrap();
+            s.next(q + 6).unwrap();
+        }
+        let out = run(&mut s, 56..=76);
+        assert_eq!(
+            out[..20],
+            (50..70).map(Out::Bridged).collect::<Vec<_>>()[..]
+        );
+        assert_eq!(out[20], Out::Stop);
+        assert!(!s.is_active());
+        let st = s.stats().unwrap();
+        assert_eq!(
+            (st.executed, st.bridged_ticks, st.success_rate),
+            (50, 0, 1.0)
+        );
+        // Every third command lost: the 21st loss (sequence 62) takes the success rate under
+        // 0.8, which shows when sequence 63 resumes the stream.
+        let mut s = CommandStream::new(StreamConfig::default());
+        let mut err = None;
+        for q in 0..300u64 {
+            if q % 3 != 2 {
+                s.push(q, pose(q), q as f64).unwrap();
+            }
+            if let Err(v) = s.next(q + 6) {
+                err = Some((q, v));
+                break;
+            }
+        }
+        let (q, v) = err.expect("aborted");
+        assert_eq!(v.error, FrankaError::CommunicationConstraintsViolation);
+        assert_eq!(q, 63);
+        assert!(!s.is_active());
+        // 15 consecutive losses once in 100 ticks leave 0.85: bridged, no error.
+        let mut s = CommandStream::new(StreamConfig::default());
+        for q in 0..200u64 {
+            if !(100..115).contains(&q) {
+                s.push(q, pose(q), q as f64).unwrap();
+            }
+            s.next(q + 6).unwrap();
+        }
+        let st = s.stats().unwrap();
+        assert_eq!((st.bridged_ticks, st.max_bridged_run), (15, 15));
+        assert!((st.min_success_rate - 0.85).abs() < 1e-12, "{st:?}");
+    }
+
+    #[test]
+    fn limits_and_restart() {
+        let mut s = CommandStream::new(StreamConfig {
+            delay_ticks: 0,
+            max_lead_ticks: 10,
+            ..StreamConfig::default()
+        });
+        s.push(100, pose(100), 0.0).unwrap(); // due on tick 1
+        assert_eq!(
+            s.push(100, pose(100), 0.1),
+            Err(StreamRefusal::Duplicate(100))
+        );
+        assert!(s.push(110, pose(110), 0.1).is_ok());
+        assert!(matches!(
+            s.push(111, pose(111), 0.1),
+            Err(StreamRefusal::TooFarAhead { ahead: 11, .. })
+        ));
+        assert_eq!(run(&mut s, 1..=1), vec![Out::Run(100)]);
+        assert_eq!(s.buffered(), 1);
+        s.end();
+        assert!(!s.is_active() && s.position().is_none());
+        assert_eq!(s.stats().unwrap().executed, 1, "kept after the end");
+        // A new stream anchors on its own first command, whatever its sequence.
+        s.push(5, pose(5), 40.2).unwrap();
+        assert_eq!(run(&mut s, 41..=41), vec![Out::Run(5)]);
+        assert_eq!(s.stats().unwrap().executed, 1);
+    }
+}
