@@ -1,6 +1,7 @@
 //! End to end: `dqdmp up` as a real process on loopback with its data in a temporary
 //! directory. Upload the TUM recording as a demonstration, learn it, execute it on the
-//! simulated dual arm (`--sim-arms`), poll to `succeeded`, SIGKILL the
+//! simulated dual arm through the arm service over Zenoh (real time, 1 kHz), poll to
+//! `succeeded`, SIGKILL the
 //! process, start it again on the same data directory and find the skill unchanged. Bad
 //! requests get clear 4xx answers and change nothing stored.
 
@@ -80,23 +81,12 @@ impl Drop for Up {
 
 fn start(data: &std::path::Path, addr: SocketAddr) -> Up {
     let log = std::fs::File::create(data.with_extension("log")).unwrap();
-    // CI shares two cores between several test binaries; `--sim-arms` steps the simulated
-    // arms once per command, so scheduling hiccups cannot turn into command-stream
-    // discontinuities between two control loops (the arm service path is exercised by the
-    // arm crate's own service tests). The watchdog setting applies to the arm service only.
-    let config = data.with_extension("toml");
-    std::fs::write(
-        &config,
-        "[arm.arms.right.arm]\nwatchdog_timeout = 0.25\n[arm.arms.left.arm]\nwatchdog_timeout = 0.25\n",
-    )
-    .unwrap();
+    // The default system: the arm service with its default (libfranka-like) limits and
+    // 20 ms watchdog, executions streamed to it over Zenoh.
     let child = Command::new(env!("CARGO_BIN_EXE_dqdmp"))
         .args(["up", "--data-dir"])
         .arg(data)
-        .arg("--config")
-        .arg(&config)
         .args(["--http-addr", &addr.to_string()])
-        .arg("--sim-arms")
         .env("RUST_LOG", "warn")
         .stdout(Stdio::null())
         .stderr(log)
@@ -230,11 +220,23 @@ fn up_learn_execute_kill_restart_keeps_the_skill() {
         std::thread::sleep(Duration::from_millis(200));
     };
     assert_eq!(done["state"], "succeeded", "{done}");
-    let right = &done["report"]["arms"]["right"];
+    let report = &done["report"];
+    let right = &report["arms"]["right"];
     assert!(
-        right["tracking_error_max_m"].as_f64().unwrap() < 5e-3,
+        right["tracking_error_max_m"].as_f64().unwrap() < 1e-3,
         "{right}"
     );
+    assert!(right["error"].is_null(), "{right}");
+    // Through the arm service: every planned sample reached the arm (in time, or late and
+    // bridged), as the arm's stream statistics show (they exist only on the service path).
+    let stream = &right["stream"];
+    let count = |k: &str| stream[k].as_u64().unwrap();
+    let n = report["commands"].as_u64().unwrap();
+    assert!(n > 1000, "{report}");
+    assert_eq!(count("received") + count("late"), n, "{stream}");
+    assert!(count("executed") <= count("received"), "{stream}");
+    assert!(count("executed") + count("bridged_ticks") <= n, "{stream}");
+    assert!(stream["success_rate"].as_f64().unwrap() >= 0.8, "{stream}");
 
     let (_, before) = http(addr, "GET", "/v1/skills/xyz", None).unwrap();
     let (_, demos_before) = http(addr, "GET", "/v1/demonstrations", None).unwrap();

@@ -23,7 +23,12 @@
 //!   with `arm_leased` while an owner holds the lease).
 //!
 //! The simulation steps in a dedicated thread on a monotonic clock (1 ms ticks, catching up
-//! after a late wake-up), so the simulated time follows the wall clock.
+//! after a late wake-up, up to [`ArmServiceConfig::max_catch_up_ticks`]), so the simulated
+//! time follows the wall clock. Catching up pauses where a running stream's next command has
+//! not arrived yet (the stall that made the arm late most likely froze the sender on the same
+//! machine) for up to 20 ms of wall time (`catch_up_deferred` in the health counters), then
+//! drops the late ticks (the simulated clock slips), rather than extrapolate ahead of the
+//! sender; only a current tick bridges a missing command.
 
 use crate::dual::{ArmSide, DualArm, DualArmConfig};
 use crate::error::ArmError;
@@ -50,8 +55,9 @@ pub struct ArmServiceConfig {
     pub state_rate_hz: f64,
     /// A lease whose owner sent nothing for this long expires [ms].
     pub lease_timeout_ms: u64,
-    /// Most control ticks run back to back after a late wake-up; older ones are dropped
-    /// (the simulated clock then slips, logged).
+    /// Most control ticks run back to back after a late wake-up (a loaded machine stalls
+    /// a process for 100 ms at times); older ones are dropped (the simulated clock then
+    /// slips, logged).
     pub max_catch_up_ticks: u32,
     /// Delay between the arrival of a stream's first command and its execution [ms]: how
     /// late a sender that does not stream ahead may be before a command is missed. It adds
@@ -70,7 +76,7 @@ impl Default for ArmServiceConfig {
             arms: DualArmConfig::default(),
             state_rate_hz: 1000.0,
             lease_timeout_ms: 200,
-            max_catch_up_ticks: 50,
+            max_catch_up_ticks: 250,
             jitter_buffer_ms: 5,
             max_lead_ms: 500,
             min_command_success_rate: 0.8,
@@ -226,6 +232,11 @@ impl Core {
     }
 
     /// One control tick: each arm executes the command due now (or bridges), then steps.
+    /// Whether a running stream lacks the command of the next tick.
+    fn starved(&self) -> bool {
+        self.streams.iter().any(CommandStream::is_starved)
+    }
+
     fn step(&mut self) {
         let tick = self.tick + 1;
         for side in ArmSide::BOTH {
@@ -268,6 +279,10 @@ impl Core {
 
     fn expire_leases(&mut self) {
         for side in ArmSide::BOTH {
+            // An owner whose buffered commands still run is not silent.
+            if self.streams[idx(side)].is_active() {
+                continue;
+            }
             let l = &mut self.leases[idx(side)];
             if l.owner.is_some() && self.tick.saturating_sub(l.last_seen_tick) > self.lease_ticks {
                 tracing::info!(arm = side.name(), owner = ?l.owner, "lease expired");
@@ -477,6 +492,7 @@ pub async fn run(cfg: ArmServiceConfig, ctx: ServiceContext) -> Result<(), Servi
     // stall the 1 kHz loop. States that do not fit are dropped and counted.
     let (tx, rx) = std::sync::mpsc::sync_channel::<[ArmState; 2]>(256);
     let dropped = ctx.health.counter("states_dropped");
+    let deferred = ctx.health.counter("catch_up_deferred");
     let publisher_thread = std::thread::Builder::new()
         .name("arm-publish".into())
         .spawn(move || publish_loop(&rx, &publishers, &published))
@@ -486,7 +502,17 @@ pub async fn run(cfg: ArmServiceConfig, ctx: ServiceContext) -> Result<(), Servi
     let max_catch_up = u64::from(cfg.max_catch_up_ticks.max(1));
     let thread = std::thread::Builder::new()
         .name("arm-control".into())
-        .spawn(move || control_loop(&core_t, &tx, publish_every, max_catch_up, &stop_t, &dropped))
+        .spawn(move || {
+            control_loop(
+                &core_t,
+                &tx,
+                publish_every,
+                max_catch_up,
+                &stop_t,
+                &dropped,
+                &deferred,
+            )
+        })
         .map_err(|e| ServiceError::Config(format!("cannot start the control thread: {e}")))?;
 
     ctx.shutdown.cancelled().await;
@@ -542,6 +568,9 @@ fn publish_loop(
     }
 }
 
+/// Longest wall time late ticks wait for a starved stream's commands before they bridge.
+const STARVED_WAIT: Duration = Duration::from_millis(20);
+
 fn control_loop(
     core: &Mutex<Core>,
     tx: &std::sync::mpsc::SyncSender<[ArmState; 2]>,
@@ -549,9 +578,12 @@ fn control_loop(
     max_catch_up: u64,
     stop: &AtomicBool,
     dropped: &Counter,
+    deferred: &Counter,
 ) {
     let start = lock(core).start;
+    // Tick slots passed: ticks run plus ticks dropped (the slip).
     let mut done: u64 = 0;
+    let mut starved_since: Option<Instant> = None;
     while !stop.load(Ordering::Relaxed) {
         let due = u64::try_from(start.elapsed().as_millis()).unwrap_or(u64::MAX);
         if due <= done {
@@ -559,19 +591,41 @@ fn control_loop(
             std::thread::sleep(next.saturating_duration_since(Instant::now()));
             continue;
         }
-        let mut behind = due - done;
-        if behind > max_catch_up {
+        if due - done > max_catch_up {
             tracing::warn!(
-                skipped = behind - max_catch_up,
+                skipped = due - done - max_catch_up,
                 "control loop late; dropping ticks"
             );
-            lock(core).slip += behind - max_catch_up;
+            lock(core).slip += due - done - max_catch_up;
             done = due - max_catch_up;
-            behind = max_catch_up;
         }
-        for _ in 0..behind {
+        while done < due {
             let states = {
                 let mut c = lock(core);
+                // Catching up after a stall, and a stream's next command is not here: the
+                // stall most likely froze its sender too (one machine), whose burst is on its
+                // way. A simulated arm cannot have moved while it was not scheduled, so the
+                // late ticks wait for the commands (up to STARVED_WAIT of wall time) instead
+                // of extrapolating ahead of the sender into a watchdog stop; if they still do
+                // not come, the late ticks are dropped (the clock slips). Only the tick that is
+                // due now ever bridges a missing command.
+                if due - done > 1 && c.starved() {
+                    let since = *starved_since.get_or_insert_with(Instant::now);
+                    if since.elapsed() < STARVED_WAIT {
+                        drop(c);
+                        deferred.inc();
+                        std::thread::sleep(Duration::from_micros(200));
+                        break;
+                    }
+                    let lost = due - done - 1;
+                    tracing::warn!(
+                        ticks = lost,
+                        "command stream starved while catching up; clock slips"
+                    );
+                    c.slip += lost;
+                    done += lost;
+                }
+                starved_since = None;
                 c.step();
                 if c.tick % publish_every == 0 {
                     Some([c.state(ArmSide::Right), c.state(ArmSide::Left)])

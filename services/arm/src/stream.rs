@@ -160,6 +160,14 @@ impl CommandStream {
         self.offset.is_some() && self.last_executed.is_some()
     }
 
+    /// Whether the stream has started and the next tick's command is not buffered.
+    pub fn is_starved(&self) -> bool {
+        self.has_started()
+            && self
+                .position
+                .is_some_and(|p| !self.buffer.contains_key(&(p + 1)))
+    }
+
     /// The sequence the last tick stood at, while a stream runs.
     pub fn position(&self) -> Option<u64> {
         self.position
@@ -421,10 +429,13 @@ mod tests {
         let out = run(&mut s, 106..=115);
         assert_eq!(out, (10..20).map(Out::Run).collect::<Vec<_>>());
         assert_eq!(s.position(), Some(19));
+        assert!(s.is_starved(), "20 has not arrived");
+        s.push(20, pose(20), 100.3).unwrap();
+        assert!(!s.is_starved());
         let st = s.stats().unwrap();
         assert_eq!(
             (st.received, st.executed, st.bridged_ticks, st.late),
-            (10, 10, 0, 0)
+            (11, 10, 0, 0)
         );
         assert_eq!(st.success_rate, 1.0);
         // The tightest command arrived 5.7 ticks before its tick.

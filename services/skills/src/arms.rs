@@ -2,14 +2,16 @@
 //!
 //! [`ZenohArms`] is the real path: it publishes [`ArmCommand`]s on `<root>/arm/<arm>/command`
 //! and follows `<root>/arm/<arm>/state`, so the arm service may run in this process or on
-//! another machine. [`SimArms`] drives the simulated dual arm of `dqdmp-arm` directly, one
-//! control step per command, so tests (and a machine without the arm service) can execute
-//! skills deterministically and faster than real time.
+//! another machine. Executions stream [`ZenohArms::lead_samples`] ahead of time; the arm
+//! service's jitter buffer runs each command on its own tick. [`SimArms`] drives the
+//! simulated dual arm of `dqdmp-arm` directly, one control step per command: paced at 1 kHz
+//! wall clock (`realtime`), or as fast as it steps, so tests can execute skills
+//! deterministically and faster than real time.
 
 use dqdmp_arm::{ArmSide, DualArm, DualArmConfig, sim::ArmConfig};
 use dqdmp_dq::Udq;
 use dqdmp_msgs::{ArmCommand, ArmState, ArmStatus, Keys, encode, encoding};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
@@ -28,6 +30,9 @@ pub trait ArmLink: Send + Sync + std::fmt::Debug + 'static {
     fn arm_names(&self) -> Vec<String>;
     /// The latest state of an arm and when it arrived.
     fn latest(&self, arm: &str) -> Option<(ArmState, Instant)>;
+    /// Every state of an arm since the last call, oldest first (a bounded backlog: the
+    /// oldest go when nobody takes them).
+    fn take_states(&self, arm: &str) -> Vec<ArmState>;
     /// The arm's model, for plan checks.
     fn model(&self, arm: &str) -> Option<ArmModel>;
     /// Sends one command.
@@ -39,12 +44,21 @@ pub trait ArmLink: Send + Sync + std::fmt::Debug + 'static {
     /// Whether executions must pace themselves at the control rate (false: as fast as the
     /// link steps, for simulation in tests).
     fn realtime(&self) -> bool;
-    /// Whether the arms publish a state per control tick that executions should lock step
-    /// to (send the next command when the arm finished a tick, as a libfranka control
-    /// callback does), rather than to the local clock.
-    fn paced_by_states(&self) -> bool {
-        false
+    /// How many samples ahead of its clock a real-time execution may send: the arms buffer
+    /// them and execute each on its tick, so a late wake-up of the sender costs nothing.
+    fn lead_samples(&self) -> usize {
+        0
     }
+}
+
+/// States kept per arm for [`ArmLink::take_states`] (4 s at 1 kHz).
+const BACKLOG: usize = 4096;
+
+fn push_bounded(q: &mut VecDeque<ArmState>, s: ArmState) {
+    if q.len() == BACKLOG {
+        q.pop_front();
+    }
+    q.push_back(s);
 }
 
 fn side(arm: &str) -> Option<ArmSide> {
@@ -74,6 +88,11 @@ struct SimInner {
     owners: [Option<String>; 2],
     sequence: u64,
     refused: [u64; 2],
+    /// Sequence of the command given this tick, per arm.
+    commanded: [Option<u64>; 2],
+    /// Commands executed since the owner took the arm.
+    executed: [u64; 2],
+    backlog: [VecDeque<ArmState>; 2],
 }
 
 /// The simulated dual arm, stepped by the commands themselves.
@@ -95,6 +114,9 @@ impl SimArms {
                 owners: [None, None],
                 sequence: 0,
                 refused: [0, 0],
+                commanded: [None, None],
+                executed: [0, 0],
+                backlog: Default::default(),
             }),
             cfg,
             realtime,
@@ -113,35 +135,54 @@ impl SimArms {
     }
 }
 
+impl SimInner {
+    fn state(&self, s: ArmSide, stream_sequence: Option<u64>) -> ArmState {
+        let i = SimArms::idx(s);
+        let snap = dqdmp_arm::ArmBackend::snapshot(self.dual.arm(s));
+        let pose = self.dual.to_world(s, &snap.pose);
+        // One command per step, no transport: every command runs on its tick.
+        let stream = (self.executed[i] > 0).then(|| dqdmp_msgs::StreamStats {
+            received: self.executed[i],
+            executed: self.executed[i],
+            max_arrival_gap_ms: 1.0,
+            success_rate: 1.0,
+            min_success_rate: 1.0,
+            ..dqdmp_msgs::StreamStats::default()
+        });
+        ArmState {
+            sequence: self.sequence,
+            time_ns: dqdmp_msgs::unix_ns(),
+            pose,
+            q: snap.q,
+            dq: snap.dq,
+            tracking_error_m: snap.tracking_error_translation,
+            tracking_error_rad: snap.tracking_error_rotation,
+            status: status_of(snap.status, snap.error.is_some()),
+            error: snap.error.map(|v| v.error.name().to_owned()),
+            owner: self.owners[i].clone(),
+            refused_commands: self.refused[i],
+            stream_sequence,
+            stream,
+        }
+    }
+}
+
 impl ArmLink for SimArms {
     fn arm_names(&self) -> Vec<String> {
         vec!["left".into(), "right".into()]
     }
 
+    fn take_states(&self, arm: &str) -> Vec<ArmState> {
+        let Some(s) = side(arm) else {
+            return Vec::new();
+        };
+        self.lock().backlog[Self::idx(s)].drain(..).collect()
+    }
+
     fn latest(&self, arm: &str) -> Option<(ArmState, Instant)> {
         let s = side(arm)?;
         let g = self.lock();
-        let b = g.dual.arm(s);
-        let snap = dqdmp_arm::ArmBackend::snapshot(b);
-        let pose = g.dual.to_world(s, &snap.pose);
-        Some((
-            ArmState {
-                sequence: g.sequence,
-                time_ns: dqdmp_msgs::unix_ns(),
-                pose,
-                q: snap.q,
-                dq: snap.dq,
-                tracking_error_m: snap.tracking_error_translation,
-                tracking_error_rad: snap.tracking_error_rotation,
-                status: status_of(snap.status, snap.error.is_some()),
-                error: snap.error.map(|v| v.error.name().to_owned()),
-                owner: g.owners[Self::idx(s)].clone(),
-                refused_commands: g.refused[Self::idx(s)],
-                stream_sequence: None,
-                stream: None,
-            },
-            Instant::now(),
-        ))
+        Some((g.state(s, None), Instant::now()))
     }
 
     fn model(&self, arm: &str) -> Option<ArmModel> {
@@ -163,20 +204,36 @@ impl ArmLink for SimArms {
             g.refused[i] += 1;
             return Err(format!("arm {arm} is leased by {o}"));
         }
-        g.owners[i] = Some(cmd.owner.clone());
+        if g.owners[i].as_deref() != Some(cmd.owner.as_str()) {
+            g.owners[i] = Some(cmd.owner.clone());
+            g.executed[i] = 0;
+        }
         let r =
             g.dual
                 .command_pose_world(s, &cmd.pose.to_array(), dqdmp_arm::panda::CONTROL_PERIOD);
-        if r.is_err() {
-            g.refused[i] += 1;
+        match r {
+            Ok(()) => {
+                g.executed[i] += 1;
+                g.commanded[i] = Some(cmd.sequence);
+                Ok(())
+            }
+            Err(e) => {
+                g.refused[i] += 1;
+                Err(e.to_string())
+            }
         }
-        r.map_err(|e| e.to_string())
     }
 
     fn tick(&self) {
         let mut g = self.lock();
         g.dual.step();
         g.sequence += 1;
+        for s in ArmSide::BOTH {
+            let i = Self::idx(s);
+            let seq = g.commanded[i].take();
+            let st = g.state(s, seq);
+            push_bounded(&mut g.backlog[i], st);
+        }
     }
 
     fn release(&self, arm: &str) {
@@ -200,11 +257,25 @@ impl ArmLink for SimArms {
     }
 }
 
-type StateMap = Arc<Mutex<BTreeMap<String, (ArmState, Instant)>>>;
+#[derive(Debug, Default)]
+struct Followed {
+    latest: BTreeMap<String, (ArmState, Instant)>,
+    backlog: BTreeMap<String, VecDeque<ArmState>>,
+}
+
+type StateMap = Arc<Mutex<Followed>>;
+
+/// Samples an execution streams ahead over Zenoh by default (150 ms): with the arm service's
+/// 5 ms jitter buffer, the sender may stall 155 ms before the arm misses a command, and
+/// another 20 ms (bridged) before the watchdog stops it. A loaded 2-core machine was seen to
+/// stall single threads for 100 ms. The cost: a cancel stops the arm only after the buffered
+/// samples (of the checked plan) and the watchdog, ≤ 170 ms.
+pub const DEFAULT_LEAD_SAMPLES: usize = 150;
 
 /// The arms over Zenoh: commands published, states followed.
 pub struct ZenohArms {
     states: StateMap,
+    lead: usize,
     publishers: BTreeMap<String, zenoh::pubsub::Publisher<'static>>,
     _sub: zenoh::pubsub::Subscriber<()>,
     cfg: DualArmConfig,
@@ -239,9 +310,9 @@ impl ZenohArms {
                 };
                 match dqdmp_msgs::decode_sample::<ArmState>(&sample) {
                     Ok(s) => {
-                        st.lock()
-                            .unwrap_or_else(|p| p.into_inner())
-                            .insert(arm, (s, Instant::now()));
+                        let mut g = st.lock().unwrap_or_else(|p| p.into_inner());
+                        push_bounded(g.backlog.entry(arm.clone()).or_default(), s.clone());
+                        g.latest.insert(arm, (s, Instant::now()));
                     }
                     Err(e) => tracing::debug!(error = %e, "dropping undecodable arm state"),
                 }
@@ -262,10 +333,18 @@ impl ZenohArms {
         }
         Ok(Self {
             states,
+            lead: DEFAULT_LEAD_SAMPLES,
             publishers,
             _sub: sub,
             cfg,
         })
+    }
+
+    /// Streams `samples` ahead instead of [`DEFAULT_LEAD_SAMPLES`]; at most the arm service's
+    /// `max_lead_ms`.
+    pub fn with_lead(mut self, samples: usize) -> Self {
+        self.lead = samples;
+        self
     }
 }
 
@@ -278,8 +357,19 @@ impl ArmLink for ZenohArms {
         self.states
             .lock()
             .unwrap_or_else(|p| p.into_inner())
+            .latest
             .get(arm)
             .cloned()
+    }
+
+    fn take_states(&self, arm: &str) -> Vec<ArmState> {
+        self.states
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .backlog
+            .get_mut(arm)
+            .map(|q| q.drain(..).collect())
+            .unwrap_or_default()
     }
 
     fn model(&self, arm: &str) -> Option<ArmModel> {
@@ -305,7 +395,7 @@ impl ArmLink for ZenohArms {
         true
     }
 
-    fn paced_by_states(&self) -> bool {
-        true
+    fn lead_samples(&self) -> usize {
+        self.lead
     }
 }

@@ -2,17 +2,28 @@
 //! report.
 //!
 //! The stream runs on its own thread with absolute deadlines (a late tick does not delay the
-//! ones after it). Every tick sends one command per arm, then reads the arms' latest states:
-//! a latched arm error or a lost lease fails the execution at once and stops streaming, so the
-//! arm's watchdog brings it to rest; a cancel does the same. The report compares what the
-//! arms did with what was planned and with the demonstration.
+//! ones after it): sample `k` of the plan goes out as command sequence `k` at
+//! `t0 + (k − lead) ms`, where `lead` is how far ahead the link lets it stream
+//! ([`ArmLink::lead_samples`]; the arm service buffers early commands and executes each on
+//! the tick its sequence names). Streaming ahead is what makes a precomputed plan immune to a
+//! late wake-up of this thread on a loaded machine: the arm still has the next samples. The
+//! price is that a cancel takes effect after the buffered samples (≤ `lead` ms of the checked
+//! plan) and the arm's 20 ms watchdog.
+//!
+//! The execution follows every state the arms publish, each naming the command sequence its
+//! tick executed (`stream_sequence`), so tracking and the relative pose between the arms are
+//! judged against the plan sample that was actually executed, whatever the buffering delay. A
+//! latched arm error, a lost lease or a watchdog stop fails the execution at once and stops
+//! streaming; a cancel does the same. The execution ends when every arm has executed the last
+//! sample. The report compares what the arms did with what was planned and with the
+//! demonstration, and shows the command stream's timing as the arm saw it.
 
 use crate::arms::ArmLink;
 use crate::plan::{DT, Plan};
 use dqdmp_dmp::io::Sample;
 use dqdmp_dmp::skill::pose_error;
 use dqdmp_dq::Udq;
-use dqdmp_msgs::{ArmCommand, ExecutionState, ExecutionStatus};
+use dqdmp_msgs::{ArmCommand, ArmState, ExecutionState, ExecutionStatus, StreamStats};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -36,6 +47,10 @@ pub struct ArmReport {
     pub error: Option<String>,
     /// Commands the link refused.
     pub refused_commands: u64,
+    /// How the command stream reached the arm (arrival gaps, bridged and late commands,
+    /// success rate), from the arm's last state of the execution; `None` for links without a
+    /// transport.
+    pub stream: Option<StreamStats>,
 }
 
 /// Relative pose between the two arms against the demonstration's, over the rollout.
@@ -76,7 +91,10 @@ pub struct Report {
     pub approach_s: f64,
     /// Commands sent per arm.
     pub commands: usize,
-    /// Latest a tick started after its deadline, ms (real-time links only).
+    /// How far ahead of its execution tick each command was sent, ms.
+    pub lead_ms: f64,
+    /// Latest a command went out after its send time, ms (real-time links only): the
+    /// sender's own jitter, which the lead and the arm's buffer absorb.
     pub max_tick_lateness_ms: f64,
     /// Per-arm tracking.
     pub arms: BTreeMap<String, ArmReport>,
@@ -165,6 +183,172 @@ pub struct Job {
     pub demo: Vec<Vec<Sample>>,
 }
 
+/// What the execution learns from the arms' states.
+struct Monitor<'a> {
+    job: &'a Job,
+    owner: &'a str,
+    two: bool,
+    sums: Vec<(f64, f64, usize)>,
+    reports: Vec<ArmReport>,
+    /// Per arm: the last executed sequence seen, and whether a state of ours was seen.
+    position: Vec<Option<u64>>,
+    seen: Vec<bool>,
+    last: Vec<Option<ArmState>>,
+    /// Measured poses by sequence, waiting for the other arm's state of the same tick.
+    pending: Vec<BTreeMap<u64, Udq>>,
+    rel: RelativeReport,
+    rel_sum: f64,
+    rel_n: usize,
+}
+
+impl<'a> Monitor<'a> {
+    fn new(job: &'a Job, owner: &'a str) -> Self {
+        let n_arms = job.arms.len();
+        let two = n_arms == 2 && job.demo.len() == 2;
+        Self {
+            job,
+            owner,
+            two,
+            sums: vec![(0.0, 0.0, 0); n_arms],
+            reports: vec![ArmReport::default(); n_arms],
+            position: vec![None; n_arms],
+            seen: vec![false; n_arms],
+            last: vec![None; n_arms],
+            pending: vec![BTreeMap::new(); n_arms],
+            rel: RelativeReport {
+                frame: if two {
+                    format!("{} in {}", job.arms[1], job.arms[0])
+                } else {
+                    String::new()
+                },
+                ..RelativeReport::default()
+            },
+            rel_sum: 0.0,
+            rel_n: 0,
+        }
+    }
+
+    /// The lowest sequence every arm has executed.
+    fn executed(&self) -> Option<u64> {
+        self.position.iter().copied().min().flatten()
+    }
+
+    /// Takes the arms' new states; `Err` ends the execution.
+    fn absorb(&mut self, link: &dyn ArmLink) -> Result<(), (ExecutionState, String)> {
+        let n = self.job.plan.streams.first().map_or(0, Vec::len) as u64;
+        for a in 0..self.job.arms.len() {
+            for st in link.take_states(&self.job.arms[a]) {
+                self.state(a, st, n)?;
+            }
+        }
+        if self.two {
+            self.pair();
+        }
+        Ok(())
+    }
+
+    fn state(&mut self, a: usize, st: ArmState, n: u64) -> Result<(), (ExecutionState, String)> {
+        let arm = &self.job.arms[a];
+        if let Some(e) = &st.error {
+            self.reports[a].error = Some(e.clone());
+            self.last[a] = Some(st.clone());
+            return Err((
+                ExecutionState::Failed,
+                format!("arm {arm} stopped with {e}"),
+            ));
+        }
+        let ours = st.owner.as_deref() == Some(self.owner);
+        if !ours {
+            if self.seen[a] {
+                return Err((
+                    ExecutionState::Failed,
+                    format!(
+                        "arm {arm} was taken over by {}",
+                        st.owner.as_deref().unwrap_or("nobody (lease expired)")
+                    ),
+                ));
+            }
+            // A state from before our first command arrived.
+            return Ok(());
+        }
+        self.seen[a] = true;
+        match st.stream_sequence {
+            Some(q) if q < n => {
+                let s = &mut self.sums[a];
+                s.0 += st.tracking_error_m * st.tracking_error_m;
+                s.1 += st.tracking_error_rad * st.tracking_error_rad;
+                s.2 += 1;
+                let r = &mut self.reports[a];
+                r.tracking_error_max_m = r.tracking_error_max_m.max(st.tracking_error_m);
+                r.tracking_error_max_rad = r.tracking_error_max_rad.max(st.tracking_error_rad);
+                self.position[a] = Some(self.position[a].map_or(q, |p| p.max(q)));
+                if self.two {
+                    self.pending[a].insert(q, st.pose);
+                }
+            }
+            // Holding the last sample after the plan (extrapolated at rest).
+            Some(_) => {}
+            None => {
+                if self.position[a].is_some_and(|p| p + 1 < n) {
+                    self.last[a] = Some(st.clone());
+                    return Err((
+                        ExecutionState::Failed,
+                        format!(
+                            "arm {arm} stopped the stream at sequence {} of {n}: its commands came too late (watchdog)",
+                            self.position[a].unwrap_or(0)
+                        ),
+                    ));
+                }
+            }
+        }
+        self.reports[a].stream = st.stream;
+        self.last[a] = Some(st);
+        Ok(())
+    }
+
+    /// Relative pose of states of one tick (same sequence) against the demonstration.
+    fn pair(&mut self) {
+        let job = self.job;
+        let ap = job.plan.approach_len as u64;
+        let common: Vec<u64> = self.pending[0]
+            .keys()
+            .filter(|q| self.pending[1].contains_key(q))
+            .copied()
+            .collect();
+        for q in common {
+            let (Some(m0), Some(m1)) = (self.pending[0].remove(&q), self.pending[1].remove(&q))
+            else {
+                continue;
+            };
+            if q < ap {
+                continue;
+            }
+            let k = q as usize;
+            let td = (q - ap) as f64 * DT / job.plan.tau;
+            if let (Some(d0), Some(d1)) =
+                (interpolate(&job.demo[0], td), interpolate(&job.demo[1], td))
+            {
+                let want = relative(&d0, &d1);
+                let planned = relative(&job.plan.streams[0][k], &job.plan.streams[1][k]);
+                let (pp, pr) = pose_error(&planned, &want);
+                let rel = &mut self.rel;
+                rel.planned_max_position_error_m = rel.planned_max_position_error_m.max(pp);
+                rel.planned_max_rotation_error_rad = rel.planned_max_rotation_error_rad.max(pr);
+                let (mp, mr) = pose_error(&relative(&m0, &m1), &want);
+                rel.max_position_error_m = rel.max_position_error_m.max(mp);
+                rel.max_rotation_error_rad = rel.max_rotation_error_rad.max(mr);
+                self.rel_sum += mp * mp;
+                self.rel_n += 1;
+            }
+        }
+        // A state whose partner was dropped in transit never pairs: forget it after a while.
+        let horizon = self.executed().unwrap_or(0).saturating_sub(1000);
+        for p in &mut self.pending {
+            p.retain(|q, _| *q >= horizon);
+        }
+    }
+}
+
 /// Runs `job` to its end on the calling thread; `on_progress` is called about 10 times a
 /// second and at the end.
 pub fn run(
@@ -175,10 +359,12 @@ pub fn run(
 ) -> Report {
     let owner = format!("skill/{}", job.id);
     let n = job.plan.streams.first().map_or(0, Vec::len);
-    let n_arms = job.arms.len();
     let realtime = link.realtime();
-    let paced = link.paced_by_states();
-    let mut last_seq = link.latest(&job.arms[0]).map(|(s, _)| s.sequence);
+    let lead = if realtime { link.lead_samples() } else { 0 };
+    for arm in &job.arms {
+        // States from before this execution.
+        drop(link.take_states(arm));
+    }
     handle.update(|s| {
         s.state = ExecutionState::Running;
         s.message = format!("running at tau = {}", job.plan.tau);
@@ -191,50 +377,31 @@ pub fn run(
         start: job.start.clone(),
         planned_duration_s: n as f64 * DT,
         approach_s: job.plan.approach_len as f64 * DT,
+        lead_ms: lead as f64 * DT * 1e3,
         ..Report::default()
     };
-    let mut sums = vec![(0.0f64, 0.0f64, 0usize); n_arms];
-    let mut arm_reports: Vec<ArmReport> = vec![ArmReport::default(); n_arms];
-    let two = n_arms == 2 && job.demo.len() == 2;
-    let mut rel = RelativeReport {
-        frame: if two {
-            format!("{} in {}", job.arms[1], job.arms[0])
-        } else {
-            String::new()
-        },
-        ..RelativeReport::default()
-    };
-    let mut rel_sum = 0.0;
-    let mut rel_n = 0usize;
+    let mut mon = Monitor::new(&job, &owner);
     let t0 = Instant::now();
     let mut outcome: Result<(), (ExecutionState, String)> = Ok(());
     let mut sent = 0usize;
     let mut last_progress = Instant::now();
+    let mut progress = |mon: &Monitor<'_>, force: bool| {
+        if force || last_progress.elapsed() >= Duration::from_millis(100) {
+            last_progress = Instant::now();
+            let p = mon
+                .executed()
+                .map_or(0.0, |q| (q + 1) as f64 / n.max(1) as f64);
+            handle.update(|s| s.progress = p.clamp(0.0, 1.0));
+            on_progress(&handle.snapshot());
+        }
+    };
     'ticks: for k in 0..n {
         if handle.cancel.load(Ordering::SeqCst) {
             outcome = Err((ExecutionState::Cancelled, "cancelled".into()));
             break;
         }
-        if paced {
-            // Lock step with the arm's control ticks: the next command goes out when the arm
-            // has finished a tick, so two commands never land in one tick and a late wake-up
-            // of this thread stretches the motion instead of making it jump. Without a new
-            // state within a few periods, the clock paces (the arm extrapolates meanwhile).
-            let wait = Instant::now();
-            loop {
-                let seq = link.latest(&job.arms[0]).map(|(s, _)| s.sequence);
-                if seq != last_seq {
-                    last_seq = seq;
-                    break;
-                }
-                if wait.elapsed() > Duration::from_millis(3) {
-                    report.max_tick_lateness_ms = report.max_tick_lateness_ms.max(3.0);
-                    break;
-                }
-                std::thread::sleep(Duration::from_micros(50));
-            }
-        } else if realtime {
-            let deadline = t0 + Duration::from_secs_f64(k as f64 * DT);
+        if realtime {
+            let deadline = t0 + Duration::from_secs_f64(k.saturating_sub(lead) as f64 * DT);
             let now = Instant::now();
             if deadline > now {
                 std::thread::sleep(deadline - now);
@@ -253,7 +420,7 @@ pub fn run(
                 velocity: None,
             };
             if let Err(e) = link.command(arm, &cmd) {
-                arm_reports[a].refused_commands += 1;
+                mon.reports[a].refused_commands += 1;
                 outcome = Err((
                     ExecutionState::Failed,
                     format!("arm {arm} refused a command: {e}"),
@@ -263,77 +430,77 @@ pub fn run(
         }
         link.tick();
         sent = k + 1;
-        let mut measured = Vec::with_capacity(n_arms);
-        for (a, arm) in job.arms.iter().enumerate() {
-            let Some((st, _)) = link.latest(arm) else {
-                measured.push(None);
-                continue;
-            };
-            if let Some(e) = &st.error {
-                arm_reports[a].error = Some(e.clone());
+        if let Err(e) = mon.absorb(link.as_ref()) {
+            outcome = Err(e);
+            break;
+        }
+        // Commands of another owner's lease are refused without a reply: notice by the
+        // absence of our stream in the states.
+        if sent > lead + 300
+            && let Some(a) = mon.seen.iter().position(|s| !s)
+        {
+            let holder = mon.last[a]
+                .as_ref()
+                .and_then(|s| s.owner.clone())
+                .or_else(|| link.latest(&job.arms[a]).and_then(|(s, _)| s.owner));
+            outcome = Err((
+                ExecutionState::Failed,
+                format!(
+                    "arm {} did not take the command stream (lease held by {})",
+                    job.arms[a],
+                    holder.as_deref().unwrap_or("nobody")
+                ),
+            ));
+            break;
+        }
+        progress(&mon, false);
+    }
+    // The arms still have the buffered samples to run: follow them to the last one.
+    if outcome.is_ok() && n > 0 {
+        let sent_at = Instant::now();
+        let limit = Duration::from_secs_f64(lead as f64 * DT) + Duration::from_secs(2);
+        while mon.executed().is_none_or(|q| q + 1 < n as u64) {
+            if handle.cancel.load(Ordering::SeqCst) {
+                outcome = Err((ExecutionState::Cancelled, "cancelled".into()));
+                break;
+            }
+            if sent_at.elapsed() > limit {
                 outcome = Err((
                     ExecutionState::Failed,
-                    format!("arm {arm} stopped with {e}"),
+                    format!(
+                        "the arms did not confirm the end of the stream within {limit:?} (executed up to {:?} of {n})",
+                        mon.executed()
+                    ),
                 ));
-                break 'ticks;
+                break;
             }
-            // A state from before our first command may still show the previous owner.
-            if k > 50
-                && let Some(o) = &st.owner
-                && o != &owner
-            {
-                outcome = Err((
-                    ExecutionState::Failed,
-                    format!("arm {arm} was taken over by {o}"),
-                ));
-                break 'ticks;
+            std::thread::sleep(Duration::from_millis(1));
+            if let Err(e) = mon.absorb(link.as_ref()) {
+                outcome = Err(e);
+                break;
             }
-            let s = &mut sums[a];
-            s.0 += st.tracking_error_m * st.tracking_error_m;
-            s.1 += st.tracking_error_rad * st.tracking_error_rad;
-            s.2 += 1;
-            let r = &mut arm_reports[a];
-            r.tracking_error_max_m = r.tracking_error_max_m.max(st.tracking_error_m);
-            r.tracking_error_max_rad = r.tracking_error_max_rad.max(st.tracking_error_rad);
-            measured.push(Some(st.pose));
-        }
-        let ap = job.plan.approach_len;
-        if two && k >= ap {
-            let td = (k - ap) as f64 * DT / job.plan.tau;
-            if let (Some(d0), Some(d1)) =
-                (interpolate(&job.demo[0], td), interpolate(&job.demo[1], td))
-            {
-                let want = relative(&d0, &d1);
-                let planned = relative(&job.plan.streams[0][k], &job.plan.streams[1][k]);
-                let (pp, pr) = pose_error(&planned, &want);
-                rel.planned_max_position_error_m = rel.planned_max_position_error_m.max(pp);
-                rel.planned_max_rotation_error_rad = rel.planned_max_rotation_error_rad.max(pr);
-                if let [Some(m0), Some(m1)] = measured.as_slice() {
-                    let (mp, mr) = pose_error(&relative(m0, m1), &want);
-                    rel.max_position_error_m = rel.max_position_error_m.max(mp);
-                    rel.max_rotation_error_rad = rel.max_rotation_error_rad.max(mr);
-                    rel_sum += mp * mp;
-                    rel_n += 1;
-                }
-            }
-        }
-        if last_progress.elapsed() >= Duration::from_millis(100) {
-            last_progress = Instant::now();
-            let p = sent as f64 / n.max(1) as f64;
-            handle.update(|s| s.progress = p.clamp(0.0, 1.0));
-            on_progress(&handle.snapshot());
+            progress(&mon, false);
         }
     }
+    let mut arm_reports = std::mem::take(&mut mon.reports);
     for (a, arm) in job.arms.iter().enumerate() {
-        if let Some((st, _)) = link.latest(arm)
-            && let Some(last) = job.plan.streams[a].get(sent.saturating_sub(1))
+        let last = mon.last[a]
+            .clone()
+            .or_else(|| link.latest(arm).map(|(s, _)| s));
+        let executed = mon.position[a].map_or(sent, |q| q as usize + 1);
+        if let Some(st) = last
+            && let Some(planned) = job.plan.streams[a].get(executed.saturating_sub(1))
         {
-            arm_reports[a].final_error_m = pose_error(&st.pose, last).0;
+            arm_reports[a].final_error_m = pose_error(&st.pose, planned).0;
             arm_reports[a].refused_commands =
                 arm_reports[a].refused_commands.max(st.refused_commands);
         }
         link.release(arm);
     }
+    let sums = mon.sums.clone();
+    let (rel_sum, rel_n) = (mon.rel_sum, mon.rel_n);
+    let mut rel = mon.rel.clone();
+    let two = mon.two;
     for (a, r) in arm_reports.iter_mut().enumerate() {
         let (sm, sr, c) = sums[a];
         if c > 0 {

@@ -6,7 +6,9 @@
 //!    service turns them into 1 kHz twist-limited set-points; the skills service records them.
 //! 2. The recording is learned as one coupled DQ-DMP for both arms (K = 25, α_s = 0.1).
 //! 3. The skill is executed on the simulated dual Panda from a new start that keeps the
-//!    relative pose between the arms (moveStart), τ chosen to pass the arm limits.
+//!    relative pose between the arms (moveStart), τ chosen to pass the arm limits: streamed
+//!    in real time at 1 kHz over Zenoh to the arm service (its jitter buffer runs each command
+//!    on its own control tick), or with `--sim-arms` to an in-process arm paced at 1 kHz.
 //! 4. A summary is printed; `report.json` and SVG plots are written to `--out`.
 
 use crate::cmd::up::Embedded;
@@ -42,10 +44,10 @@ pub struct DemoArgs {
     /// Mocap rotation noise (standard deviation per axis), rad.
     #[arg(long, default_value_t = 1e-3)]
     pub noise_rad: f64,
-    /// Execute through the arm service over Zenoh at 1 kHz wall clock, instead of stepping
-    /// the simulated dual arm in process (the default, deterministic on a loaded machine).
+    /// Drive an in-process simulated dual arm, one control step per command (still paced at
+    /// 1 kHz wall clock), instead of streaming to the arm service over Zenoh.
     #[arg(long)]
-    pub zenoh_arms: bool,
+    pub sim_arms: bool,
     /// Zenoh and config flags.
     #[command(flatten)]
     pub common: CommonArgs,
@@ -85,13 +87,7 @@ async fn demo(args: DemoArgs) -> anyhow::Result<ExitCode> {
         ..dqdmp_filter::FilterServiceConfig::default()
     };
     filter.params.sample_rate_hz = Some(MOCAP_RATE_HZ);
-    let sys = Embedded::start(
-        node,
-        data_dir,
-        Some(filter),
-        (!args.zenoh_arms).then_some(false),
-    )
-    .await?;
+    let sys = Embedded::start(node, data_dir, Some(filter), args.sim_arms.then_some(true)).await?;
     let result = scenario(&sys, &args).await;
     sys.stop().await?;
     result
@@ -194,8 +190,13 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     println!(
-        "3/4 executing {} on the simulated dual Panda from a moved start (tau auto)",
-        st.id
+        "3/4 executing {} on the simulated dual Panda from a moved start (tau auto), {}",
+        st.id,
+        if args.sim_arms {
+            "in process at 1 kHz"
+        } else {
+            "streamed at 1 kHz over Zenoh to the arm service"
+        }
     );
     let mut last = -1.0;
     let status = loop {
@@ -239,6 +240,29 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
         rel_rad,
         track * 1e3
     );
+    let planned = f(&report["planned_duration_s"]);
+    println!(
+        "   real time: {:.3} s for {:.3} s planned; sender {:.0} ms ahead, {:.1} ms late at worst",
+        f(&report["duration_s"]),
+        planned,
+        f(&report["lead_ms"]),
+        f(&report["max_tick_lateness_ms"])
+    );
+    for a in ["left", "right"] {
+        let st = &report["arms"][a]["stream"];
+        if st.is_object() {
+            println!(
+                "   {a:>5} arm saw: {} commands, max gap {:.1} ms, min margin {:.1} ms, {} late, {} bridged (longest {}), success rate >= {:.2}",
+                st["received"],
+                f(&st["max_arrival_gap_ms"]),
+                f(&st["min_margin_ms"]),
+                st["late"],
+                st["bridged_ticks"],
+                st["max_bridged_run"],
+                f(&st["min_success_rate"])
+            );
+        }
+    }
     // Files: the report and the plots.
     let stored = sys
         .skills

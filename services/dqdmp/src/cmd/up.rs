@@ -24,8 +24,8 @@ pub struct UpArgs {
     /// Bearer token required on every route but /v1/health.
     #[arg(long, env = "DQDMP_TOKEN")]
     pub token: Option<String>,
-    /// Drive an in-process simulated dual arm, one control step per command, instead of
-    /// running the arm service (no cross-loop timing: for loaded machines and CI).
+    /// Drive an in-process simulated dual arm, one control step per command (paced at 1 kHz
+    /// wall clock), instead of running the arm service and streaming to it over Zenoh.
     #[arg(long)]
     pub sim_arms: bool,
     /// Zenoh and config flags.
@@ -53,10 +53,10 @@ impl std::fmt::Debug for Embedded {
 impl Embedded {
     /// Starts the arm service, the mocap service (when configured), the filter service (when
     /// `filter` is given or configured) and
-    /// the skills service (store under `data_dir`, Zenoh queryables) on `node`. With
-    /// `direct_arms: Some(realtime)`, executions drive an in-process simulated dual arm step by
-    /// step instead of the arm service (deterministic, independent of scheduling; paced at
-    /// 1 kHz wall clock when `realtime`).
+    /// the skills service (store under `data_dir`, Zenoh queryables) on `node`. Executions
+    /// stream to the arm service over Zenoh in real time. With `direct_arms: Some(realtime)`,
+    /// they drive an in-process simulated dual arm step by step instead (paced at 1 kHz wall
+    /// clock when `realtime`, as fast as it steps otherwise).
     pub async fn start(
         node: Node,
         data_dir: PathBuf,
