@@ -11,12 +11,16 @@
 //!   after it arrives; that anchors the stream, and command `s` then runs on tick
 //!   `s + offset`, exactly one sequence step per tick. Early commands (a sender that streams
 //!   ahead, or a burst after a stall) wait in the buffer; the arm executes them on their tick.
-//! - **Missing commands.** A tick whose command is not in the buffer is *bridged* the way the
-//!   FCI bridges a lost packet: with a constant-acceleration model. The buffer synthesises the
-//!   command from the last three (quadratic in translation, constant angular acceleration in
-//!   rotation), and that command goes through the arm's checks like any other, so the finite
-//!   differences stay on a uniform 1 ms grid (differencing the next command over a 2 ms gap
-//!   instead would misplace its velocity by half a period and read as a jerk). A command that
+//! - **Missing commands.** A tick whose command is not in the buffer is *bridged*: the buffer
+//!   synthesises the command as the cubic through the last four *received* commands at their
+//!   sequence times (translation, and the rotation vectors relative to the newest: a
+//!   constant-jerk model, one order above the FCI's constant acceleration), and that command
+//!   goes through the arm's checks like any other, so the finite differences stay on a uniform
+//!   1 ms grid. Only received commands are fitted, so errors of synthesised ones never feed
+//!   back into the next gap. Differencing the next command over
+//!   a 2 ms gap instead would misplace its velocity by half a period, and a lower-order model
+//!   leaves an error that the third difference at the resumption multiplies (jerk ∝ g³ for a
+//!   gap of g ticks with constant acceleration; the cubic leaves only the snap). A command that
 //!   arrives after its tick has passed is dropped and counted as late.
 //! - **Watchdog.** After [`StreamConfig::watchdog_ticks`] bridged ticks in a row (the arm's
 //!   `watchdog_timeout`, 20 ms) the stream ends and the arm stops within its limits and holds.
@@ -122,8 +126,8 @@ pub struct CommandStream {
     buffer: BTreeMap<u64, Udq>,
     position: Option<u64>,
     last_executed: Option<u64>,
-    /// The last three executed poses (newest last), for the extrapolation.
-    history: VecDeque<Udq>,
+    /// The last four received and executed commands (newest last), for the extrapolation.
+    history: VecDeque<(u64, Udq)>,
     /// Bridged ticks since the last received command.
     run: u64,
     last_arrival: Option<f64>,
@@ -141,7 +145,7 @@ impl CommandStream {
             buffer: BTreeMap::new(),
             position: None,
             last_executed: None,
-            history: VecDeque::with_capacity(3),
+            history: VecDeque::with_capacity(4),
             run: 0,
             last_arrival: None,
             window: VecDeque::with_capacity(SUCCESS_WINDOW),
@@ -285,8 +289,7 @@ impl CommandStream {
                 self.end();
                 return Ok(TickCommand::Stop);
             }
-            let pose = self.extrapolate();
-            self.executed(pose);
+            let pose = self.extrapolate(seq);
             return Ok(TickCommand::Execute {
                 pose,
                 bridged: true,
@@ -298,7 +301,7 @@ impl CommandStream {
         }
         self.record(true);
         self.last_executed = Some(seq);
-        self.executed(pose);
+        self.executed(seq, pose);
         // The window is 100 ticks from the start: ticks before the stream count as served, so
         // a new stream is judged on its losses, not on its short history.
         let rate =
@@ -326,34 +329,40 @@ impl CommandStream {
         })
     }
 
-    fn executed(&mut self, pose: Udq) {
-        if self.history.len() == 3 {
+    fn executed(&mut self, seq: u64, pose: Udq) {
+        if self.history.len() == 4 {
             self.history.pop_front();
         }
-        self.history.push_back(pose);
+        self.history.push_back((seq, pose));
     }
 
-    /// The next pose of the constant-acceleration model through the last three poses: the
-    /// translation's second difference and the rotation increment's change stay as they were.
-    fn extrapolate(&self) -> Udq {
-        let h: Vec<&Udq> = self.history.iter().collect();
-        match h.as_slice() {
-            [] => Udq::identity(),
-            [p] => **p,
-            [a, b] => {
-                let (ra, rb) = (a.rotation(), b.rotation());
-                let t = 2.0 * b.translation() - a.translation();
-                Udq::from_rt(&((rb * ra.inverse()) * rb), &t)
-            }
-            [a, b, c, ..] => {
-                let (ra, rb, rc) = (a.rotation(), b.rotation(), c.rotation());
-                let w0 = (rb * ra.inverse()).scaled_axis();
-                let w1 = (rc * rb.inverse()).scaled_axis();
-                let r = UnitQuaternion::from_scaled_axis(2.0 * w1 - w0) * rc;
-                let t = 3.0 * c.translation() - 3.0 * b.translation() + a.translation();
-                Udq::from_rt(&r, &t)
-            }
+    /// The pose at `seq` of the Lagrange polynomial through the received history (cubic with
+    /// four commands, lower with fewer), in sequence time.
+    fn extrapolate(&self, seq: u64) -> Udq {
+        let Some(&(newest, last)) = self.history.back() else {
+            return Udq::identity();
+        };
+        // Sequence times relative to the newest command: small exact integers.
+        let x: Vec<f64> = self
+            .history
+            .iter()
+            .map(|(q, _)| -((newest - q) as f64))
+            .collect();
+        let at = seq.saturating_sub(newest) as f64;
+        let r_last = last.rotation();
+        let mut t = nalgebra::Vector3::zeros();
+        let mut w = nalgebra::Vector3::zeros();
+        for (i, (_, p)) in self.history.iter().enumerate() {
+            let l: f64 = x
+                .iter()
+                .enumerate()
+                .filter(|(k, _)| *k != i)
+                .map(|(_, xk)| (at - xk) / (x[i] - xk))
+                .product();
+            t += l * p.translation();
+            w += l * (p.rotation() * r_last.inverse()).scaled_axis();
         }
+        Udq::from_rt(&(UnitQuaternion::from_scaled_axis(w) * r_last), &t)
     }
 
     /// The stream is over (the arm stopped, the lease expired, an error): the next command
@@ -375,18 +384,18 @@ mod tests {
     use super::*;
     use nalgebra::Vector3;
 
-    /// A constant-acceleration screw: x = 1e-6 q² m and a turn of 1e-5 q² rad about z, so the
+    /// A constant-jerk screw: x = 1e-7 q³ m and a turn of 1e-7 q³ rad about z, so the
     /// extrapolation is exact.
     fn pose(seq: u64) -> Udq {
         let q = seq as f64;
         Udq::from_rt(
-            &UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 1e-5 * q * q),
-            &Vector3::new(1e-6 * q * q, 0.2, 0.3),
+            &UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 1e-7 * q * q * q),
+            &Vector3::new(1e-7 * q * q * q, 0.2, 0.3),
         )
     }
 
     fn seq_of(p: &Udq) -> u64 {
-        (p.translation().x / 1e-6).sqrt().round() as u64
+        (p.translation().x / 1e-7).cbrt().round() as u64
     }
 
     #[derive(Debug, PartialEq)]
@@ -444,34 +453,35 @@ mod tests {
     }
 
     #[test]
-    fn missing_commands_are_bridged_with_constant_acceleration() {
+    fn missing_commands_are_bridged_with_constant_jerk() {
         let mut s = CommandStream::new(StreamConfig {
             delay_ticks: 2,
             ..StreamConfig::default()
         });
-        for q in 0..3 {
-            s.push(q, pose(q), q as f64 + 0.5).unwrap(); // 0 due on tick 3
+        for q in 1..5 {
+            s.push(q, pose(q), q as f64 - 0.5).unwrap(); // 1 due on tick 3
         }
-        // 3 and 4 are lost; 5 arrives in time.
-        s.push(5, pose(5), 5.5).unwrap();
-        let out = run(&mut s, 3..=8);
+        // 5 and 6 are lost; 7 arrives in time.
+        s.push(7, pose(7), 6.5).unwrap();
+        let out = run(&mut s, 3..=9);
         assert_eq!(
             out,
             vec![
-                Out::Run(0),
                 Out::Run(1),
                 Out::Run(2),
-                Out::Bridged(3),
-                Out::Bridged(4),
-                Out::Run(5)
+                Out::Run(3),
+                Out::Run(4),
+                Out::Bridged(5),
+                Out::Bridged(6),
+                Out::Run(7)
             ]
         );
         // A late command (its tick passed) is dropped and counted.
         assert_eq!(
-            s.push(4, pose(4), 8.2),
+            s.push(6, pose(6), 9.2),
             Err(StreamRefusal::Late {
-                sequence: 4,
-                position: 5
+                sequence: 6,
+                position: 7
             })
         );
         let st = s.stats().unwrap();
@@ -483,13 +493,13 @@ mod tests {
                 st.max_bridged_run,
                 st.late
             ),
-            (4, 4, 2, 2, 1)
+            (5, 5, 2, 2, 1)
         );
         // Two of the (pre-filled) 100 ticks failed.
         assert!((st.success_rate - 0.98).abs() < 1e-12);
         // Arrival gaps 1 and 3 ticks; the late one does not count as an arrival.
         assert!((st.max_arrival_gap_ms - 3.0).abs() < 1e-9);
-        assert!((st.min_margin_ms - (7.0 - 8.2)).abs() < 1e-9, "{st:?}");
+        assert!((st.min_margin_ms - (8.0 - 9.2)).abs() < 1e-9, "{st:?}");
     }
 
     #[test]
