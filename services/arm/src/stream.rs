@@ -47,6 +47,11 @@ use std::collections::{BTreeMap, VecDeque};
 /// Ticks in libfranka's success-rate window.
 pub const SUCCESS_WINDOW: usize = 100;
 
+/// Sequence steps after a stream's first command before arrival margins count as steady:
+/// a sender that streams ahead sends its first samples in one burst, whose margins grow from
+/// the buffer delay by construction and say nothing about its jitter.
+pub const STARTUP_STEPS: u64 = 1000;
+
 /// Settings of a [`CommandStream`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StreamConfig {
@@ -130,6 +135,10 @@ pub struct CommandStream {
     history: VecDeque<(u64, Udq)>,
     /// Bridged ticks since the last received command.
     run: u64,
+    /// Sequence of the stream's first command.
+    first: u64,
+    /// Whether `min_margin_ms` covers steady-state arrivals only.
+    steady: bool,
     last_arrival: Option<f64>,
     window: VecDeque<bool>,
     window_hits: usize,
@@ -147,6 +156,8 @@ impl CommandStream {
             last_executed: None,
             history: VecDeque::with_capacity(4),
             run: 0,
+            first: 0,
+            steady: false,
             last_arrival: None,
             window: VecDeque::with_capacity(SUCCESS_WINDOW),
             window_hits: 0,
@@ -196,17 +207,19 @@ impl CommandStream {
             None => {
                 let o = next_tick + i128::from(self.cfg.delay_ticks) - i128::from(sequence);
                 self.begin(o);
+                self.first = sequence;
                 o
             }
         };
         let due = i128::from(sequence) + offset;
         let margin_ms = (due as f64 - now) * CONTROL_PERIOD * 1e3;
-        let stats = self.stats.get_or_insert_with(StreamStats::default);
         if let Some(position) = self.position
             && sequence <= position
         {
-            stats.late += 1;
-            stats.min_margin_ms = stats.min_margin_ms.min(margin_ms);
+            self.note_margin(sequence, margin_ms, true);
+            if let Some(st) = &mut self.stats {
+                st.late += 1;
+            }
             return Err(StreamRefusal::Late { sequence, position });
         }
         let ahead = due - next_tick;
@@ -221,12 +234,10 @@ impl CommandStream {
             return Err(StreamRefusal::Duplicate(sequence));
         }
         self.buffer.insert(sequence, pose);
+        let first_arrival = self.last_arrival.is_none();
+        self.note_margin(sequence, margin_ms, !first_arrival);
+        let stats = self.stats.get_or_insert_with(StreamStats::default);
         stats.received += 1;
-        stats.min_margin_ms = if stats.received == 1 {
-            margin_ms
-        } else {
-            stats.min_margin_ms.min(margin_ms)
-        };
         if let Some(prev) = self.last_arrival {
             stats.max_arrival_gap_ms = stats
                 .max_arrival_gap_ms
@@ -236,7 +247,23 @@ impl CommandStream {
         Ok(())
     }
 
+    /// Folds an arrival margin into `min_margin_ms`: over the whole stream until the first
+    /// steady-state arrival (after [`STARTUP_STEPS`]), over steady-state arrivals from then.
+    fn note_margin(&mut self, sequence: u64, margin_ms: f64, fold: bool) {
+        let Some(st) = &mut self.stats else { return };
+        let steady = sequence.saturating_sub(self.first) >= STARTUP_STEPS;
+        if steady && !self.steady {
+            self.steady = true;
+            st.min_margin_ms = margin_ms;
+        } else if (steady || !self.steady) && fold {
+            st.min_margin_ms = st.min_margin_ms.min(margin_ms);
+        } else if !fold {
+            st.min_margin_ms = margin_ms;
+        }
+    }
+
     fn begin(&mut self, offset: i128) {
+        self.steady = false;
         self.offset = Some(offset);
         self.buffer.clear();
         self.position = None;
@@ -550,6 +577,24 @@ mod tests {
         let st = s.stats().unwrap();
         assert_eq!((st.bridged_ticks, st.max_bridged_run), (15, 15));
         assert!((st.min_success_rate - 0.85).abs() < 1e-12, "{st:?}");
+    }
+
+    #[test]
+    fn the_margin_is_judged_after_the_start_up_burst() {
+        let mut s = CommandStream::new(StreamConfig::default());
+        // A sender 30 samples ahead: its first 30 go out at once at t = 0.
+        for q in 0..1200u64 {
+            s.push(q, pose(q), q.saturating_sub(30) as f64).unwrap();
+        }
+        // Sequence q runs on tick q + 6; in steady state it arrives at q − 30.
+        let st = s.stats().unwrap();
+        assert!((st.min_margin_ms - 36.0).abs() < 1e-9, "{st:?}");
+        // A short stream keeps the start-up figure (the anchoring command: 6 ticks).
+        let mut s = CommandStream::new(StreamConfig::default());
+        for q in 0..100u64 {
+            s.push(q, pose(q), q.saturating_sub(30) as f64).unwrap();
+        }
+        assert!((s.stats().unwrap().min_margin_ms - 6.0).abs() < 1e-9);
     }
 
     #[test]

@@ -223,7 +223,9 @@ pub struct StreamStats {
     pub late: u64,
     /// Largest interval between two consecutive arrivals, ms (1 for an even 1 kHz stream).
     pub max_arrival_gap_ms: f64,
-    /// Smallest time by which a command arrived before its tick, ms (negative: late).
+    /// Smallest time by which a command arrived before its tick, ms (negative: late); after the
+    /// first second of the stream once it is that long (a sender streaming ahead starts with a
+    /// burst whose margins are small by construction).
     pub min_margin_ms: f64,
     /// Fraction of the last 100 ticks that executed their own command (libfranka's
     /// `control_command_success_rate`; ticks before the stream count as served).

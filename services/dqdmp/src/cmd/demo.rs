@@ -232,13 +232,13 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
         && rel_rad <= 0.01
         && track < 1e-3;
     println!(
-        "4/4 {}: tau = {}, {:.2} s; relative pose vs demonstration {:.3} mm / {:.4} rad max (limit 1 mm / 0.01 rad); tracking {:.3} mm max",
+        "4/4 {}: tau = {}, {:.2} s; relative pose vs demonstration {:.3} mm / {:.4} rad max (limit 1 mm / 0.01 rad); tracking {:.2} µm max",
         crate_state(status.state),
         f(&report["tau"]),
         f(&report["duration_s"]),
         rel_m * 1e3,
         rel_rad,
-        track * 1e3
+        track * 1e6
     );
     let planned = f(&report["planned_duration_s"]);
     println!(
