@@ -350,7 +350,7 @@ impl<'a> Monitor<'a> {
 }
 
 /// Runs `job` to its end on the calling thread; `on_progress` is called about 10 times a
-/// second and at the end.
+/// second and once with the final status, before the handle shows it.
 pub fn run(
     job: Job,
     link: Arc<dyn ArmLink>,
@@ -523,21 +523,23 @@ pub fn run(
         Err(e) => e,
     };
     report.state = crate::service::state_name(state).to_owned();
-    let json = serde_json::to_string(&report).ok();
-    handle.update(|s| {
-        s.state = state;
-        s.message = message.clone();
-        if state == ExecutionState::Succeeded {
-            s.progress = 1.0;
-        }
-        s.report_json = json;
-    });
+    let mut last = handle.snapshot();
+    last.state = state;
+    last.message = message.clone();
+    if state == ExecutionState::Succeeded {
+        last.progress = 1.0;
+    }
+    last.report_json = serde_json::to_string(&report).ok();
     match state {
         ExecutionState::Succeeded => {
             tracing::info!(id = %job.id, duration_s = report.duration_s, "execution succeeded")
         }
         _ => tracing::warn!(id = %job.id, %message, "execution ended"),
     }
-    on_progress(&handle.snapshot());
+    // The final status is stored (and the arms released) before anyone polling this handle can
+    // see it: a client that reads `succeeded` and at once starts the next execution, or a
+    // crash right after, never finds a state the store does not have.
+    on_progress(&last);
+    handle.update(|s| *s = last);
     report
 }

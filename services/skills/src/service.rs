@@ -537,33 +537,70 @@ impl Skills {
         let spawned = std::thread::Builder::new()
             .name(format!("run-{id}"))
             .spawn(move || {
-                let persisted = Mutex::new((ExecutionState::Pending, std::time::Instant::now()));
-                let persist = |st: &ExecutionStatus| {
-                    let mut last = lock(&persisted);
-                    let finished =
-                        !matches!(st.state, ExecutionState::Pending | ExecutionState::Running);
-                    if finished || st.state != last.0 || last.1.elapsed() >= PERSIST_PERIOD {
-                        *last = (st.state, std::time::Instant::now());
-                        if let Err(e) = store.update_execution(st) {
-                            tracing::error!(id = %st.id, error = %e, "cannot store the execution status");
+                // Storing and publishing the status is I/O (an SQLite commit waits for fsync,
+                // which takes seconds while the disk is busy), so it runs on its own thread:
+                // the streaming thread only hands statuses over and never stalls on them. The
+                // final status is waited for, so it is stored before anyone can see it.
+                let (tx, rx) = std::sync::mpsc::channel::<(
+                    ExecutionStatus,
+                    Option<std::sync::mpsc::Sender<()>>,
+                )>();
+                let writer = std::thread::Builder::new()
+                    .name(format!("status-{id2}"))
+                    .spawn(move || {
+                        let mut last = (ExecutionState::Pending, std::time::Instant::now());
+                        while let Ok((mut st, mut ack)) = rx.recv() {
+                            // Only the newest of a backlog matters.
+                            while ack.is_none()
+                                && let Ok(newer) = rx.try_recv()
+                            {
+                                (st, ack) = newer;
+                            }
+                            let finished = ack.is_some();
+                            if finished
+                                || st.state != last.0
+                                || last.1.elapsed() >= PERSIST_PERIOD
+                            {
+                                last = (st.state, std::time::Instant::now());
+                                if let Err(e) = store.update_execution(&st) {
+                                    tracing::error!(id = %st.id, error = %e, "cannot store the execution status");
+                                }
+                            }
+                            if let Some((session, keys)) = &publisher
+                                && let (Ok(key), Ok(bytes)) =
+                                    (keys.execution(&st.id), dqdmp_msgs::encode(&st))
+                            {
+                                use zenoh::Wait;
+                                let _ = session
+                                    .put(key, bytes)
+                                    .encoding(dqdmp_msgs::encoding::<ExecutionStatus>())
+                                    .wait();
+                            }
+                            if let Some(ack) = ack {
+                                let _ = ack.send(());
+                            }
                         }
-                    }
-                };
+                    });
+                if let Err(e) = &writer {
+                    tracing::error!(id = %id2, error = %e, "cannot start the status writer; statuses stay in memory");
+                }
                 let publish = |st: &ExecutionStatus| {
-                    persist(st);
-                    if let Some((session, keys)) = &publisher
-                        && let (Ok(key), Ok(bytes)) =
-                            (keys.execution(&st.id), dqdmp_msgs::encode(st))
-                    {
-                        use zenoh::Wait;
-                        let _ = session
-                            .put(key, bytes)
-                            .encoding(dqdmp_msgs::encoding::<ExecutionStatus>())
-                            .wait();
+                    if matches!(st.state, ExecutionState::Pending | ExecutionState::Running) {
+                        let _ = tx.send((st.clone(), None));
+                    } else {
+                        let (done, wait) = std::sync::mpsc::channel();
+                        if tx.send((st.clone(), Some(done))).is_ok() {
+                            let _ = wait.recv();
+                        }
+                        release(&leases, &arms, &id2);
                     }
                 };
                 exec::run(job, link, h, &publish);
                 release(&leases, &arms, &id2);
+                drop(tx);
+                if let Ok(w) = writer {
+                    let _ = w.join();
+                }
             });
         if let Err(e) = spawned {
             // The closure (and the leases' release in it) never ran.

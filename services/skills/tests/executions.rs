@@ -253,3 +253,32 @@ async fn auto_runs_at_exactly_the_tau_a_refusal_names() {
     assert_eq!(done.state, ExecutionState::Succeeded, "{}", done.message);
     assert_eq!(report(&done)["tau"].as_f64().unwrap(), m);
 }
+
+/// The moment a client reads a final state, the store already has it and the arms are free:
+/// the next execution starts at once instead of finding the arms still leased.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_final_state_is_stored_and_the_arms_free_when_a_client_sees_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let (api, link) = open(dir.path());
+    learn_foam(&api, &link, 1.5).await;
+    let mut id = within(api.execute("foam", request(Tau::Default)))
+        .await
+        .unwrap()
+        .id;
+    for round in 0..2 {
+        let seen = loop {
+            let st = within(api.execution(&id)).await.unwrap();
+            if !matches!(st.state, ExecutionState::Pending | ExecutionState::Running) {
+                break st;
+            }
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        };
+        assert_eq!(seen.state, ExecutionState::Succeeded, "{}", seen.message);
+        assert_eq!(api.0.store().execution(&id).unwrap().unwrap(), seen);
+        let next = within(api.execute("foam", request(Tau::Default))).await;
+        let next = next.unwrap_or_else(|e| panic!("round {round}: {e:?}"));
+        assert_eq!(seq(&next.id), seq(&id) + 1);
+        id = next.id;
+    }
+    assert_eq!(finish(&api, &id).await.state, ExecutionState::Succeeded);
+}

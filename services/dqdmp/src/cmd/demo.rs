@@ -240,6 +240,9 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
         rel_rad,
         track * 1e6
     );
+    if status.state != ExecutionState::Succeeded {
+        println!("   {}", status.message);
+    }
     let planned = f(&report["planned_duration_s"]);
     println!(
         "   real time: {:.3} s for {:.3} s planned; sender {:.0} ms ahead, {:.1} ms late at worst",
