@@ -265,12 +265,13 @@ struct Followed {
 
 type StateMap = Arc<Mutex<Followed>>;
 
-/// Samples an execution streams ahead over Zenoh by default (150 ms): with the arm service's
-/// 5 ms jitter buffer, the sender may stall 155 ms before the arm misses a command, and
-/// another 20 ms (bridged) before the watchdog stops it. A loaded 2-core machine was seen to
-/// stall single threads for 100 ms. The cost: a cancel stops the arm only after the buffered
-/// samples (of the checked plan) and the watchdog, ≤ 170 ms.
-pub const DEFAULT_LEAD_SAMPLES: usize = 150;
+/// Samples an execution streams ahead over Zenoh by default (250 ms): with the arm service's
+/// 5 ms jitter buffer, the sender may stall 255 ms before the arm misses a command, and
+/// another 20 ms (bridged) before the watchdog stops it. A loaded 2-core VM stalls single
+/// threads for 100-130 ms often and was seen at 207 ms (150 ms, the first choice, left a
+/// 33 ms margin in a busy demo run). The cost: a cancel stops the arm only after the buffered
+/// samples (of the checked plan) and the watchdog, ≤ 270 ms.
+pub const DEFAULT_LEAD_SAMPLES: usize = 250;
 
 /// The arms over Zenoh: commands published, states followed.
 pub struct ZenohArms {
