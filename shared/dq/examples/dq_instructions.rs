@@ -2,9 +2,9 @@
 //! repeatable on a loaded machine where wall-clock benchmarks are not:
 //!
 //! ```sh
-//! cargo build --release -p dqdmp-dq --example instructions
+//! cargo build --release -p dqdmp-dq --example dq_instructions
 //! valgrind --tool=callgrind --callgrind-out-file=/dev/null \
-//!     target/release/examples/instructions sclerp
+//!     target/release/examples/dq_instructions sclerp
 //! ```
 //! Subtract the `none` run and divide by 100 000 for instructions per call.
 
@@ -28,7 +28,7 @@ fn main() {
         .nth(1)
         .filter(|o| OPS.contains(&o.as_str()))
     else {
-        eprintln!("usage: instructions <{}>", OPS.join("|"));
+        eprintln!("usage: dq_instructions <{}>", OPS.join("|"));
         std::process::exit(2);
     };
     let a = Udq::from_rt(

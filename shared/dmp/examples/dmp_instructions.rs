@@ -3,10 +3,10 @@
 //! the way it distorts wall-clock benchmarks:
 //!
 //! ```sh
-//! cargo build --release -p dqdmp-dmp --example instructions
+//! cargo build --release -p dqdmp-dmp --example dmp_instructions
 //! valgrind --tool=callgrind --callgrind-out-file=/dev/null \
-//!     target/release/examples/instructions learn coupled 1 10
-//! /usr/bin/time -f %U target/release/examples/instructions rollout coupled 1 300
+//!     target/release/examples/dmp_instructions learn coupled 1 10
+//! /usr/bin/time -f %U target/release/examples/dmp_instructions rollout coupled 1 300
 //! ```
 //! Arguments: `setup|learn|rollout|step`, `coupled|decoupled`, arms (1 or 2), repetitions
 //! (steps for `step`). Subtract the `setup` run and divide by the repetitions.
@@ -20,7 +20,7 @@ use common::demo;
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let usage = "usage: instructions setup|learn|rollout|step coupled|decoupled ARMS REPS";
+    let usage = "usage: dmp_instructions setup|learn|rollout|step coupled|decoupled ARMS REPS";
     let [op, method, arms, reps] = args.as_slice() else {
         eprintln!("{usage}");
         std::process::exit(2);
