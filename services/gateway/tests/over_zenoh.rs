@@ -142,13 +142,7 @@ async fn the_gateway_over_zenoh_answers_as_the_in_process_one() {
 
     let l = link.latest("left").unwrap().0.pose;
     let r = link.latest("right").unwrap().0.pose;
-    let (left, right) = Foam {
-        centre: 0.5 * (l.translation() + r.translation()),
-        width: (l.translation() - r.translation()).norm(),
-        duration: 3.0,
-        ..Foam::default()
-    }
-    .sample(100.0, 0.0, 0.0, 1);
+    let (left, right) = Foam::between(&l, &r, 3.0).sample(100.0, 0.0, 0.0, 1);
     let csv = |s: &[dqdmp_dmp::io::Sample]| {
         let mut b = Vec::new();
         dqdmp_dmp::io::write_csv(&mut b, s).unwrap();

@@ -513,7 +513,19 @@ impl Skills {
             release(&self.leases, &summary.arms, &id);
             return Err(e.into());
         }
-        lock(&self.executions).insert(id.clone(), handle.clone());
+        {
+            // A final status is stored before its handle shows it, so finished executions
+            // are served from the store and need not stay in memory for the life of the
+            // process.
+            let mut live = lock(&self.executions);
+            live.retain(|_, h| {
+                matches!(
+                    h.snapshot().state,
+                    ExecutionState::Pending | ExecutionState::Running
+                )
+            });
+            live.insert(id.clone(), handle.clone());
+        }
         let job = Job {
             id: id.clone(),
             skill: summary.name.clone(),

@@ -92,6 +92,22 @@ pub struct NewDemonstration {
     pub arms: Vec<DemoArm>,
 }
 
+impl NewDemonstration {
+    /// A synthetic two-arm demonstration (`left`, `right`).
+    pub fn bimanual(name: &str, left: Vec<Sample>, right: Vec<Sample>) -> Self {
+        let arm = |arm: &str, samples| DemoArm {
+            arm: arm.into(),
+            format: "synthetic".into(),
+            samples,
+        };
+        Self {
+            name: name.into(),
+            source: DemoSource::Synthetic,
+            arms: vec![arm("left", left), arm("right", right)],
+        }
+    }
+}
+
 /// A stored demonstration with its samples.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Demonstration {

@@ -46,6 +46,18 @@ fn min_jerk(u: f64) -> f64 {
 }
 
 impl Foam {
+    /// The default foam motion of `duration` s, starting with the hands at `left` and `right`
+    /// (their midpoint and distance; the orientations are the motion's own).
+    pub fn between(left: &Udq, right: &Udq, duration: f64) -> Self {
+        let (l, r) = (left.translation(), right.translation());
+        Self {
+            centre: 0.5 * (l + r),
+            width: (l - r).norm(),
+            duration,
+            ..Self::default()
+        }
+    }
+
     /// The exact poses of (left, right) at time `t`. Tool z points down (TCP looking into the
     /// box), as a Panda hand holding the strip from above.
     pub fn poses(&self, t: f64) -> (Udq, Udq) {

@@ -6,12 +6,11 @@
 
 use dqdmp_arm::DualArmConfig;
 use dqdmp_msgs::{
-    DemoSource, ExecuteRequest, ExecutionState, ExecutionStatus, LearnMethod, LearnRequest, Start,
-    Tau,
+    ExecuteRequest, ExecutionState, ExecutionStatus, LearnMethod, LearnRequest, Start, Tau,
 };
 use dqdmp_skills::api::{ErrorCode, SkillsApi};
 use dqdmp_skills::arms::{ArmLink, SimArms};
-use dqdmp_skills::store::{DemoArm, INTERRUPTED, NewDemonstration, Store};
+use dqdmp_skills::store::{INTERRUPTED, NewDemonstration, Store};
 use dqdmp_skills::synthetic::Foam;
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
 use std::path::Path;
@@ -43,31 +42,10 @@ fn open(dir: &Path) -> (LocalSkills, Arc<SimArms>) {
 async fn learn_foam(api: &LocalSkills, link: &SimArms, duration: f64) {
     let l = link.latest("left").unwrap().0.pose;
     let r = link.latest("right").unwrap().0.pose;
-    let (left, right) = Foam {
-        centre: 0.5 * (l.translation() + r.translation()),
-        width: (l.translation() - r.translation()).norm(),
-        duration,
-        ..Foam::default()
-    }
-    .sample(100.0, 0.0, 0.0, 5);
+    let (left, right) = Foam::between(&l, &r, duration).sample(100.0, 0.0, 0.0, 5);
     let demo = api
         .0
-        .store_demonstration(NewDemonstration {
-            name: "foam".into(),
-            source: DemoSource::Synthetic,
-            arms: vec![
-                DemoArm {
-                    arm: "left".into(),
-                    format: "synthetic".into(),
-                    samples: left,
-                },
-                DemoArm {
-                    arm: "right".into(),
-                    format: "synthetic".into(),
-                    samples: right,
-                },
-            ],
-        })
+        .store_demonstration(NewDemonstration::bimanual("foam", left, right))
         .unwrap();
     within(api.learn(
         "foam",
@@ -278,6 +256,9 @@ async fn a_final_state_is_stored_and_the_arms_free_when_a_client_sees_it() {
         let next = within(api.execute("foam", request(Tau::Default))).await;
         let next = next.unwrap_or_else(|e| panic!("round {round}: {e:?}"));
         assert_eq!(seq(&next.id), seq(&id) + 1);
+        // The finished one left memory when the next started; it reads back from the store.
+        assert_eq!(within(api.execution(&id)).await.unwrap(), seen);
+        assert_eq!(within(api.cancel_execution(&id)).await.unwrap(), seen);
         id = next.id;
     }
     assert_eq!(finish(&api, &id).await.state, ExecutionState::Succeeded);

@@ -19,7 +19,7 @@ use dqdmp_skills::api::{
 };
 use dqdmp_skills::arms::{ArmLink, SimArms};
 use dqdmp_skills::client::ZenohSkills;
-use dqdmp_skills::store::{DemoArm, NewDemonstration};
+use dqdmp_skills::store::NewDemonstration;
 use dqdmp_skills::synthetic::Foam;
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
 use std::future::IntoFuture;
@@ -133,13 +133,7 @@ impl Setup {
     fn foam(&self, duration: f64) -> (Vec<Sample>, Vec<Sample>) {
         let l = self.link.latest("left").unwrap().0.pose;
         let r = self.link.latest("right").unwrap().0.pose;
-        Foam {
-            centre: 0.5 * (l.translation() + r.translation()),
-            width: (l.translation() - r.translation()).norm(),
-            duration,
-            ..Foam::default()
-        }
-        .sample(100.0, 0.0, 0.0, 3)
+        Foam::between(&l, &r, duration).sample(100.0, 0.0, 0.0, 3)
     }
 }
 
@@ -415,22 +409,7 @@ async fn skill_delete_plot_and_refusals_over_zenoh_match_in_process() {
     let (left, right) = s.foam(3.0);
     let demo = s
         .skills
-        .store_demonstration(NewDemonstration {
-            name: "foam".into(),
-            source: DemoSource::Synthetic,
-            arms: vec![
-                DemoArm {
-                    arm: "left".into(),
-                    format: "synthetic".into(),
-                    samples: left,
-                },
-                DemoArm {
-                    arm: "right".into(),
-                    format: "synthetic".into(),
-                    samples: right,
-                },
-            ],
-        })
+        .store_demonstration(NewDemonstration::bimanual("foam", left, right))
         .unwrap();
     let learn = |basis| LearnRequest {
         demonstration: demo.id.clone(),

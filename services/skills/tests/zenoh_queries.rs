@@ -9,7 +9,7 @@ use dqdmp_msgs::{ExecuteRequest, ExecutionState, Keys, LearnMethod, LearnRequest
 use dqdmp_skills::api::{ErrorCode, SkillsApi};
 use dqdmp_skills::arms::{ArmLink, SimArms};
 use dqdmp_skills::client::ZenohSkills;
-use dqdmp_skills::store::{DemoArm, DemoSource, NewDemonstration};
+use dqdmp_skills::store::NewDemonstration;
 use dqdmp_skills::synthetic::Foam;
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
 use std::sync::Arc;
@@ -54,30 +54,9 @@ async fn learn_list_execute_and_errors_over_zenoh() {
     .unwrap();
     let l = link.latest("left").unwrap().0.pose;
     let r = link.latest("right").unwrap().0.pose;
-    let foam = Foam {
-        centre: 0.5 * (l.translation() + r.translation()),
-        width: (l.translation() - r.translation()).norm(),
-        duration: 3.0,
-        ..Foam::default()
-    };
-    let (left, right) = foam.sample(100.0, 0.0, 0.0, 3);
+    let (left, right) = Foam::between(&l, &r, 3.0).sample(100.0, 0.0, 0.0, 3);
     let demo = skills
-        .store_demonstration(NewDemonstration {
-            name: "foam".into(),
-            source: DemoSource::Synthetic,
-            arms: vec![
-                DemoArm {
-                    arm: "left".into(),
-                    format: "synthetic".into(),
-                    samples: left,
-                },
-                DemoArm {
-                    arm: "right".into(),
-                    format: "synthetic".into(),
-                    samples: right,
-                },
-            ],
-        })
+        .store_demonstration(NewDemonstration::bimanual("foam", left, right))
         .unwrap();
     let shutdown = tokio_util::sync::CancellationToken::new();
     let serve = tokio::spawn(dqdmp_skills::queryable::serve(
