@@ -7,8 +7,8 @@
 use dqdmp_dq::Udq;
 use dqdmp_dq::nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use dqdmp_msgs::{
-    ArmGoal, ArmState, ArmStatus, ExecuteRequest, ExecutionState, ExecutionStatus, LearnMethod,
-    LearnRequest, SkillSummary, Start, Tau, TrainingError,
+    ArmGoal, ArmState, ArmStatus, ExecuteRequest, ExecutionStatus, LearnMethod, LearnRequest,
+    SkillSummary, Start, Tau, TrainingError,
 };
 use dqdmp_skills::api::{ApiError, ArmView};
 use serde::{Deserialize, Serialize};
@@ -321,17 +321,6 @@ impl ExecuteBody {
     }
 }
 
-/// Lowercase state name.
-pub fn state_str(s: ExecutionState) -> &'static str {
-    match s {
-        ExecutionState::Pending => "pending",
-        ExecutionState::Running => "running",
-        ExecutionState::Succeeded => "succeeded",
-        ExecutionState::Failed => "failed",
-        ExecutionState::Cancelled => "cancelled",
-    }
-}
-
 /// `GET /v1/executions/{id}`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ExecutionJson {
@@ -357,7 +346,7 @@ impl From<&ExecutionStatus> for ExecutionJson {
             id: s.id.clone(),
             skill: s.skill.clone(),
             version: s.version,
-            state: state_str(s.state),
+            state: s.state.as_str(),
             progress: s.progress,
             message: s.message.clone(),
             report: s

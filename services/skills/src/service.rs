@@ -53,7 +53,7 @@ impl Default for SkillsConfig {
 
 /// Lowercase name of an execution state.
 pub fn state_name(s: ExecutionState) -> &'static str {
-    crate::store::state_str(s)
+    s.as_str()
 }
 
 /// Progress of a running execution reaches the store at most this often; state changes and

@@ -143,27 +143,8 @@ fn now_ms() -> u64 {
         .unwrap_or(0)
 }
 
-/// The stored (and HTTP) name of an execution state.
-pub fn state_str(s: ExecutionState) -> &'static str {
-    match s {
-        ExecutionState::Pending => "pending",
-        ExecutionState::Running => "running",
-        ExecutionState::Succeeded => "succeeded",
-        ExecutionState::Failed => "failed",
-        ExecutionState::Cancelled => "cancelled",
-    }
-}
-
 fn parse_state(s: &str) -> Option<ExecutionState> {
-    [
-        ExecutionState::Pending,
-        ExecutionState::Running,
-        ExecutionState::Succeeded,
-        ExecutionState::Failed,
-        ExecutionState::Cancelled,
-    ]
-    .into_iter()
-    .find(|&st| state_str(st) == s)
+    ExecutionState::ALL.into_iter().find(|st| st.as_str() == s)
 }
 
 /// Median rate of a sample list (0 when undefined).
@@ -626,7 +607,7 @@ impl Store {
                 i64::try_from(seq).unwrap_or(i64::MAX),
                 st.skill,
                 st.version,
-                state_str(st.state),
+                st.state.as_str(),
                 st.progress,
                 st.message,
                 st.report_json,
@@ -648,7 +629,7 @@ impl Store {
              WHERE id = ?1",
             params![
                 st.id,
-                state_str(st.state),
+                st.state.as_str(),
                 st.progress,
                 st.message,
                 st.report_json,

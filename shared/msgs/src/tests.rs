@@ -511,3 +511,15 @@ fn skills_replies_reject_what_a_client_could_not_use() {
     d.name = "tab\there, ünïcode".into();
     roundtrip(&d);
 }
+
+#[test]
+fn execution_state_names_are_distinct_and_final_states_are_the_last_three() {
+    let names: std::collections::BTreeSet<_> =
+        ExecutionState::ALL.iter().map(|s| s.as_str()).collect();
+    assert_eq!(names.len(), ExecutionState::ALL.len());
+    assert_eq!(
+        ExecutionState::ALL.map(ExecutionState::is_final),
+        [false, false, true, true, true]
+    );
+    assert_eq!(ExecutionState::Cancelled.as_str(), "cancelled");
+}

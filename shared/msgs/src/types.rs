@@ -504,6 +504,33 @@ pub enum ExecutionState {
     Cancelled,
 }
 
+impl ExecutionState {
+    /// Every state, in life-cycle order.
+    pub const ALL: [ExecutionState; 5] = [
+        Self::Pending,
+        Self::Running,
+        Self::Succeeded,
+        Self::Failed,
+        Self::Cancelled,
+    ];
+
+    /// The lowercase name used in JSON and in the store.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Pending => "pending",
+            Self::Running => "running",
+            Self::Succeeded => "succeeded",
+            Self::Failed => "failed",
+            Self::Cancelled => "cancelled",
+        }
+    }
+
+    /// Succeeded, failed or cancelled: nothing will change any more.
+    pub fn is_final(self) -> bool {
+        !matches!(self, Self::Pending | Self::Running)
+    }
+}
+
 /// Status of an execution (reply of execute, `<root>/executions/<id>[/cancel]`, and published
 /// on `<root>/executions/<id>` as progress).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
