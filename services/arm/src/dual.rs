@@ -208,6 +208,11 @@ impl<B: ArmBackend> DualArm<B> {
         self.arms[side.index()].command_pose(&pose, dt)
     }
 
+    /// Bring one arm to rest within its limits and hold (the backend's stop: no error).
+    pub fn stop(&mut self, side: ArmSide) {
+        self.arms[side.index()].stop();
+    }
+
     /// World-frame end-effector pose of one arm.
     pub fn pose_world(&self, side: ArmSide) -> Udq {
         self.to_world(side, &self.arms[side.index()].snapshot().pose)

@@ -20,7 +20,14 @@
 //!   `communication_constraints_violation` ([`ArmServiceConfig::min_command_success_rate`]).
 //! - **Control queryable** `<root>/arm/<arm>/control/<op>`: `state` (an [`ArmState`]
 //!   snapshot), `reset` (clear a latched error), `move_to_joints` ([`MoveToJoints`], refused
-//!   with `arm_leased` while an owner holds the lease).
+//!   with `arm_leased` while an owner holds the lease), `stop` ([`StopRequest`]): the lease
+//!   owner ends its stream at once. The buffered commands are dropped and the arm brakes to
+//!   rest from the current tick with the watchdog's jerk-limited stop (no error latched), and
+//!   the lease is free. Without it a cancelled sender that streamed ahead would leave the arm
+//!   running up to `max_lead_ms` of buffered plan, then the watchdog. A stop from another
+//!   owner is refused with `arm_leased`; with no lease held it is a no-op. The stopping
+//!   owner's own commands still in flight cannot re-take the arm: that owner may lease it
+//!   again only after [`ArmServiceConfig::lease_timeout_ms`] of silence.
 //!
 //! The simulation steps in a dedicated thread on a monotonic clock (1 ms ticks, catching up
 //! after a late wake-up, up to [`ArmServiceConfig::max_catch_up_ticks`]), so the simulated
@@ -36,7 +43,7 @@ use crate::sim::{ArmSnapshot, ArmStatus as SimStatus, SimArm};
 use crate::stream::{CommandStream, StreamConfig, StreamRefusal, TickCommand};
 use dqdmp_msgs::{
     ArmCommand, ArmControlOp, ArmControlReply, ArmState, ArmStatus, DecodeError, ErrorReply, Key,
-    MoveToJoints, decode, decode_sample, encode, encoding,
+    MoveToJoints, StopRequest, decode, decode_sample, encode, encoding,
 };
 use dqdmp_runtime::{Counter, ServiceContext};
 use serde::{Deserialize, Serialize};
@@ -116,10 +123,31 @@ struct Lease {
     last_seen_tick: u64,
 }
 
+/// An owner that stopped its stream, and the tick of its last command (or the stop): its
+/// commands still in transit (they travel apart from the query, at another priority) must
+/// not start a new stream after the stop.
+#[derive(Debug)]
+struct Stopped {
+    owner: String,
+    last_seen_tick: u64,
+}
+
+/// Why a stop was refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+enum StopRefusal {
+    #[error("arm {arm} is leased by {owner}, not {asked_by}")]
+    Leased {
+        arm: &'static str,
+        owner: String,
+        asked_by: String,
+    },
+}
+
 #[derive(Debug)]
 struct Core {
     bench: DualArm<SimArm>,
     leases: [Lease; 2],
+    stopped: [Option<Stopped>; 2],
     streams: [CommandStream; 2],
     refused: [u64; 2],
     sequence: [u64; 2],
@@ -200,6 +228,21 @@ impl Core {
                 return Err(format!("arm leased by {o}"));
             }
             None => {
+                if let Some(st) = &mut self.stopped[i] {
+                    if st.owner == cmd.owner
+                        && self.tick.saturating_sub(st.last_seen_tick) <= self.lease_ticks
+                    {
+                        // Still in flight from before the stop, or an owner that did not
+                        // wait: either way not a new stream yet.
+                        st.last_seen_tick = self.tick;
+                        self.refused[i] += 1;
+                        return Err(format!(
+                            "{} stopped its stream; it may lease the arm again after {} ms of silence",
+                            cmd.owner, self.lease_ticks
+                        ));
+                    }
+                    self.stopped[i] = None;
+                }
                 tracing::info!(arm = side.name(), owner = %cmd.owner, "lease acquired");
                 lease.owner = Some(cmd.owner.clone());
                 self.streams[i].end();
@@ -275,6 +318,48 @@ impl Core {
             }
         }
         self.expire_leases();
+    }
+
+    /// The owner's explicit stop: see the module docs. Returns what the stop did.
+    fn stop(&mut self, side: ArmSide, owner: &str) -> Result<String, StopRefusal> {
+        let i = idx(side);
+        match &self.leases[i].owner {
+            None => return Ok("no lease held: nothing to stop".into()),
+            Some(o) if o != owner => {
+                return Err(StopRefusal::Leased {
+                    arm: side.name(),
+                    owner: o.clone(),
+                    asked_by: owner.to_owned(),
+                });
+            }
+            Some(_) => {}
+        }
+        let at = self.streams[i].position();
+        let dropped = self.streams[i].buffered();
+        // Ending the stream drops the buffer, so no later tick executes or bridges a command;
+        // the arm then brakes from the state the last executed tick left it in, exactly as a
+        // watchdog stop would (continuous within the joint limits, nothing latched).
+        self.streams[i].end();
+        self.bench.arm_mut(side).stop();
+        self.leases[i] = Lease::default();
+        self.stopped[i] = Some(Stopped {
+            owner: owner.to_owned(),
+            last_seen_tick: self.tick,
+        });
+        tracing::info!(
+            arm = side.name(),
+            owner,
+            at_sequence = ?at,
+            dropped,
+            tick = self.tick,
+            "stream stopped by its owner; lease released"
+        );
+        Ok(match at {
+            Some(q) => format!("stopping at sequence {q}; {dropped} buffered commands dropped"),
+            None => {
+                format!("stopping before the stream started; {dropped} buffered commands dropped")
+            }
+        })
     }
 
     fn expire_leases(&mut self) {
@@ -353,6 +438,20 @@ fn control(
                 Err(e) => Err(error_reply("invalid_request", e.to_string())),
             }
         }
+        ArmControlOp::Stop => {
+            let bytes = payload.ok_or_else(|| {
+                error_reply("invalid_request", "stop needs a StopRequest payload")
+            })?;
+            let req: StopRequest =
+                decode(&bytes).map_err(|e| error_reply("invalid_request", e.to_string()))?;
+            match c.stop(side, &req.owner) {
+                Ok(message) => Ok(ArmControlReply::Accepted { message }),
+                Err(e @ StopRefusal::Leased { .. }) => {
+                    tracing::debug!(arm = side.name(), error = %e, "stop refused");
+                    Err(error_reply("arm_leased", e.to_string()))
+                }
+            }
+        }
     }
 }
 
@@ -383,6 +482,7 @@ pub async fn run(cfg: ArmServiceConfig, ctx: ServiceContext) -> Result<(), Servi
     let core = Arc::new(Mutex::new(Core {
         bench: DualArm::simulated(&cfg.arms)?,
         leases: Default::default(),
+        stopped: Default::default(),
         streams: [stream(ArmSide::Right), stream(ArmSide::Left)],
         refused: [0; 2],
         sequence: [0; 2],

@@ -7,7 +7,7 @@ use dqdmp_dq::Udq;
 use dqdmp_dq::nalgebra::Vector3;
 use dqdmp_msgs::{
     ArmCommand, ArmControlOp, ArmControlReply, ArmState, ArmStatus, ErrorReply, Keys, MoveToJoints,
-    decode, encode, encoding,
+    StopRequest, decode, encode, encoding,
 };
 use dqdmp_runtime::{CommonArgs, Node};
 use std::future::IntoFuture;
@@ -584,6 +584,221 @@ async fn a_stream_that_keeps_losing_commands_aborts_with_communication_constrain
     tokio::task::spawn_blocking(move || sender.join().expect("sender"))
         .await
         .expect("joined");
+    b.stop().await;
+}
+
+/// Streams `poses[k]` as sequence `k`, `lead` samples ahead of its millisecond clock, until
+/// done or `halt` is set (a cancelled execution); returns how many it sent.
+fn spawn_halting_sender(
+    b: &Bench,
+    arm: &str,
+    owner: &'static str,
+    poses: Vec<Udq>,
+    lead: u64,
+    halt: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> std::thread::JoinHandle<u64> {
+    use zenoh::Wait;
+    let session = b.node.session.clone();
+    let key = b.keys().arm_command(arm).expect("key");
+    std::thread::spawn(move || {
+        let start = std::time::Instant::now();
+        let n = poses.len() as u64;
+        let mut next = 0u64;
+        while next < n && !halt.load(std::sync::atomic::Ordering::SeqCst) {
+            let upto = (start.elapsed().as_millis() as u64 + 1 + lead).min(n);
+            while next < upto {
+                let cmd = ArmCommand {
+                    owner: owner.into(),
+                    sequence: next,
+                    time_ns: dqdmp_msgs::unix_ns(),
+                    pose: poses[next as usize],
+                    velocity: None,
+                };
+                session
+                    .put(&key, encode(&cmd).expect("encodes"))
+                    .encoding(encoding::<ArmCommand>())
+                    .wait()
+                    .expect("put");
+                next += 1;
+            }
+            std::thread::sleep(Duration::from_micros(300));
+        }
+        next
+    })
+}
+
+fn stop_request(owner: &str) -> Option<Vec<u8>> {
+    Some(
+        encode(&StopRequest {
+            owner: owner.into(),
+        })
+        .expect("encodes"),
+    )
+}
+
+/// A quintic of `dist` m along world x over `n` samples from `p0`.
+fn quintic_x(p0: &Udq, dist: f64, n: usize) -> Vec<Udq> {
+    (0..n)
+        .map(|k| {
+            let tau = k as f64 / (n - 1) as f64;
+            let s = tau * tau * tau * (10.0 - 15.0 * tau + 6.0 * tau * tau);
+            Udq::from_translation(&Vector3::new(dist * s, 0.0, 0.0)) * *p0
+        })
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_owners_stop_drops_the_buffer_and_brakes_within_the_limits() {
+    let b = Bench::start(ArmServiceConfig::default()).await;
+    let p0 = b.state("right").await.pose;
+    // 0.2 m in 2 s, streamed 250 ms ahead like an execution; stopped near the peak speed.
+    let poses = quintic_x(&p0, 0.2, 2000);
+    let (sub, seen) = record(&b, "right");
+    let halt = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let sender = spawn_halting_sender(
+        &b,
+        "right",
+        "skill/stopper",
+        poses.clone(),
+        250,
+        halt.clone(),
+    );
+    b.wait_for("right", |s| s.stream_sequence.is_some_and(|q| q >= 800))
+        .await;
+    // As an execution cancels: stop sending, then stop the arm.
+    halt.store(true, std::sync::atomic::Ordering::SeqCst);
+    let sent = tokio::task::spawn_blocking(move || sender.join().expect("sender"))
+        .await
+        .expect("joined");
+    let before = b.state("right").await;
+    let q_before = before.stream_sequence.expect("streaming");
+    let r = b
+        .control("right", ArmControlOp::Stop, stop_request("skill/stopper"))
+        .await;
+    assert!(matches!(r, Ok(ArmControlReply::Accepted { .. })), "{r:?}");
+    // A command of the stopper still in flight cannot re-take the arm.
+    b.send(
+        "right",
+        "skill/stopper",
+        sent,
+        &poses[(sent as usize).min(poses.len() - 1)],
+    )
+    .await;
+    let rest = b.wait_for("right", |s| s.status == ArmStatus::Idle).await;
+    assert!(rest.refused_commands > before.refused_commands, "{rest:?}");
+    assert_eq!(rest.error, None, "{rest:?}");
+    assert_eq!(rest.owner, None, "the lease is free");
+    assert_eq!(rest.stream_sequence, None);
+    assert_eq!(rest.dq, [0.0; 7]);
+    drop(sub);
+    let states = seen.lock().expect("lock").clone();
+    assert!(states.iter().all(|s| s.error.is_none()));
+    // The buffer was dropped: the arm executed only up to a few ticks after the stop, not the
+    // 250 samples of lead it had been sent.
+    let st = rest.stream.expect("statistics of the stopped stream");
+    assert_eq!(st.received, sent, "{st:?}");
+    let q_last = states
+        .iter()
+        .filter_map(|s| s.stream_sequence)
+        .max()
+        .expect("streamed");
+    assert!(
+        q_last >= q_before && q_last < q_before + 100,
+        "{q_last} vs {q_before}"
+    );
+    assert!(q_last + 150 < sent, "stopped at {q_last}, {sent} sent");
+    assert!(st.executed + 150 < st.received, "{st:?}");
+    // It came to rest near where it was at the stop, far short of the last buffered pose.
+    let x = |p: &Udq| p.translation().x;
+    let travelled_after = x(&rest.pose) - x(&poses[q_last as usize]);
+    let buffered_ahead = x(&poses[sent as usize - 1]) - x(&poses[q_last as usize]);
+    assert!(
+        (0.0..0.3 * buffered_ahead).contains(&travelled_after),
+        "braked over {travelled_after} m; the buffer held {buffered_ahead} m more"
+    );
+    // Continuous within the joint limits; the stop is the watchdog's jerk-limited brake.
+    let stopping: Vec<&ArmState> = states
+        .iter()
+        .filter(|s| s.status == ArmStatus::Stopping)
+        .collect();
+    assert!(stopping.len() > 5, "{} stopping states", stopping.len());
+    let peak = stopping[0].dq.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    assert!(peak > 0.05, "it was moving when stopped: {peak} rad/s");
+    assert!(assert_continuous(&states) > 500);
+    let first_stop = states
+        .iter()
+        .position(|s| s.status == ArmStatus::Stopping)
+        .expect("stopping");
+    let at_rest = states[first_stop..]
+        .iter()
+        .position(|s| s.status == ArmStatus::Idle)
+        .expect("idle");
+    println!(
+        "stop at sequence {q_last} (state before the query at {q_before}), {} buffered commands dropped, braking {at_rest} published states (1 kHz ticks) from {peak:.3} rad/s over {:.1} mm",
+        st.received - st.executed,
+        travelled_after * 1e3
+    );
+    // Anyone else may take the free lease.
+    b.send("right", "teleop/next", 1, &rest.pose).await;
+    b.wait_for("right", |s| s.owner.as_deref() == Some("teleop/next"))
+        .await;
+    b.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stop_from_another_owner_is_refused_and_the_stream_goes_on() {
+    let b = Bench::start(ArmServiceConfig::default()).await;
+    // Nobody holds the lease: nothing to stop, and that is no error.
+    let r = b
+        .control("left", ArmControlOp::Stop, stop_request("teleop/b"))
+        .await;
+    assert!(matches!(r, Ok(ArmControlReply::Accepted { .. })), "{r:?}");
+    match b.control("left", ArmControlOp::Stop, None).await {
+        Err(e) => assert_eq!(e.code, "invalid_request"),
+        other => panic!("{other:?}"),
+    }
+    let bad = vec![1u8, 9, b'a', b' ', b'b', b'c', b'd', b'e', b'f', b'g'];
+    match b.control("left", ArmControlOp::Stop, Some(bad)).await {
+        Err(e) => assert_eq!(e.code, "invalid_request"),
+        other => panic!("{other:?}"),
+    }
+    let p0 = b.state("left").await.pose;
+    let n = 800;
+    let poses = quintic_x(&p0, 0.05, n);
+    let halt = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let sender = spawn_halting_sender(&b, "left", "skill/a", poses.clone(), 250, halt);
+    let s = b
+        .wait_for("left", |s| s.stream_sequence.is_some_and(|q| q >= 100))
+        .await;
+    match b
+        .control("left", ArmControlOp::Stop, stop_request("teleop/b"))
+        .await
+    {
+        Err(e) => {
+            assert_eq!(e.code, "arm_leased");
+            assert!(e.message.contains("skill/a"), "{}", e.message);
+        }
+        other => panic!("{other:?}"),
+    }
+    // The stream runs to its end on its own ticks.
+    let done = b
+        .wait_for("left", |st| {
+            st.stream.is_some_and(|x| x.executed == n as u64)
+        })
+        .await;
+    assert!(
+        done.stream_sequence
+            .is_none_or(|q| q > s.stream_sequence.unwrap_or(0))
+    );
+    assert_eq!(done.error, None);
+    assert_eq!(
+        tokio::task::spawn_blocking(move || sender.join().expect("sender"))
+            .await
+            .expect("joined"),
+        n as u64
+    );
+    let rest = b.wait_for("left", |s| s.status == ArmStatus::Idle).await;
+    assert!((rest.pose.translation() - poses[n - 1].translation()).norm() < 1e-4);
     b.stop().await;
 }
 

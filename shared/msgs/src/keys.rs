@@ -6,7 +6,7 @@
 //! <root>/teleop/<arm>/setpoint             SetPoint          pub/sub  (filter → skills recorder, plots)
 //! <root>/arm/<arm>/command                 ArmCommand        pub/sub  (filter or skill execution → arm)
 //! <root>/arm/<arm>/state                   ArmState          pub/sub  (arm → everyone)
-//! <root>/arm/<arm>/control/<op>            query             op = state | reset | move_to_joints
+//! <root>/arm/<arm>/control/<op>            query             op = state | reset | move_to_joints | stop
 //! <root>/skills/<name>                     query → SkillSummary (latest version)
 //! <root>/skills/<name>/version/<n>         query → SkillSummary (version n)
 //! <root>/skills/<name>/learn               query, LearnRequest → SkillSummary
@@ -92,11 +92,14 @@ pub enum ArmControlOp {
     Reset,
     /// Move to a joint configuration; request payload [`crate::MoveToJoints`].
     MoveToJoints,
+    /// The lease owner ends its stream now: the arm drops the commands it buffered, brakes to
+    /// rest within its limits and frees the lease; request payload [`crate::StopRequest`].
+    Stop,
 }
 
 impl ArmControlOp {
     /// All operations, in key order.
-    pub const ALL: [ArmControlOp; 3] = [Self::State, Self::Reset, Self::MoveToJoints];
+    pub const ALL: [ArmControlOp; 4] = [Self::State, Self::Reset, Self::MoveToJoints, Self::Stop];
 
     /// The key chunk of this operation.
     pub fn as_str(self) -> &'static str {
@@ -104,6 +107,7 @@ impl ArmControlOp {
             Self::State => "state",
             Self::Reset => "reset",
             Self::MoveToJoints => "move_to_joints",
+            Self::Stop => "stop",
         }
     }
 
@@ -531,6 +535,13 @@ mod tests {
                 },
             ),
             (
+                k.arm_control("left", ArmControlOp::Stop).unwrap(),
+                Key::ArmControl {
+                    arm: "left".into(),
+                    op: ArmControlOp::Stop,
+                },
+            ),
+            (
                 k.skill("foam").unwrap(),
                 Key::Skill {
                     name: "foam".into(),
@@ -709,6 +720,8 @@ mod tests {
             "dqdmp/mocap/b",
             "dqdmp/mocap/b/pose/extra",
             "dqdmp/arm/left/control/explode",
+            "dqdmp/arm/left/control/stop/now",
+            "dqdmp/arm/left/control/Stop",
             "dqdmp/skills/s/version/-1",
             "dqdmp/skills/s/version/+1",
             "dqdmp/skills/s/version/99999999999",

@@ -141,6 +141,9 @@ fn every_type_round_trips() {
         q: [0.1; 7],
         speed_scale: 0.5,
     });
+    roundtrip(&StopRequest {
+        owner: "skill/exec-7".into(),
+    });
     roundtrip(&ErrorReply {
         code: "not_found".into(),
         message: "no skill \"x\"".into(),
@@ -404,6 +407,7 @@ fn try_all(bytes: &[u8]) {
     one::<ArmState>(bytes);
     one::<ArmControlReply>(bytes);
     one::<MoveToJoints>(bytes);
+    one::<StopRequest>(bytes);
     one::<ErrorReply>(bytes);
     one::<SkillSummary>(bytes);
     one::<LearnRequest>(bytes);
@@ -432,12 +436,13 @@ proptest! {
 
     #[test]
     fn mutated_valid_payloads_never_panic(
-        which in 0usize..5,
+        which in 0usize..6,
         flips in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..6),
         cut in any::<usize>(),
     ) {
         let mut b = match which {
             0 => encode(&pose_sample()).unwrap(),
+            5 => encode(&StopRequest { owner: "skill/exec-7".into() }).unwrap(),
             1 => encode(&set_point()).unwrap(),
             2 => encode(&arm_state()).unwrap(),
             3 => encode(&create_demonstration()).unwrap(),
@@ -450,6 +455,43 @@ proptest! {
         let n = b.len();
         b.truncate(1 + cut % n);
         try_all(&b);
+    }
+}
+
+/// The stop request's layout by hand (version, LEB128 length, bytes), and its owner checked
+/// like a command's: a stop can only name an owner a command could have carried.
+#[test]
+fn stop_requests_decode_bounded_and_refuse_bad_owners() {
+    let good = StopRequest {
+        owner: "teleop/filter.host1".into(),
+    };
+    let mut want = vec![1u8, 19];
+    want.extend_from_slice(b"teleop/filter.host1");
+    assert_eq!(encode(&good).unwrap(), want);
+    for cut in 1..want.len() {
+        assert!(
+            matches!(
+                decode::<StopRequest>(&want[..cut]),
+                Err(DecodeError::Malformed { .. })
+            ),
+            "cut at {cut}"
+        );
+    }
+    for owner in [String::new(), "two words".into(), "x".repeat(129)] {
+        let bad = StopRequest { owner };
+        assert!(matches!(encode(&bad), Err(EncodeError::Invalid(_))));
+        let mut bytes = vec![1u8];
+        bytes.extend(postcard::to_allocvec(&bad).unwrap());
+        assert!(
+            matches!(
+                decode::<StopRequest>(&bytes),
+                Err(DecodeError::Invalid(ValidationError::Invalid {
+                    field: "owner",
+                    ..
+                }))
+            ),
+            "{bad:?}"
+        );
     }
 }
 

@@ -285,12 +285,30 @@ impl Payload for MoveToJoints {
     }
 }
 
+/// Request payload of `<root>/arm/<arm>/control/stop`: who asks. Only the lease owner may stop
+/// its own stream (another owner's stop is refused with `arm_leased`), so a stale or foreign
+/// client cannot cut a running stream short.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StopRequest {
+    /// The owner string the stream's commands carry ([`ArmCommand::owner`]).
+    pub owner: String,
+}
+
+impl Payload for StopRequest {
+    const NAME: &'static str = "StopRequest";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        ident("owner", &self.owner)
+    }
+}
+
 /// Successful reply of the arm control queryable.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum ArmControlReply {
     /// Reply to `state`.
     State(Box<ArmState>),
-    /// Reply to `reset` and `move_to_joints`: accepted (a move is then in progress).
+    /// Reply to `reset`, `move_to_joints` and `stop`: accepted (a move or a stop is then in
+    /// progress).
     Accepted {
         /// Human-readable detail.
         message: String,
