@@ -7,10 +7,16 @@
 //! simulated dual arm of `dqdmp-arm` directly, one control step per command: paced at 1 kHz
 //! wall clock (`realtime`), or as fast as it steps, so tests can execute skills
 //! deterministically and faster than real time.
+//!
+//! A cancelled or failed execution ends its streams with [`ArmLink::stop`]: the arm drops what
+//! it buffered and brakes at once, instead of running out the lead and its watchdog.
 
 use dqdmp_arm::{ArmSide, DualArm, DualArmConfig, sim::ArmConfig};
 use dqdmp_dq::Udq;
-use dqdmp_msgs::{ArmCommand, ArmState, ArmStatus, Keys, encode, encoding};
+use dqdmp_msgs::{
+    ArmCommand, ArmControlOp, ArmControlReply, ArmState, ArmStatus, ErrorReply, Keys, StopRequest,
+    decode, encode, encoding,
+};
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
@@ -41,6 +47,11 @@ pub trait ArmLink: Send + Sync + std::fmt::Debug + 'static {
     fn tick(&self) {}
     /// The execution no longer commands this arm (it stops or holds on its own).
     fn release(&self, _arm: &str) {}
+    /// `owner` ends its stream now: the arm drops the commands it has not executed yet, brakes
+    /// to rest within its limits and frees the lease. `Ok` with what the arm did (a no-op when
+    /// nobody holds the lease); `Err` when another owner holds it or the arm did not answer.
+    /// Blocks until the arm answers (bounded).
+    fn stop(&self, arm: &str, owner: &str) -> Result<String, String>;
     /// Whether executions must pace themselves at the control rate (false: as fast as the
     /// link steps, for simulation in tests).
     fn realtime(&self) -> bool;
@@ -236,6 +247,23 @@ impl ArmLink for SimArms {
         }
     }
 
+    fn stop(&self, arm: &str, owner: &str) -> Result<String, String> {
+        let s = side(arm).ok_or_else(|| format!("no arm {arm:?}"))?;
+        let mut g = self.lock();
+        let i = Self::idx(s);
+        match g.owners[i].clone() {
+            None => Ok("no lease held: nothing to stop".into()),
+            Some(o) if o != owner => Err(format!("arm {arm} is leased by {o}, not {owner}")),
+            Some(_) => {
+                // Nothing is buffered here (each command runs on its own step), so the stop
+                // starts braking on the next step, as the arm service's does.
+                g.owners[i] = None;
+                g.dual.stop(s);
+                Ok("stopping".into())
+            }
+        }
+    }
+
     fn release(&self, arm: &str) {
         let Some(s) = side(arm) else { return };
         let mut g = self.lock();
@@ -269,12 +297,18 @@ type StateMap = Arc<Mutex<Followed>>;
 /// 5 ms jitter buffer, the sender may stall 255 ms before the arm misses a command, and
 /// another 20 ms (bridged) before the watchdog stops it. A loaded 2-core VM stalls single
 /// threads for 100-130 ms often and was seen at 207 ms (150 ms, the first choice, left a
-/// 33 ms margin in a busy demo run). The cost: a cancel stops the arm only after the buffered
-/// samples (of the checked plan) and the watchdog, ≤ 270 ms.
+/// 33 ms margin in a busy demo run). A cancel does not pay for the lead: the execution sends
+/// the arm an explicit stop ([`ArmLink::stop`]), which drops the buffered samples and brakes
+/// at once.
 pub const DEFAULT_LEAD_SAMPLES: usize = 250;
+
+/// How long [`ZenohArms::stop`] waits for the arm service's answer.
+const STOP_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(1);
 
 /// The arms over Zenoh: commands published, states followed.
 pub struct ZenohArms {
+    session: zenoh::Session,
+    keys: Keys,
     states: StateMap,
     lead: usize,
     publishers: BTreeMap<String, zenoh::pubsub::Publisher<'static>>,
@@ -333,6 +367,8 @@ impl ZenohArms {
             publishers.insert(arm.to_owned(), p);
         }
         Ok(Self {
+            session: session.clone(),
+            keys: keys.clone(),
             states,
             lead: DEFAULT_LEAD_SAMPLES,
             publishers,
@@ -390,6 +426,40 @@ impl ArmLink for ZenohArms {
             .ok_or_else(|| format!("no arm {arm:?}"))?;
         let bytes = encode(cmd).map_err(|e| e.to_string())?;
         p.put(bytes).wait().map_err(|e| e.to_string())
+    }
+
+    fn stop(&self, arm: &str, owner: &str) -> Result<String, String> {
+        use zenoh::Wait;
+        let key = self
+            .keys
+            .arm_control(arm, ArmControlOp::Stop)
+            .map_err(|e| e.to_string())?;
+        let req = encode(&StopRequest {
+            owner: owner.to_owned(),
+        })
+        .map_err(|e| e.to_string())?;
+        let replies = self
+            .session
+            .get(key)
+            .payload(req)
+            .encoding(encoding::<StopRequest>())
+            .timeout(STOP_TIMEOUT)
+            .wait()
+            .map_err(|e| e.to_string())?;
+        let reply = replies
+            .recv()
+            .map_err(|_| format!("arm {arm} did not answer the stop within {STOP_TIMEOUT:?}"))?;
+        match reply.result() {
+            Ok(sample) => match decode::<ArmControlReply>(&sample.payload().to_bytes()) {
+                Ok(ArmControlReply::Accepted { message }) => Ok(message),
+                Ok(other) => Err(format!("unexpected reply to stop: {other:?}")),
+                Err(e) => Err(format!("undecodable reply to stop: {e}")),
+            },
+            Err(e) => match decode::<ErrorReply>(&e.payload().to_bytes()) {
+                Ok(er) => Err(format!("{}: {}", er.code, er.message)),
+                Err(d) => Err(format!("undecodable error reply to stop: {d}")),
+            },
+        }
     }
 
     fn realtime(&self) -> bool {

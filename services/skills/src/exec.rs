@@ -6,9 +6,11 @@
 //! `t0 + (k − lead) ms`, where `lead` is how far ahead the link lets it stream
 //! ([`ArmLink::lead_samples`]; the arm service buffers early commands and executes each on
 //! the tick its sequence names). Streaming ahead is what makes a precomputed plan immune to a
-//! late wake-up of this thread on a loaded machine: the arm still has the next samples. The
-//! price is that a cancel takes effect after the buffered samples (≤ `lead` ms of the checked
-//! plan) and the arm's 20 ms watchdog.
+//! late wake-up of this thread on a loaded machine: the arm still has the next samples. It
+//! must not make a cancel late, so an execution that ends early (cancelled, or failed while
+//! arms still hold buffered plan) stops every arm explicitly ([`ArmLink::stop`]): each drops
+//! its buffer and brakes from the current tick, the healthy arm too when the other one failed,
+//! so two arms that hold one object stop together instead of one running out its buffer.
 //!
 //! The execution follows every state the arms publish, each naming the command sequence its
 //! tick executed (`stream_sequence`), so tracking and the relative pose between the arms are
@@ -349,6 +351,18 @@ impl<'a> Monitor<'a> {
     }
 }
 
+/// Stops every arm of `job` that `owner` still leases, right after each other (a failed arm
+/// included: the stop also frees its lease). A refusal (the lease went to someone else) is
+/// logged, not an error: that arm is no longer ours to stop.
+fn stop_arms(job: &Job, link: &dyn ArmLink, owner: &str) {
+    for arm in &job.arms {
+        match link.stop(arm, owner) {
+            Ok(what) => tracing::info!(id = %job.id, arm = %arm, %what, "arm stopped"),
+            Err(e) => tracing::warn!(id = %job.id, arm = %arm, error = %e, "arm stop refused"),
+        }
+    }
+}
+
 /// Runs `job` to its end on the calling thread; `on_progress` is called about 10 times a
 /// second and once with the final status, before the handle shows it.
 pub fn run(
@@ -481,6 +495,10 @@ pub fn run(
             }
             progress(&mon, false);
         }
+    }
+    // Even a refusal of the very first command may follow one the other arm took.
+    if outcome.is_err() {
+        stop_arms(&job, link.as_ref(), &owner);
     }
     let mut arm_reports = std::mem::take(&mut mon.reports);
     for (a, arm) in job.arms.iter().enumerate() {

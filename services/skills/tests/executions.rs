@@ -282,3 +282,56 @@ async fn a_final_state_is_stored_and_the_arms_free_when_a_client_sees_it() {
     }
     assert_eq!(finish(&api, &id).await.state, ExecutionState::Succeeded);
 }
+
+/// `SimArms::stop` follows the arm service's rules: a no-op without a lease, refused for
+/// another owner, and for the owner a brake to rest (no error) with the lease freed.
+#[test]
+fn sim_arms_stop_only_for_their_owner_and_brake_without_an_error() {
+    use dqdmp_msgs::{ArmCommand, ArmStatus};
+    let link = SimArms::new(DualArmConfig::default(), false).unwrap();
+    assert!(link.stop("left", "skill/x").unwrap().contains("nothing"));
+    let p0 = link.latest("left").unwrap().0.pose;
+    // From rest, a cubic start to 0.15 m/s along world x in 0.2 s.
+    for k in 0..200u64 {
+        let tau = k as f64 / 200.0;
+        let pose = dqdmp_dq::Udq::from_translation(&dqdmp_dq::nalgebra::Vector3::new(
+            0.01 * tau * tau * tau,
+            0.0,
+            0.0,
+        )) * p0;
+        let cmd = ArmCommand {
+            owner: "skill/x".into(),
+            sequence: k,
+            time_ns: 0,
+            pose,
+            velocity: None,
+        };
+        link.command("left", &cmd).unwrap();
+        link.tick();
+    }
+    let moving = link.latest("left").unwrap().0;
+    assert_eq!(moving.status, ArmStatus::Following);
+    let e = link.stop("left", "teleop/y").unwrap_err();
+    assert!(e.contains("skill/x"), "{e}");
+    link.stop("left", "skill/x").unwrap();
+    link.tick();
+    let st = link.latest("left").unwrap().0;
+    assert_eq!(
+        (st.owner.as_deref(), st.status),
+        (None, ArmStatus::Stopping)
+    );
+    let mut ticks = 1;
+    while link.latest("left").unwrap().0.status != ArmStatus::Idle && ticks < 2000 {
+        link.tick();
+        ticks += 1;
+    }
+    let rest = link.latest("left").unwrap().0;
+    assert_eq!((rest.status, rest.error), (ArmStatus::Idle, None));
+    assert!(ticks < 500, "{ticks} ticks to rest");
+    // It kept moving forward while braking, by less than the 0.15 m/s would cover in that time.
+    let dx = rest.pose.translation().x - moving.pose.translation().x;
+    assert!(
+        dx > 0.0 && dx < 0.15 * ticks as f64 * 1e-3,
+        "{dx} m in {ticks} ticks"
+    );
+}

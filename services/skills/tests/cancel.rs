@@ -1,0 +1,207 @@
+//! A cancelled execution over Zenoh stops the arms at once: the arm service in-process on one
+//! loopback session, executions streaming 250 ms ahead through [`ZenohArms`], as in
+//! `dqdmp up`. Without the explicit stop, each arm would run out the commands it had buffered
+//! (the lead) and its watchdog before braking. Every await is time-limited.
+
+#![allow(clippy::unwrap_used)]
+
+use dqdmp_arm::{ArmServiceConfig, DualArmConfig};
+use dqdmp_msgs::{
+    ArmState, ArmStatus, DemoSource, ExecuteRequest, ExecutionState, LearnMethod, LearnRequest,
+    Start, Tau, decode,
+};
+use dqdmp_runtime::{CommonArgs, Node};
+use dqdmp_skills::api::SkillsApi;
+use dqdmp_skills::arms::{ArmLink, DEFAULT_LEAD_SAMPLES, ZenohArms};
+use dqdmp_skills::store::{DemoArm, NewDemonstration};
+use dqdmp_skills::synthetic::Foam;
+use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use zenoh::Wait;
+
+const T: Duration = Duration::from_secs(60);
+
+async fn within<F: std::future::IntoFuture>(f: F) -> F::Output {
+    tokio::time::timeout(T, f).await.expect("timed out")
+}
+
+type Seen = Arc<Mutex<Vec<ArmState>>>;
+
+fn record(node: &Node, arm: &str) -> (zenoh::pubsub::Subscriber<()>, Seen) {
+    let seen: Seen = Arc::default();
+    let sink = seen.clone();
+    let sub = node
+        .session
+        .declare_subscriber(node.keys.arm_state(arm).unwrap())
+        .callback(move |sample| {
+            let s: ArmState = decode(&sample.payload().to_bytes()).unwrap();
+            sink.lock().unwrap().push(s);
+        })
+        .wait()
+        .unwrap();
+    (sub, seen)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_cancelled_execution_stops_both_arms_without_running_out_the_lead() {
+    let node = within(Node::open(&CommonArgs::default())).await.unwrap();
+    let ctx = within(node.service("arm")).await.unwrap();
+    let arm_service = tokio::spawn(dqdmp_arm::run(ArmServiceConfig::default(), ctx));
+    let link = within(ZenohArms::new(
+        &node.session,
+        &node.keys,
+        DualArmConfig::default(),
+    ))
+    .await
+    .unwrap();
+    assert_eq!(link.lead_samples(), DEFAULT_LEAD_SAMPLES);
+    let link = Arc::new(link);
+    for _ in 0..500 {
+        if link.latest("left").is_some() && link.latest("right").is_some() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let (l, r) = (
+        link.latest("left").expect("left state").0.pose,
+        link.latest("right").expect("right state").0.pose,
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let api = LocalSkills(
+        Skills::open(
+            SkillsConfig {
+                data_dir: dir.path().to_owned(),
+                ..SkillsConfig::default()
+            },
+            link.clone(),
+            None,
+        )
+        .unwrap(),
+    );
+    let (left, right) = Foam {
+        centre: 0.5 * (l.translation() + r.translation()),
+        width: (l.translation() - r.translation()).norm(),
+        duration: 3.0,
+        ..Foam::default()
+    }
+    .sample(100.0, 0.0, 0.0, 5);
+    let demo = api
+        .0
+        .store_demonstration(NewDemonstration {
+            name: "foam".into(),
+            source: DemoSource::Synthetic,
+            arms: vec![
+                DemoArm {
+                    arm: "left".into(),
+                    format: "synthetic".into(),
+                    samples: left,
+                },
+                DemoArm {
+                    arm: "right".into(),
+                    format: "synthetic".into(),
+                    samples: right,
+                },
+            ],
+        })
+        .unwrap();
+    within(api.learn(
+        "foam",
+        LearnRequest {
+            demonstration: demo.id,
+            method: LearnMethod::Coupled,
+            basis: Some(30),
+            k: Some(25.0),
+            alpha_s: Some(0.1),
+        },
+    ))
+    .await
+    .unwrap();
+
+    let recorders = [record(&node, "left"), record(&node, "right")];
+    let id = within(api.execute(
+        "foam",
+        ExecuteRequest {
+            version: None,
+            tau: Tau::Default,
+            start: Start::Current,
+            goals: vec![],
+        },
+    ))
+    .await
+    .unwrap()
+    .id;
+    // Cancel in the middle of the motion, with the lead buffered in both arms.
+    for _ in 0..1000 {
+        let st = within(api.execution(&id)).await.unwrap();
+        assert!(
+            matches!(st.state, ExecutionState::Pending | ExecutionState::Running),
+            "{st:?}"
+        );
+        if st.progress > 0.4 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    within(api.cancel_execution(&id)).await.unwrap();
+    let done = loop {
+        let st = within(api.execution(&id)).await.unwrap();
+        if !matches!(st.state, ExecutionState::Pending | ExecutionState::Running) {
+            break st;
+        }
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    };
+    assert_eq!(done.state, ExecutionState::Cancelled, "{}", done.message);
+    let report: serde_json::Value =
+        serde_json::from_str(done.report_json.as_deref().unwrap()).unwrap();
+    let sent = report["commands"].as_u64().unwrap();
+    for (arm, (_, seen)) in ["left", "right"].iter().zip(&recorders) {
+        let mut rest = link.latest(arm).unwrap().0;
+        for _ in 0..500 {
+            if rest.status == ArmStatus::Idle {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+            rest = link.latest(arm).unwrap().0;
+        }
+        assert_eq!(rest.status, ArmStatus::Idle, "{arm}: {rest:?}");
+        assert_eq!(rest.owner, None, "{arm}: the stop freed the lease");
+        let states = seen.lock().unwrap().clone();
+        assert!(states.iter().all(|s| s.error.is_none()), "{arm}");
+        let q_last = states
+            .iter()
+            .filter_map(|s| s.stream_sequence)
+            .max()
+            .expect("streamed");
+        let st = rest.stream.expect("stream statistics");
+        // Most of the lead was dropped, not executed: without the stop the arm would have run
+        // every command it received.
+        assert_eq!(st.received, sent, "{arm}: {st:?}");
+        assert!(
+            st.executed + (DEFAULT_LEAD_SAMPLES as u64) / 2 < st.received,
+            "{arm}: {st:?}"
+        );
+        assert!(
+            q_last + (DEFAULT_LEAD_SAMPLES as u64) / 2 < sent,
+            "{arm}: {q_last} of {sent}"
+        );
+        let first_stop = states
+            .iter()
+            .position(|s| s.status == ArmStatus::Stopping)
+            .expect("braked");
+        let braking = states[first_stop..]
+            .iter()
+            .position(|s| s.status == ArmStatus::Idle)
+            .expect("came to rest");
+        let moved = (rest.pose.translation() - states[first_stop].pose.translation()).norm();
+        println!(
+            "{arm}: cancelled at sequence {q_last} of {sent} sent ({} buffered dropped); braked in {braking} ticks over {:.1} mm",
+            st.received - st.executed,
+            moved * 1e3
+        );
+    }
+    drop(recorders);
+    node.shutdown.cancel();
+    within(arm_service).await.unwrap().unwrap();
+    within(node.close()).await.unwrap();
+}
