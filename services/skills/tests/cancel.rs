@@ -7,13 +7,13 @@
 
 use dqdmp_arm::{ArmServiceConfig, DualArmConfig};
 use dqdmp_msgs::{
-    ArmState, ArmStatus, DemoSource, ExecuteRequest, ExecutionState, LearnMethod, LearnRequest,
-    Start, Tau, decode,
+    ArmState, ArmStatus, ExecuteRequest, ExecutionState, LearnMethod, LearnRequest, Start, Tau,
+    decode,
 };
 use dqdmp_runtime::{CommonArgs, Node};
 use dqdmp_skills::api::SkillsApi;
 use dqdmp_skills::arms::{ArmLink, DEFAULT_LEAD_SAMPLES, ZenohArms};
-use dqdmp_skills::store::{DemoArm, NewDemonstration};
+use dqdmp_skills::store::NewDemonstration;
 use dqdmp_skills::synthetic::Foam;
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
 use std::sync::{Arc, Mutex};
@@ -79,31 +79,10 @@ async fn a_cancelled_execution_stops_both_arms_without_running_out_the_lead() {
         )
         .unwrap(),
     );
-    let (left, right) = Foam {
-        centre: 0.5 * (l.translation() + r.translation()),
-        width: (l.translation() - r.translation()).norm(),
-        duration: 3.0,
-        ..Foam::default()
-    }
-    .sample(100.0, 0.0, 0.0, 5);
+    let (left, right) = Foam::between(&l, &r, 3.0).sample(100.0, 0.0, 0.0, 5);
     let demo = api
         .0
-        .store_demonstration(NewDemonstration {
-            name: "foam".into(),
-            source: DemoSource::Synthetic,
-            arms: vec![
-                DemoArm {
-                    arm: "left".into(),
-                    format: "synthetic".into(),
-                    samples: left,
-                },
-                DemoArm {
-                    arm: "right".into(),
-                    format: "synthetic".into(),
-                    samples: right,
-                },
-            ],
-        })
+        .store_demonstration(NewDemonstration::bimanual("foam", left, right))
         .unwrap();
     within(api.learn(
         "foam",
