@@ -3,7 +3,7 @@
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use dqdmp_arm::vectors;
-use dqdmp_runtime::{CommonArgs, Node};
+use dqdmp_runtime::CommonArgs;
 use std::{path::PathBuf, process::ExitCode};
 
 /// `dqdmp arm [FLAGS]` runs the service; `dqdmp arm check-fk FILE` checks the kinematics.
@@ -64,21 +64,12 @@ fn check_fk(file: &std::path::Path, json: bool) -> anyhow::Result<ExitCode> {
 }
 
 fn serve(common: &CommonArgs) -> anyhow::Result<ExitCode> {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .context("starting the async runtime")?;
-    rt.block_on(async {
-        let node = Node::open_with_signals(common)
-            .await
-            .context("opening the Zenoh session")?;
+    super::with_node(common, async |node| {
         let cfg: dqdmp_arm::ArmServiceConfig = node
             .file
             .section("arm")
             .context("reading the [arm] section")?;
         let ctx = node.service("arm").await.context("declaring the service")?;
-        dqdmp_arm::run(cfg, ctx).await.context("arm service")?;
-        node.close().await.context("closing the session")?;
-        Ok(ExitCode::SUCCESS)
+        dqdmp_arm::run(cfg, ctx).await.context("arm service")
     })
 }

@@ -27,21 +27,16 @@ pub fn filter_config(node: &Node) -> anyhow::Result<FilterServiceConfig> {
 
 /// Entry point.
 pub fn run(args: FilterArgs) -> anyhow::Result<ExitCode> {
-    let rt = tokio::runtime::Runtime::new()?;
-    rt.block_on(async {
-        let node = Node::open_with_signals(&args.common).await?;
-        let mut cfg = filter_config(&node)?;
+    super::with_node(&args.common, async |node| {
+        let mut cfg = filter_config(node)?;
         cfg.teleop.enabled |= args.teleop;
         let ctx = node.service("filter").await?;
-        let shutdown = node.shutdown.clone();
-        let r = run_with_shutdown(
+        run_with_shutdown(
             dqdmp_filter::run(cfg, ctx),
-            &shutdown,
+            &node.shutdown,
             node.shutdown_timeout(),
         )
-        .await;
-        node.close().await?;
-        r??;
-        Ok(ExitCode::SUCCESS)
+        .await??;
+        Ok(())
     })
 }

@@ -3,7 +3,7 @@
 use anyhow::Context;
 use clap::Args;
 use dqdmp_gateway::GatewayConfig;
-use dqdmp_runtime::{CommonArgs, Node};
+use dqdmp_runtime::CommonArgs;
 use dqdmp_skills::client::ZenohSkills;
 use std::net::SocketAddr;
 use std::process::ExitCode;
@@ -26,14 +26,7 @@ pub struct GatewayArgs {
 
 /// Serves until Ctrl-C or SIGTERM.
 pub fn run(args: GatewayArgs) -> anyhow::Result<ExitCode> {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .context("starting the async runtime")?;
-    rt.block_on(async {
-        let node = Node::open_with_signals(&args.common)
-            .await
-            .context("opening the Zenoh session")?;
+    super::with_node(&args.common, async |node| {
         let mut gw: GatewayConfig = node
             .file
             .section("gateway")
@@ -63,7 +56,6 @@ pub fn run(args: GatewayArgs) -> anyhow::Result<ExitCode> {
         .await
         .context("gateway")?;
         drop(ctx);
-        node.close().await.context("closing the session")?;
-        Ok(ExitCode::SUCCESS)
+        Ok(())
     })
 }

@@ -97,20 +97,15 @@ pub fn mocap_config(node: &Node, args: &MocapArgs) -> anyhow::Result<MocapConfig
 }
 
 fn serve(args: MocapArgs) -> anyhow::Result<ExitCode> {
-    let rt = tokio::runtime::Runtime::new()?;
-    rt.block_on(async {
-        let node = Node::open_with_signals(&args.common).await?;
-        let cfg = mocap_config(&node, &args)?;
+    super::with_node(&args.common, async |node| {
+        let cfg = mocap_config(node, &args)?;
         let ctx = node.service("mocap").await?;
-        let shutdown = node.shutdown.clone();
-        let r = run_with_shutdown(
+        run_with_shutdown(
             dqdmp_mocap::run(cfg, ctx),
-            &shutdown,
+            &node.shutdown,
             node.shutdown_timeout(),
         )
-        .await;
-        node.close().await?;
-        r??;
-        Ok(ExitCode::SUCCESS)
+        .await??;
+        Ok(())
     })
 }

@@ -2,7 +2,7 @@
 
 use anyhow::Context;
 use clap::Args;
-use dqdmp_runtime::{CommonArgs, Node};
+use dqdmp_runtime::CommonArgs;
 use dqdmp_skills::arms::ZenohArms;
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
 use std::path::PathBuf;
@@ -22,14 +22,7 @@ pub struct SkillsArgs {
 
 /// Runs the service until Ctrl-C or SIGTERM.
 pub fn run(args: SkillsArgs) -> anyhow::Result<ExitCode> {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .context("starting the async runtime")?;
-    rt.block_on(async {
-        let node = Node::open_with_signals(&args.common)
-            .await
-            .context("opening the Zenoh session")?;
+    super::with_node(&args.common, async |node| {
         let mut cfg: SkillsConfig = node
             .file
             .section("skills")
@@ -61,7 +54,6 @@ pub fn run(args: SkillsArgs) -> anyhow::Result<ExitCode> {
         .await
         .map_err(anyhow::Error::msg)?;
         drop(ctx);
-        node.close().await.context("closing the session")?;
-        Ok(ExitCode::SUCCESS)
+        Ok(())
     })
 }
