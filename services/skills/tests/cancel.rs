@@ -5,16 +5,13 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use dqdmp_arm::{ArmServiceConfig, DualArmConfig};
-use dqdmp_msgs::{
-    ArmState, ArmStatus, ExecuteRequest, ExecutionState, LearnMethod, LearnRequest, Start, Tau,
-    decode,
-};
+use dqdmp_msgs::{ArmState, ArmStatus, ExecuteRequest, ExecutionState, Start, Tau, decode};
 use dqdmp_runtime::{CommonArgs, Node};
 use dqdmp_skills::api::SkillsApi;
 use dqdmp_skills::arms::{ArmLink, DEFAULT_LEAD_SAMPLES, ZenohArms};
-use dqdmp_skills::store::NewDemonstration;
-use dqdmp_skills::synthetic::Foam;
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -79,23 +76,7 @@ async fn a_cancelled_execution_stops_both_arms_without_running_out_the_lead() {
         )
         .unwrap(),
     );
-    let (left, right) = Foam::between(&l, &r, 3.0).sample(100.0, 0.0, 0.0, 5);
-    let demo = api
-        .0
-        .store_demonstration(NewDemonstration::bimanual("foam", left, right))
-        .unwrap();
-    within(api.learn(
-        "foam",
-        LearnRequest {
-            demonstration: demo.id,
-            method: LearnMethod::Coupled,
-            basis: Some(30),
-            k: Some(25.0),
-            alpha_s: Some(0.1),
-        },
-    ))
-    .await
-    .unwrap();
+    common::learn_foam(&api, &l, &r, 3.0).await;
 
     let recorders = [record(&node, "left"), record(&node, "right")];
     let id = within(api.execute(

@@ -4,14 +4,13 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use dqdmp_arm::DualArmConfig;
-use dqdmp_msgs::{
-    ExecuteRequest, ExecutionState, ExecutionStatus, LearnMethod, LearnRequest, Start, Tau,
-};
+use dqdmp_msgs::{ExecuteRequest, ExecutionState, ExecutionStatus, Start, Tau};
 use dqdmp_skills::api::{ErrorCode, SkillsApi};
 use dqdmp_skills::arms::{ArmLink, SimArms};
-use dqdmp_skills::store::{INTERRUPTED, NewDemonstration, Store};
-use dqdmp_skills::synthetic::Foam;
+use dqdmp_skills::store::{INTERRUPTED, Store};
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
 use std::path::Path;
 use std::sync::Arc;
@@ -38,27 +37,11 @@ fn open(dir: &Path) -> (LocalSkills, Arc<SimArms>) {
     (LocalSkills(skills), link)
 }
 
-/// Stores a foam demonstration of `duration` s starting at the arms and learns `foam` from it.
+/// Learns `foam` from a demonstration of `duration` s starting at the arms.
 async fn learn_foam(api: &LocalSkills, link: &SimArms, duration: f64) {
     let l = link.latest("left").unwrap().0.pose;
     let r = link.latest("right").unwrap().0.pose;
-    let (left, right) = Foam::between(&l, &r, duration).sample(100.0, 0.0, 0.0, 5);
-    let demo = api
-        .0
-        .store_demonstration(NewDemonstration::bimanual("foam", left, right))
-        .unwrap();
-    within(api.learn(
-        "foam",
-        LearnRequest {
-            demonstration: demo.id,
-            method: LearnMethod::Coupled,
-            basis: Some(30),
-            k: Some(25.0),
-            alpha_s: Some(0.1),
-        },
-    ))
-    .await
-    .unwrap();
+    common::learn_foam(api, &l, &r, duration).await;
 }
 
 fn request(tau: Tau) -> ExecuteRequest {
