@@ -307,9 +307,44 @@ impl Udq {
     }
 
     /// `x^u = exp(u ln x)` with the principal log (the short way).
+    ///
+    /// Fused: the exponential takes ψ = u θ/2 from the log's own angle instead of recomputing
+    /// it as |u ln x| (no norm, no square root) and divides once by s = |v| and once by ψ.
+    /// ScLERP is one long dependency chain (product → atan → divisions → sin_cos → product),
+    /// so each division and root taken out of it shortens the latency. Near θ = 0 (where both
+    /// halves need their series) it is `exp(u log x)` as written.
     #[inline]
     pub fn powf(&self, u: f64) -> Self {
-        Self::exp(&self.log().scale(u))
+        let c = self.canonical();
+        let (w, v) = (c.real.w, c.real.imag());
+        let s2 = v.norm_squared();
+        let s = s2.sqrt();
+        let phi = if s >= LOG_SERIES_S {
+            half_angle(s, w)
+        } else {
+            0.0
+        };
+        let psi = u * phi;
+        if s < LOG_SERIES_S || !(psi.abs() >= EXP_SERIES_PHI) {
+            return Self::exp(&self.log().scale(u));
+        }
+        // The log (see `log_unit`): a = f v, b = f d_v + v (k (d_v·v) − d_0), both scaled by u.
+        let inv_s = 1.0 / s;
+        let f = phi * inv_s;
+        let k = (w - f) * inv_s * inv_s;
+        let (d0, dv) = (c.dual.w, c.dual.imag());
+        let a = v * (f * u);
+        let b = (dv * f + v * (k * dv.dot(&v) - d0)) * u;
+        // The exponential (see `exp`) at |a| = |ψ|; sinc and c are even in ψ.
+        let (sin, cos) = psi.sin_cos();
+        let inv_psi = 1.0 / psi;
+        let sinc = sin * inv_psi;
+        let cc = (cos - sinc) * inv_psi * inv_psi;
+        let ab = a.dot(&b);
+        Self::from_parts_raw(
+            Quaternion::from_parts(cos, a * sinc),
+            Quaternion::from_parts(-sinc * ab, b * sinc + a * (cc * ab)),
+        )
     }
 
     /// `exp(u log_raw x)`: the power of this representative as given.
