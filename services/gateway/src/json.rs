@@ -5,7 +5,6 @@
 //! poses, which is what a person writing `curl` expects. Request bodies reject unknown fields.
 
 use dqdmp_dq::Udq;
-use dqdmp_dq::nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use dqdmp_msgs::{
     ArmGoal, ArmState, ArmStatus, ExecuteRequest, ExecutionStatus, LearnMethod, LearnRequest,
     SkillSummary, Start, Tau, TrainingError,
@@ -15,54 +14,12 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
 /// A pose: translation in metres, rotation as a unit quaternion `[w, x, y, z]`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PoseJson {
-    /// Metres.
-    #[serde(default)]
-    pub translation: [f64; 3],
-    /// `[w, x, y, z]`, unit within 1e-3 (renormalised).
-    #[serde(default = "identity_wxyz")]
-    pub rotation: [f64; 4],
-}
+pub use dqdmp_msgs::RigidTransform as PoseJson;
 
-fn identity_wxyz() -> [f64; 4] {
-    [1.0, 0.0, 0.0, 0.0]
-}
-
-impl PoseJson {
-    /// From a UDQ.
-    pub fn from_udq(x: &Udq) -> Self {
-        let t = x.translation();
-        let q = x.real();
-        Self {
-            translation: [t.x, t.y, t.z],
-            rotation: [q.w, q.i, q.j, q.k],
-        }
-    }
-
-    /// To a UDQ; the rotation must be finite and unit within 1e-3.
-    pub fn to_udq(&self, what: &str) -> Result<Udq, ApiError> {
-        if self
-            .translation
-            .iter()
-            .chain(&self.rotation)
-            .any(|c| !c.is_finite())
-        {
-            return Err(ApiError::invalid(format!("{what}: non-finite number")));
-        }
-        let [w, x, y, z] = self.rotation;
-        let q = Quaternion::new(w, x, y, z);
-        let n = q.norm();
-        if (n - 1.0).abs() > 1e-3 {
-            return Err(ApiError::invalid(format!(
-                "{what}: rotation is not a unit quaternion (norm {n})"
-            )));
-        }
-        let r = UnitQuaternion::from_quaternion(q);
-        let [tx, ty, tz] = self.translation;
-        Ok(Udq::from_rt(&r, &Vector3::new(tx, ty, tz)))
-    }
+/// `p` as a UDQ; `what` names the field in the error.
+fn pose_udq(p: &PoseJson, what: &str) -> Result<Udq, ApiError> {
+    p.to_udq()
+        .map_err(|e| ApiError::invalid(format!("{what}: {e}")))
 }
 
 fn method_str(m: LearnMethod) -> &'static str {
@@ -280,7 +237,7 @@ impl ExecuteBody {
                 )));
             }
             Some(StartJson::Transform(t)) => {
-                Start::Transform(t.transform.to_udq("start.transform")?)
+                Start::Transform(pose_udq(&t.transform, "start.transform")?)
             }
         };
         let goals = match &self.goal {
@@ -294,7 +251,7 @@ impl ExecuteBody {
                 };
                 vec![ArmGoal {
                     arm: arm.clone(),
-                    pose: p.to_udq("goal")?,
+                    pose: pose_udq(p, "goal")?,
                 }]
             }
             Some(GoalJson::PerArm(m)) => m
@@ -307,7 +264,7 @@ impl ExecuteBody {
                     }
                     Ok(ArmGoal {
                         arm: arm.clone(),
-                        pose: p.to_udq(&format!("goal.{arm}"))?,
+                        pose: pose_udq(p, &format!("goal.{arm}"))?,
                     })
                 })
                 .collect::<Result<_, _>>()?,

@@ -52,46 +52,12 @@ pub enum MocapError {
 }
 
 /// A rigid transform in config files: translation in metres, rotation `[w, x, y, z]`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Transform {
-    /// Metres.
-    #[serde(default)]
-    pub translation: [f64; 3],
-    /// Unit quaternion `[w, x, y, z]` (renormalised within 1e-3).
-    #[serde(default = "identity_rotation")]
-    pub rotation: [f64; 4],
-}
+pub use dqdmp_msgs::RigidTransform as Transform;
 
-fn identity_rotation() -> [f64; 4] {
-    [1.0, 0.0, 0.0, 0.0]
-}
-
-impl Default for Transform {
-    fn default() -> Self {
-        Self {
-            translation: [0.0; 3],
-            rotation: identity_rotation(),
-        }
-    }
-}
-
-impl Transform {
-    /// As a UDQ, or an error naming the problem.
-    pub fn to_udq(&self) -> Result<Udq, MocapError> {
-        Udq::try_from_pose(self.rotation, self.translation, 1e-3)
-            .map_err(|e| MocapError::Config(format!("transform {self:?}: {e}")))
-    }
-
-    /// From a UDQ.
-    pub fn from_udq(x: &Udq) -> Self {
-        let t = x.translation();
-        let q = x.real();
-        Self {
-            translation: [t.x, t.y, t.z],
-            rotation: [q.w, q.i, q.j, q.k],
-        }
-    }
+/// `t` as a UDQ, or a config error naming it.
+fn transform_udq(t: &Transform) -> Result<Udq, MocapError> {
+    t.to_udq()
+        .map_err(|e| MocapError::Config(format!("transform {t:?}: {e}")))
 }
 
 /// Per-body settings (`[mocap.bodies.<source body name>]`).
@@ -284,7 +250,7 @@ impl MocapConfig {
     /// Checks names and transforms; resolves a relative file path against `base`.
     pub fn validate(&mut self, base: Option<&Path>) -> Result<(), MocapError> {
         validate_name(&self.frame).map_err(|e| MocapError::Config(format!("frame: {e}")))?;
-        self.transform.to_udq()?;
+        transform_udq(&self.transform)?;
         for (src, b) in &self.bodies {
             if let Some(n) = &b.name {
                 validate_name(n).map_err(|e| MocapError::Config(format!("body {src}: {e}")))?;
@@ -293,7 +259,7 @@ impl MocapConfig {
                 validate_name(a).map_err(|e| MocapError::Config(format!("body {src}: {e}")))?;
             }
             for t in b.transform.iter().chain(b.offset.iter()) {
-                t.to_udq()?;
+                transform_udq(t)?;
             }
         }
         let mut arms = BTreeMap::new();
@@ -365,11 +331,8 @@ impl MocapConfig {
     /// `(world ← mocap, marker → tool)` of a source body.
     pub fn transforms(&self, source_body: &str) -> Result<(Udq, Udq), MocapError> {
         let b = self.bodies.get(source_body);
-        let left = b
-            .and_then(|b| b.transform)
-            .unwrap_or(self.transform)
-            .to_udq()?;
-        let right = b.and_then(|b| b.offset).unwrap_or_default().to_udq()?;
+        let left = transform_udq(&b.and_then(|b| b.transform).unwrap_or(self.transform))?;
+        let right = transform_udq(&b.and_then(|b| b.offset).unwrap_or_default())?;
         Ok((left, right))
     }
 }
@@ -733,7 +696,7 @@ mod tests {
         };
         cfg.bodies.get_mut("left").unwrap().offset = Some(Transform {
             translation: [0.0, 0.0, 0.1],
-            rotation: identity_rotation(),
+            ..Transform::default()
         });
         let (l, r) = cfg.transforms("left").unwrap();
         let body = Udq::from_translation(&Vector3::new(0.2, 0.3, 0.0));

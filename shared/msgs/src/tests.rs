@@ -565,3 +565,30 @@ fn execution_state_names_are_distinct_and_final_states_are_the_last_three() {
     );
     assert_eq!(ExecutionState::Cancelled.as_str(), "cancelled");
 }
+
+#[test]
+fn rigid_transforms_round_trip_and_bad_ones_are_errors() {
+    let x = Udq::from_rt(
+        &UnitQuaternion::from_euler_angles(0.3, -0.2, 1.1),
+        &Vector3::new(0.1, -0.2, 0.3),
+    );
+    let t = RigidTransform::from_udq(&x);
+    assert!(t.to_udq().unwrap().dist_up_to_sign(&x) < 1e-15);
+    let parsed: RigidTransform = serde_json::from_str(r#"{"translation": [1, 2, 3]}"#).unwrap();
+    assert_eq!(parsed.rotation, [1.0, 0.0, 0.0, 0.0]);
+    assert_eq!(
+        parsed.to_udq().unwrap().translation(),
+        Vector3::new(1.0, 2.0, 3.0)
+    );
+    let bad = RigidTransform {
+        rotation: [2.0, 0.0, 0.0, 0.0],
+        ..RigidTransform::default()
+    };
+    assert!(matches!(bad.to_udq(), Err(DqError::NonUnitReal { .. })));
+    let nan = RigidTransform {
+        translation: [f64::NAN, 0.0, 0.0],
+        ..RigidTransform::default()
+    };
+    assert!(matches!(nan.to_udq(), Err(DqError::NonFinite)));
+    assert!(serde_json::from_str::<RigidTransform>(r#"{"rotaton": [1, 0, 0, 0]}"#).is_err());
+}

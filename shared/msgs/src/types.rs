@@ -863,3 +863,50 @@ impl Payload for SkillPlot {
         Ok(())
     }
 }
+
+/// A rigid transform as people write it (HTTP JSON bodies, TOML config): translation in
+/// metres and a unit quaternion `[w, x, y, z]`, both defaulting to the identity. Not a wire
+/// payload: poses on the wire are `[f64; 8]` UDQs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RigidTransform {
+    /// Metres.
+    #[serde(default)]
+    pub translation: [f64; 3],
+    /// `[w, x, y, z]`, unit within [`RigidTransform::UNIT_TOLERANCE`] (renormalised).
+    #[serde(default = "identity_wxyz")]
+    pub rotation: [f64; 4],
+}
+
+fn identity_wxyz() -> [f64; 4] {
+    [1.0, 0.0, 0.0, 0.0]
+}
+
+impl Default for RigidTransform {
+    fn default() -> Self {
+        Self {
+            translation: [0.0; 3],
+            rotation: identity_wxyz(),
+        }
+    }
+}
+
+impl RigidTransform {
+    /// How far from unit a hand-written rotation may be (a few printed digits).
+    pub const UNIT_TOLERANCE: f64 = 1e-3;
+
+    /// From a UDQ.
+    pub fn from_udq(x: &Udq) -> Self {
+        let t = x.translation();
+        let q = x.real();
+        Self {
+            translation: [t.x, t.y, t.z],
+            rotation: [q.w, q.i, q.j, q.k],
+        }
+    }
+
+    /// As a UDQ: every number finite, the rotation unit within the tolerance.
+    pub fn to_udq(&self) -> Result<Udq, dqdmp_dq::DqError> {
+        Udq::try_from_pose(self.rotation, self.translation, Self::UNIT_TOLERANCE)
+    }
+}
