@@ -30,6 +30,18 @@ pub struct ArmModel {
     pub base: Udq,
 }
 
+impl ArmModel {
+    /// Arm `arm` (`left`, `right`) of a dual-arm configuration; `None` for another name or a
+    /// mount whose base pose is invalid.
+    pub fn of(cfg: &DualArmConfig, arm: &str) -> Option<Self> {
+        let m = cfg.mount(side(arm)?);
+        Some(Self {
+            config: m.arm.clone(),
+            base: m.base_pose().ok()?,
+        })
+    }
+}
+
 /// The arms as an execution sees them.
 pub trait ArmLink: Send + Sync + std::fmt::Debug + 'static {
     /// Names of the arms (`left`, `right`).
@@ -197,12 +209,7 @@ impl ArmLink for SimArms {
     }
 
     fn model(&self, arm: &str) -> Option<ArmModel> {
-        let s = side(arm)?;
-        let m = self.cfg.mount(s);
-        Some(ArmModel {
-            config: m.arm.clone(),
-            base: m.base_pose().ok()?,
-        })
+        ArmModel::of(&self.cfg, arm)
     }
 
     fn command(&self, arm: &str, cmd: &ArmCommand) -> Result<(), String> {
@@ -410,12 +417,7 @@ impl ArmLink for ZenohArms {
     }
 
     fn model(&self, arm: &str) -> Option<ArmModel> {
-        let s = side(arm)?;
-        let m = self.cfg.mount(s);
-        Some(ArmModel {
-            config: m.arm.clone(),
-            base: m.base_pose().ok()?,
-        })
+        ArmModel::of(&self.cfg, arm)
     }
 
     fn command(&self, arm: &str, cmd: &ArmCommand) -> Result<(), String> {
