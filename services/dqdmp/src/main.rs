@@ -36,17 +36,29 @@ enum Command {
     /// The 1 kHz filter service (mocap poses in, set-points and teleop commands out).
     Filter(cmd::filter_svc::FilterArgs),
     /// A Zenoh router for multi-machine deployments.
+    ///
+    /// Listens on tcp/127.0.0.1:7447 unless --listen or the --zenoh-config file says otherwise
+    /// (deploy/secure/make-certs.sh writes a router.json5 with mutual TLS and access control).
     Router(dqdmp_runtime::CommonArgs),
     /// Benchmarks (`bench pipeline`).
     #[command(subcommand)]
     Bench(cmd::bench::BenchCmd),
     /// Every service in one process: arm, skills (SQLite), gateway (HTTP).
+    ///
+    /// With no --listen (and no --connect or --zenoh-config file that says otherwise) the Zenoh
+    /// session opens no network endpoint at all: an isolated in-process system that only the
+    /// HTTP gateway exposes. --listen tcp/127.0.0.1:7447 opts in, so that other processes
+    /// (dqdmp mocap, Python, ...) can reach it over Zenoh.
     Up(cmd::up::UpArgs),
     /// The skills service alone (store, learning, execution, Zenoh queryables).
     Skills(cmd::skills_svc::SkillsArgs),
     /// The HTTP gateway alone, reaching the skills service over Zenoh.
     Gateway(cmd::gateway_svc::GatewayArgs),
     /// The paper's foam-in-the-box bimanual demo, end to end.
+    ///
+    /// With no --listen (and no --connect or --zenoh-config file that says otherwise) the Zenoh
+    /// session opens no network endpoint at all; --listen opts in (e.g. to watch the poses
+    /// from another process).
     Demo(cmd::demo::DemoArgs),
 }
 

@@ -1,14 +1,21 @@
 //! Command-line flags, the TOML configuration file and their layering.
 //!
 //! Precedence, highest first: flag, environment variable (`DQDMP_MODE`, `DQDMP_CONNECT`,
-//! `DQDMP_LISTEN`, `DQDMP_NAMESPACE`, `DQDMP_CONFIG`, `DQDMP_INSTANCE`; lists comma-separated),
-//! the `[session]` section of the `--config` file, the built-in default.
+//! `DQDMP_LISTEN`, `DQDMP_NAMESPACE`, `DQDMP_CONFIG`, `DQDMP_ZENOH_CONFIG`, `DQDMP_INSTANCE`;
+//! lists comma-separated), the `[session]` section of the `--config` file, the built-in default.
+//!
+//! A native Zenoh file (`--zenoh-config`, `[session] zenoh_config`) is the base of the session:
+//! TLS, access control and every other Zenoh setting come from it. dqdmp's session settings
+//! (mode, listen, connect, multicast scouting) given explicitly (flag, environment or
+//! `[session]`) override the file; dqdmp's built-in defaults (loopback listener, multicast off)
+//! only fill what the file leaves unset, so a file's `listen` is never replaced by a default.
 //!
 //! The file holds one section per service (`[session]`, `[mocap]`, `[filter]`, `[arm]`,
 //! `[skills]`, `[gateway]`); an unknown section is an error, and each section rejects unknown
 //! keys when its owner parses it, so a typo never silently falls back to a default.
 
 use crate::RuntimeError;
+use crate::zenoh_file::ZenohFile;
 use serde::Deserialize;
 use serde::de::DeserializeOwned;
 use std::fmt;
@@ -56,7 +63,8 @@ pub struct CommonArgs {
     /// Endpoint(s) to connect to, e.g. `tcp/10.0.0.1:7447` (repeat or comma-separate).
     #[arg(long, env = "DQDMP_CONNECT", value_delimiter = ',')]
     pub connect: Vec<String>,
-    /// Endpoint(s) to listen on (default loopback only: `tcp/127.0.0.1:0`, router `:7447`).
+    /// Endpoint(s) to listen on (default loopback only: `tcp/127.0.0.1:0`, router `:7447`;
+    /// `dqdmp up` and `dqdmp demo`: none).
     #[arg(long, env = "DQDMP_LISTEN", value_delimiter = ',')]
     pub listen: Vec<String>,
     /// Key root of every key expression (default `dqdmp`).
@@ -65,9 +73,18 @@ pub struct CommonArgs {
     /// TOML configuration file (sections `[session]`, `[mocap]`, `[filter]`, ...).
     #[arg(long, env = "DQDMP_CONFIG")]
     pub config: Option<PathBuf>,
+    /// Native Zenoh configuration file (JSON5, JSON or YAML; Zenoh's own schema: TLS, access
+    /// control, ...), the base of the session; explicit dqdmp flags are applied on top.
+    #[arg(long, env = "DQDMP_ZENOH_CONFIG")]
+    pub zenoh_config: Option<PathBuf>,
     /// Instance name in liveliness and health keys (default `<host>-<pid>`).
     #[arg(long, env = "DQDMP_INSTANCE")]
     pub instance: Option<String>,
+    /// Set by the commands that run a whole system in one process (`dqdmp up`, `dqdmp demo`):
+    /// when nothing configures listen endpoints, open none at all (an isolated in-process
+    /// session) instead of the loopback default.
+    #[arg(skip)]
+    pub isolated_by_default: bool,
 }
 
 /// The `[session]` section of the configuration file.
@@ -82,6 +99,8 @@ pub struct SessionConfig {
     pub listen: Option<Vec<String>>,
     /// Key root.
     pub namespace: Option<String>,
+    /// Native Zenoh configuration file (relative to this file's directory).
+    pub zenoh_config: Option<PathBuf>,
     /// Instance name.
     pub instance: Option<String>,
     /// Multicast scouting (default false). Only for a LAN where that is wanted.
@@ -169,6 +188,8 @@ pub struct Settings {
     pub multicast_scouting: bool,
     /// Graceful shutdown time limit.
     pub shutdown_timeout: Duration,
+    /// The native Zenoh file the session starts from (none: Zenoh's defaults).
+    pub zenoh_file: Option<PathBuf>,
 }
 
 impl Default for Settings {
@@ -181,6 +202,7 @@ impl Default for Settings {
             instance: default_instance(),
             multicast_scouting: false,
             shutdown_timeout: Duration::from_secs(3),
+            zenoh_file: None,
         }
     }
 }
@@ -210,11 +232,22 @@ pub fn default_instance() -> String {
 }
 
 impl CommonArgs {
-    /// Layers flags/env over the file's `[session]` over the defaults.
+    /// Layers flags/env over the file's `[session]` over the Zenoh file over the defaults.
     pub fn resolve(&self, file: &ConfigFile) -> Result<Settings, RuntimeError> {
         let s: SessionConfig = file.section("session")?;
         let d = Settings::default();
-        let mode = self.mode.or(s.mode).unwrap_or(d.mode);
+        let zenoh_path = self.zenoh_config.clone().or_else(|| {
+            s.zenoh_config
+                .as_ref()
+                .map(|p| file.dir().map_or_else(|| p.clone(), |dir| dir.join(p)))
+        });
+        let zf = zenoh_path.as_deref().map(ZenohFile::load).transpose()?;
+        let zf = zf.as_ref();
+        let file_mode = zf.map(ZenohFile::mode).transpose()?.flatten();
+        let mode = self.mode.or(s.mode).or(file_mode).unwrap_or(d.mode);
+        let from_zenoh = |key: &str| -> Result<Option<Vec<String>>, RuntimeError> {
+            Ok(zf.map(|z| z.endpoints(key, mode)).transpose()?.flatten())
+        };
         let pick = |flag: &Vec<String>, file: Option<Vec<String>>| {
             if flag.is_empty() {
                 file
@@ -222,19 +255,29 @@ impl CommonArgs {
                 Some(flag.clone())
             }
         };
-        let listen = pick(&self.listen, s.listen).unwrap_or_else(|| {
-            vec![
-                if mode == Mode::Router {
-                    DEFAULT_ROUTER_LISTEN
-                } else {
-                    DEFAULT_PEER_LISTEN
-                }
-                .to_owned(),
-            ]
-        });
+        let listen = match pick(&self.listen, s.listen) {
+            Some(l) => l,
+            None => from_zenoh("listen/endpoints")?.unwrap_or_else(|| match mode {
+                Mode::Router => vec![DEFAULT_ROUTER_LISTEN.to_owned()],
+                _ if self.isolated_by_default => Vec::new(),
+                _ => vec![DEFAULT_PEER_LISTEN.to_owned()],
+            }),
+        };
+        let connect = match pick(&self.connect, s.connect) {
+            Some(c) => c,
+            None => from_zenoh("connect/endpoints")?.unwrap_or_default(),
+        };
+        let multicast_scouting = match s.multicast_scouting {
+            Some(m) => m,
+            None => zf
+                .map(|z| z.flag("scouting/multicast/enabled", mode))
+                .transpose()?
+                .flatten()
+                .unwrap_or(false),
+        };
         let settings = Settings {
             mode,
-            connect: pick(&self.connect, s.connect).unwrap_or_default(),
+            connect,
             listen,
             namespace: self
                 .namespace
@@ -242,10 +285,11 @@ impl CommonArgs {
                 .or(s.namespace)
                 .unwrap_or(d.namespace),
             instance: self.instance.clone().or(s.instance).unwrap_or(d.instance),
-            multicast_scouting: s.multicast_scouting.unwrap_or(false),
+            multicast_scouting,
             shutdown_timeout: s
                 .shutdown_timeout_ms
                 .map_or(d.shutdown_timeout, Duration::from_millis),
+            zenoh_file: zenoh_path,
         };
         settings.validate()?;
         Ok(settings)
@@ -281,9 +325,18 @@ impl Settings {
         Ok(())
     }
 
-    /// The Zenoh configuration these settings describe.
+    /// The Zenoh configuration these settings describe: the Zenoh file (or Zenoh's defaults)
+    /// with the resolved mode, endpoints and scouting written over it. Those already hold the
+    /// file's own values wherever no dqdmp setting was explicit (see [`CommonArgs::resolve`]).
     pub fn zenoh_config(&self) -> Result<zenoh::Config, RuntimeError> {
-        let mut c = zenoh::Config::default();
+        let zf = self
+            .zenoh_file
+            .as_deref()
+            .map(ZenohFile::load)
+            .transpose()?;
+        let mut c = zf
+            .as_ref()
+            .map_or_else(zenoh::Config::default, |z| z.config().clone());
         let json = |v: &Vec<String>| serde_json_list(v);
         let mut set = |k: &str, v: String| {
             c.insert_json5(k, &v)
@@ -296,8 +349,14 @@ impl Settings {
             "scouting/multicast/enabled",
             self.multicast_scouting.to_string(),
         )?;
-        // HLC timestamps let subscribers order samples from several sources.
-        set("timestamping/enabled", "true".into())?;
+        // HLC timestamps let subscribers order samples from several sources (unless the file
+        // decides).
+        if !zf
+            .as_ref()
+            .is_some_and(|z| z.sets("timestamping/enabled", self.mode))
+        {
+            set("timestamping/enabled", "true".into())?;
+        }
         Ok(c)
     }
 }
@@ -381,6 +440,254 @@ mod tests {
         assert_eq!(s.mode, Mode::Peer);
         assert_eq!(s.namespace, "other");
         assert_eq!(s.connect, vec!["tcp/127.0.0.1:1", "tcp/127.0.0.1:2"]);
+    }
+
+    fn zenoh_file(dir: &Path, name: &str, text: &str) -> PathBuf {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    fn with_zenoh(path: &Path) -> CommonArgs {
+        CommonArgs {
+            zenoh_config: Some(path.to_path_buf()),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_zenoh_file_is_the_base_and_its_keys_beat_dqdmp_defaults() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = zenoh_file(
+            dir.path(),
+            "client.json5",
+            r#"{
+              // a comment, as JSON5 allows
+              mode: "client",
+              connect: { endpoints: ["tcp/127.0.0.1:7999"] },
+              listen: { endpoints: [] },
+              scouting: { multicast: { enabled: true } },
+              timestamping: { enabled: false },
+              queries_default_timeout: 1234,
+            }"#,
+        );
+        let s = with_zenoh(&p).resolve(&ConfigFile::default()).unwrap();
+        assert_eq!(s.mode, Mode::Client);
+        assert_eq!(s.connect, vec!["tcp/127.0.0.1:7999"]);
+        assert!(s.listen.is_empty(), "the file's empty listen list is kept");
+        assert!(s.multicast_scouting);
+        assert_eq!(s.zenoh_file.as_deref(), Some(p.as_path()));
+        let c = s.zenoh_config().unwrap();
+        assert_eq!(c.get_json("mode").unwrap(), r#""client""#);
+        assert_eq!(c.get_json("listen/endpoints").unwrap(), "[]");
+        assert_eq!(
+            c.get_json("connect/endpoints").unwrap(),
+            r#"["tcp/127.0.0.1:7999"]"#
+        );
+        assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "true");
+        assert_eq!(c.get_json("timestamping/enabled").unwrap(), "false");
+        // Keys dqdmp never touches come through as the file set them.
+        assert_eq!(c.get_json("queries_default_timeout").unwrap(), "1234");
+    }
+
+    #[test]
+    fn dqdmp_defaults_fill_what_the_zenoh_file_leaves_unset() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = zenoh_file(
+            dir.path(),
+            "quiet.json5",
+            "{ queries_default_timeout: 500 }",
+        );
+        let s = with_zenoh(&p).resolve(&ConfigFile::default()).unwrap();
+        assert_eq!(s.mode, Mode::Peer);
+        assert_eq!(s.listen, vec![DEFAULT_PEER_LISTEN]);
+        assert!(!s.multicast_scouting);
+        let c = s.zenoh_config().unwrap();
+        // Zenoh's own defaults would be every interface and multicast on.
+        assert_eq!(
+            c.get_json("listen/endpoints").unwrap(),
+            r#"["tcp/127.0.0.1:0"]"#
+        );
+        assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
+        assert_eq!(c.get_json("timestamping/enabled").unwrap(), "true");
+        assert_eq!(c.get_json("queries_default_timeout").unwrap(), "500");
+        let router = CommonArgs {
+            mode: Some(Mode::Router),
+            ..with_zenoh(&p)
+        }
+        .resolve(&ConfigFile::default())
+        .unwrap();
+        assert_eq!(router.listen, vec![DEFAULT_ROUTER_LISTEN]);
+    }
+
+    #[test]
+    fn explicit_dqdmp_settings_override_the_zenoh_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = zenoh_file(
+            dir.path(),
+            "z.json5",
+            r#"{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:7999"] },
+                 listen: { endpoints: ["tcp/127.0.0.1:7998"] },
+                 scouting: { multicast: { enabled: true } } }"#,
+        );
+        let cli = Cli::try_parse_from([
+            "x",
+            "--zenoh-config",
+            p.to_str().unwrap(),
+            "--mode",
+            "peer",
+            "--listen",
+            "tcp/127.0.0.1:7001",
+            "--connect",
+            "tcp/127.0.0.1:7002",
+        ])
+        .unwrap();
+        let s = cli.common.resolve(&ConfigFile::default()).unwrap();
+        assert_eq!(s.mode, Mode::Peer);
+        assert_eq!(s.listen, vec!["tcp/127.0.0.1:7001"]);
+        assert_eq!(s.connect, vec!["tcp/127.0.0.1:7002"]);
+        let c = s.zenoh_config().unwrap();
+        assert_eq!(c.get_json("mode").unwrap(), r#""peer""#);
+        assert_eq!(
+            c.get_json("listen/endpoints").unwrap(),
+            r#"["tcp/127.0.0.1:7001"]"#
+        );
+        // The TOML [session] section is explicit too: it beats the Zenoh file.
+        let toml = ConfigFile::parse(
+            "[session]\nlisten = [\"tcp/127.0.0.1:7003\"]\nmulticast_scouting = false\n",
+            None,
+        )
+        .unwrap();
+        let s = with_zenoh(&p).resolve(&toml).unwrap();
+        assert_eq!(
+            s.mode,
+            Mode::Client,
+            "the file's mode, nothing overrides it"
+        );
+        assert_eq!(s.listen, vec!["tcp/127.0.0.1:7003"]);
+        assert_eq!(s.connect, vec!["tcp/127.0.0.1:7999"]);
+        assert!(!s.multicast_scouting);
+    }
+
+    #[test]
+    fn the_zenoh_file_comes_from_the_flag_or_the_toml_session() {
+        let dir = tempfile::tempdir().unwrap();
+        zenoh_file(
+            dir.path(),
+            "rel.json5",
+            r#"{ listen: { endpoints: ["tcp/127.0.0.1:7101"] } }"#,
+        );
+        let other = zenoh_file(
+            dir.path(),
+            "other.yaml",
+            "listen:\n  endpoints: [\"tcp/127.0.0.1:7102\"]\n",
+        );
+        let toml_path = dir.path().join("dqdmp.toml");
+        std::fs::write(&toml_path, "[session]\nzenoh_config = \"rel.json5\"\n").unwrap();
+        let toml = ConfigFile::load(&toml_path).unwrap();
+        // A relative path in the TOML file is relative to that file.
+        let s = CommonArgs::default().resolve(&toml).unwrap();
+        assert_eq!(s.zenoh_file, Some(dir.path().join("rel.json5")));
+        assert_eq!(s.listen, vec!["tcp/127.0.0.1:7101"]);
+        // The flag (or DQDMP_ZENOH_CONFIG) beats the TOML file; YAML loads too.
+        let s = with_zenoh(&other).resolve(&toml).unwrap();
+        assert_eq!(s.zenoh_file, Some(other));
+        assert_eq!(s.listen, vec!["tcp/127.0.0.1:7102"]);
+    }
+
+    #[test]
+    fn per_mode_values_in_the_zenoh_file_follow_the_resolved_mode() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = zenoh_file(
+            dir.path(),
+            "modes.json5",
+            r#"{ listen: { endpoints: { router: ["tcp/127.0.0.1:7201"] } },
+                 timestamping: { enabled: { router: false } } }"#,
+        );
+        let router = CommonArgs {
+            mode: Some(Mode::Router),
+            ..with_zenoh(&p)
+        }
+        .resolve(&ConfigFile::default())
+        .unwrap();
+        assert_eq!(router.listen, vec!["tcp/127.0.0.1:7201"]);
+        assert_eq!(
+            router
+                .zenoh_config()
+                .unwrap()
+                .get_json("timestamping/enabled")
+                .unwrap(),
+            r#"{"router":false}"#
+        );
+        // The file says nothing for a peer: dqdmp's default fills it.
+        let peer = with_zenoh(&p).resolve(&ConfigFile::default()).unwrap();
+        assert_eq!(peer.listen, vec![DEFAULT_PEER_LISTEN]);
+        assert_eq!(
+            peer.zenoh_config()
+                .unwrap()
+                .get_json("timestamping/enabled")
+                .unwrap(),
+            "true"
+        );
+    }
+
+    #[test]
+    fn isolated_commands_listen_nowhere_unless_told() {
+        let isolated = CommonArgs {
+            isolated_by_default: true,
+            ..Default::default()
+        };
+        let s = isolated.resolve(&ConfigFile::default()).unwrap();
+        assert!(s.listen.is_empty() && s.connect.is_empty() && !s.multicast_scouting);
+        let c = s.zenoh_config().unwrap();
+        assert_eq!(c.get_json("listen/endpoints").unwrap(), "[]");
+        assert_eq!(c.get_json("connect/endpoints").unwrap(), "[]");
+        let opted_in = CommonArgs {
+            listen: vec!["tcp/127.0.0.1:7301".into()],
+            ..isolated.clone()
+        };
+        assert_eq!(
+            opted_in.resolve(&ConfigFile::default()).unwrap().listen,
+            vec!["tcp/127.0.0.1:7301"]
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let p = zenoh_file(
+            dir.path(),
+            "l.json5",
+            r#"{ listen: { endpoints: ["tcp/127.0.0.1:7302"] } }"#,
+        );
+        let from_file = CommonArgs {
+            zenoh_config: Some(p),
+            ..isolated
+        };
+        assert_eq!(
+            from_file.resolve(&ConfigFile::default()).unwrap().listen,
+            vec!["tcp/127.0.0.1:7302"]
+        );
+    }
+
+    #[test]
+    fn bad_zenoh_files_are_errors_naming_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        for (name, text) in [
+            ("syntax.json5", "{ mode: "),
+            ("schema.json5", r#"{ mode: "mesh" }"#),
+            ("unknown.json5", r#"{ no_such_key: 1 }"#),
+            ("ext.conf", r#"{ mode: "peer" }"#),
+        ] {
+            let p = zenoh_file(dir.path(), name, text);
+            let e = with_zenoh(&p)
+                .resolve(&ConfigFile::default())
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(name), "{name}: {e}");
+        }
+        let missing = dir.path().join("missing.json5");
+        assert!(
+            with_zenoh(&missing)
+                .resolve(&ConfigFile::default())
+                .is_err()
+        );
     }
 
     #[test]

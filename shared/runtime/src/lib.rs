@@ -10,21 +10,28 @@
 //! - multicast scouting **off**: nothing is ever sent to a multicast group unless a config
 //!   file turns it on. Across machines, run `dqdmp router` and start every service with
 //!   `--mode client --connect tcp/<router>:7447`.
-//! - the router listens on `tcp/127.0.0.1:7447` unless told otherwise.
+//! - the router listens on `tcp/127.0.0.1:7447` unless told otherwise;
+//! - `dqdmp up` and `dqdmp demo` ([`CommonArgs::isolated_by_default`]) listen nowhere unless
+//!   told to.
+//!
+//! A native Zenoh file (`--zenoh-config`, [`ZenohFile`]) is the base of the session (TLS,
+//! access control, ...): these defaults fill only what it leaves unset.
 //!
 //! # Layout
-//! [`args`] (flags and file), [`shutdown`] (signals, time-limited draining), [`health`]
+//! [`args`] (flags and file), [`zenoh_file`] (the native Zenoh file), [`shutdown`] (signals, time-limited draining), [`health`]
 //! (counters, liveliness, health queryable), [`init_tracing`], and [`Node`] here (one open
 //! session).
 
 pub mod args;
 pub mod health;
 pub mod shutdown;
+pub mod zenoh_file;
 
 pub use args::{CommonArgs, ConfigFile, Mode, SessionConfig, Settings};
 pub use health::{Counter, Health, ServiceHandle};
 pub use shutdown::{run_with_shutdown, shutdown_on_signals};
 pub use tokio_util::sync::CancellationToken;
+pub use zenoh_file::ZenohFile;
 
 use dqdmp_msgs::{KeyError, Keys};
 use std::time::Duration;
@@ -116,6 +123,7 @@ impl Node {
             listen = ?settings.listen,
             connect = ?settings.connect,
             namespace = %settings.namespace,
+            zenoh_config = ?settings.zenoh_file,
             zid = %session.zid(),
             "zenoh session open"
         );

@@ -57,7 +57,9 @@ const MOCAP_RATE_HZ: f64 = 50.0;
 const BODIES: [(&str, &str); 2] = [("left", "foam_left"), ("right", "foam_right")];
 
 /// Runs the demo; exit status 0 only when every expectation holds.
-pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
+pub fn run(mut args: DemoArgs) -> anyhow::Result<ExitCode> {
+    // Everything runs in this process: no Zenoh endpoint unless asked for.
+    args.common.isolated_by_default = true;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()

@@ -1,6 +1,7 @@
 //! `dqdmp router [CommonArgs]`: a Zenoh router (the zenoh crate's router mode), listening on
-//! `tcp/127.0.0.1:7447` unless `--listen` says otherwise. Services on other machines reach it
-//! with `--mode client --connect tcp/<router>:7447`.
+//! `tcp/127.0.0.1:7447` unless `--listen` or the `--zenoh-config` file says otherwise. Services
+//! on other machines reach it with `--mode client --connect tcp/<router>:7447`, or with their
+//! role's file of the secure layout (`deploy/secure/`: mutual TLS, access control).
 
 use dqdmp_runtime::{CommonArgs, Mode};
 use std::process::ExitCode;

@@ -207,7 +207,9 @@ impl Embedded {
 }
 
 /// Runs `dqdmp up` until Ctrl-C or SIGTERM.
-pub fn run(args: UpArgs) -> anyhow::Result<ExitCode> {
+pub fn run(mut args: UpArgs) -> anyhow::Result<ExitCode> {
+    // Everything runs in this process: no Zenoh endpoint unless asked for.
+    args.common.isolated_by_default = true;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()

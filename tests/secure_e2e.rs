@@ -1,0 +1,633 @@
+//! End to end: the secure layout of `deploy/secure/`. `make-certs.sh` writes a CA, one
+//! certificate per role and the Zenoh files into a temporary directory; `dqdmp router` runs
+//! from `router.json5` (TLS only, mutual TLS, access control) and `dqdmp arm` (robot),
+//! `dqdmp mocap` (mocap), `dqdmp skills` and `dqdmp gateway` (server) each from their role's
+//! file. Sessions opened here with a role's file (`zenoh::Config::from_file`) check that
+//! every role does its job, that a viewer reaches nothing it may not (the arm's counters show
+//! nothing arrived; its queries get no reply), and that a client without a certificate of the
+//! CA cannot connect at all. A second router with the optional anonymous plain-TCP listener
+//! gives a client without a certificate the viewer's read-only rights and nothing more.
+
+#![allow(clippy::unwrap_used)]
+
+use dqdmp_msgs::{
+    ArmCommand, ArmControlReply, ArmFile, ArmState, CreateDemonstration, DemonstrationInfo,
+    HealthSummary, PoseSample, decode, encode, encoding,
+};
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::{Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const LONG: Duration = Duration::from_secs(60);
+/// How long a query that the router drops is given to (not) answer.
+const DENIED_WAIT: Duration = Duration::from_millis(1500);
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn openssl_missing() -> bool {
+    !Command::new("openssl")
+        .arg("version")
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
+
+fn make_certs(out: &Path, args: &[&str]) {
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../deploy/secure/make-certs.sh"
+    );
+    let o = Command::new("bash")
+        .arg(script)
+        .arg(out)
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "make-certs.sh failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// A `dqdmp` process, killed when dropped; its log is printed if the test fails.
+struct Proc {
+    child: Child,
+    log: PathBuf,
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        if std::thread::panicking() {
+            let text = std::fs::read_to_string(&self.log).unwrap_or_default();
+            let tail: Vec<&str> = text.lines().rev().take(30).collect();
+            eprintln!("--- {} (last lines)", self.log.display());
+            for l in tail.iter().rev() {
+                eprintln!("{l}");
+            }
+        }
+    }
+}
+
+fn spawn(dir: &Path, name: &str, args: &[&str]) -> Proc {
+    let log = dir.join(format!("{name}.log"));
+    let child = Command::new(env!("CARGO_BIN_EXE_dqdmp"))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    Proc { child, log }
+}
+
+/// Waits until the router accepts TCP connections (clients give up at once otherwise).
+fn wait_listening(port: u16) {
+    let t0 = Instant::now();
+    while TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(t0.elapsed() < LONG, "the router did not listen on {port}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn role_config(dir: &Path, role: &str) -> zenoh::Config {
+    zenoh::Config::from_file(dir.join(format!("{role}.json5"))).unwrap()
+}
+
+async fn open(config: zenoh::Config) -> zenoh::Result<zenoh::Session> {
+    tokio::time::timeout(Duration::from_secs(20), zenoh::open(config))
+        .await
+        .map_err(|_| zenoh::Error::from("timed out opening the session"))?
+}
+
+/// Every reply of a `get` as `Ok(payload)` / `Err(payload)`.
+async fn get(
+    s: &zenoh::Session,
+    key: &str,
+    body: Option<Vec<u8>>,
+    timeout: Duration,
+) -> Vec<Result<Vec<u8>, Vec<u8>>> {
+    let mut g = s
+        .get(key)
+        .consolidation(zenoh::query::ConsolidationMode::None)
+        .timeout(timeout);
+    if let Some(b) = body {
+        g = g.payload(b);
+    }
+    let replies = g.await.unwrap();
+    let mut out = Vec::new();
+    while let Ok(r) = replies.recv_async().await {
+        out.push(match r.result() {
+            Ok(s) => Ok(s.payload().to_bytes().to_vec()),
+            Err(e) => Err(e.payload().to_bytes().to_vec()),
+        });
+    }
+    out
+}
+
+/// Sum of the arm service's command counters (accepted, refused, dropped, ...): any command
+/// packet that reaches the arm moves it.
+async fn arm_command_counters(server: &zenoh::Session) -> u64 {
+    let replies = get(server, "dqdmp/@health/arm/*", None, Duration::from_secs(5)).await;
+    let Some(Ok(bytes)) = replies.first() else {
+        panic!("no health reply from the arm: {replies:?}");
+    };
+    let h: HealthSummary = decode(bytes).unwrap();
+    h.counters
+        .iter()
+        .filter(|c| c.name.contains("command"))
+        .map(|c| c.value)
+        .sum()
+}
+
+async fn arm_state(server: &zenoh::Session, arm: &str) -> ArmState {
+    let key = format!("dqdmp/arm/{arm}/control/state");
+    let replies = get(server, &key, None, Duration::from_secs(5)).await;
+    match replies.first() {
+        Some(Ok(b)) => match decode::<ArmControlReply>(b).unwrap() {
+            ArmControlReply::State(s) => *s,
+            other => panic!("not a state: {other:?}"),
+        },
+        other => panic!("no control/state reply for {arm}: {other:?}"),
+    }
+}
+
+/// GET over HTTP/1.1 (one request per connection, `Connection: close`).
+fn http_get(addr: SocketAddr, path: &str) -> std::io::Result<(u16, serde_json::Value)> {
+    let mut s = TcpStream::connect_timeout(&addr, Duration::from_secs(2))?;
+    s.set_read_timeout(Some(Duration::from_secs(30)))?;
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )?;
+    let mut resp = String::new();
+    s.read_to_string(&mut resp)?;
+    let (head, body) = resp.split_once("\r\n\r\n").unwrap_or((&resp, ""));
+    let status = head
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    Ok((status, serde_json::from_str(body).unwrap_or_default()))
+}
+
+fn tum(lines: usize) -> String {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../shared/dmp/tests/data/freiburg1_xyz-groundtruth.txt"
+    );
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .take(lines)
+        .map(|l| format!("{l}\n"))
+        .collect()
+}
+
+fn forged_command() -> ArmCommand {
+    ArmCommand {
+        owner: "viewer".into(),
+        // The largest sequence: accepted, it would lock every real owner out.
+        sequence: u64::MAX,
+        time_ns: dqdmp_msgs::unix_ns(),
+        pose: dqdmp_dq::Udq::identity(),
+        velocity: None,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn secure_layout_roles_do_their_jobs_and_nothing_else() {
+    if openssl_missing() {
+        println!("skipped secure_layout_roles_do_their_jobs_and_nothing_else: openssl not found");
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("certs");
+    let port = free_port();
+    let listen = format!("tls/127.0.0.1:{port}");
+    make_certs(&dir, &["--listen", &listen]);
+    let z = |role: &str| dir.join(format!("{role}.json5")).display().to_string();
+
+    let _router = spawn(
+        tmp.path(),
+        "router",
+        &["router", "--zenoh-config", &z("router")],
+    );
+    wait_listening(port);
+    let _arm = spawn(
+        tmp.path(),
+        "arm",
+        &["arm", "--zenoh-config", &z("robot"), "--instance", "robot1"],
+    );
+    let _mocap = spawn(
+        tmp.path(),
+        "mocap",
+        &[
+            "mocap",
+            "--zenoh-config",
+            &z("mocap"),
+            "--instance",
+            "mocap1",
+        ],
+    );
+    let data = tmp.path().join("data");
+    let _skills = spawn(
+        tmp.path(),
+        "skills",
+        &[
+            "skills",
+            "--zenoh-config",
+            &z("server"),
+            "--instance",
+            "skills1",
+            "--data-dir",
+            data.to_str().unwrap(),
+        ],
+    );
+    let http: SocketAddr = format!("127.0.0.1:{}", free_port()).parse().unwrap();
+    let _gateway = spawn(
+        tmp.path(),
+        "gateway",
+        &[
+            "gateway",
+            "--zenoh-config",
+            &z("server"),
+            "--instance",
+            "gateway1",
+            "--http-addr",
+            &http.to_string(),
+        ],
+    );
+
+    let server = open(role_config(&dir, "server")).await.unwrap();
+    let viewer = open(role_config(&dir, "viewer")).await.unwrap();
+
+    // The server role sees every service's liveliness token (the router's too).
+    let t0 = Instant::now();
+    loop {
+        let tokens = server
+            .liveliness()
+            .get("dqdmp/@health/**")
+            .timeout(Duration::from_secs(2))
+            .await
+            .unwrap();
+        let mut seen = BTreeSet::new();
+        while let Ok(r) = tokens.recv_async().await {
+            if let Ok(s) = r.result() {
+                seen.insert(s.key_expr().as_str().split('/').nth(2).unwrap().to_owned());
+            }
+        }
+        if ["arm", "mocap", "skills", "gateway", "router"]
+            .iter()
+            .all(|s| seen.contains(*s))
+        {
+            break;
+        }
+        assert!(t0.elapsed() < LONG, "services seen: {seen:?}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+
+    // mocap → viewer: poses; robot → viewer: arm states.
+    let poses = viewer.declare_subscriber("dqdmp/mocap/**").await.unwrap();
+    let states = viewer
+        .declare_subscriber("dqdmp/arm/*/state")
+        .await
+        .unwrap();
+    let pose = tokio::time::timeout(LONG, poses.recv_async())
+        .await
+        .unwrap()
+        .unwrap();
+    let p: PoseSample = dqdmp_msgs::decode_sample(&pose).unwrap();
+    assert!(pose.key_expr().as_str().ends_with("/pose"));
+    assert!(p.pose.is_some(), "the synthetic hands are tracked");
+    let mut arms_seen = BTreeMap::new();
+    while arms_seen.len() < 2 {
+        let s = tokio::time::timeout(LONG, states.recv_async())
+            .await
+            .unwrap()
+            .unwrap();
+        let st: ArmState = dqdmp_msgs::decode_sample(&s).unwrap();
+        arms_seen.insert(s.key_expr().as_str().to_owned(), st);
+    }
+    assert_eq!(
+        arms_seen.keys().collect::<Vec<_>>(),
+        ["dqdmp/arm/left/state", "dqdmp/arm/right/state"]
+    );
+
+    // server → robot: arm control queries are answered.
+    let left = arm_state(&server, "left").await;
+    assert!(left.error.is_none());
+    // server → server: the skills service stores a demonstration the gateway then lists.
+    let create = CreateDemonstration {
+        name: "secure".into(),
+        arms: BTreeMap::from([(
+            "right".to_owned(),
+            ArmFile {
+                format: "tum".into(),
+                data: tum(60),
+                body: None,
+            },
+        )]),
+    };
+    let replies = get(
+        &server,
+        "dqdmp/demonstrations",
+        Some(encode(&create).unwrap()),
+        Duration::from_secs(20),
+    )
+    .await;
+    let demo: DemonstrationInfo = match replies.as_slice() {
+        [Ok(b)] => decode(b).unwrap(),
+        other => panic!("creating a demonstration: {other:?}"),
+    };
+    assert_eq!(demo.name, "secure");
+    let (code, listed) = http_get(http, "/v1/demonstrations").unwrap();
+    assert_eq!(code, 200, "{listed}");
+    assert!(
+        listed["demonstrations"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|d| d["id"] == demo.id.as_str()),
+        "{listed}"
+    );
+    // The gateway (server role) reads the arm states.
+    let t0 = Instant::now();
+    loop {
+        let (code, arms) = http_get(http, "/v1/arms").unwrap();
+        assert_eq!(code, 200, "{arms}");
+        let a = arms["arms"].as_array().unwrap();
+        if a.len() == 2 && a.iter().all(|x| !x["state"].is_null()) {
+            break;
+        }
+        assert!(t0.elapsed() < LONG, "{arms}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+
+    // The viewer: commands, control queries, skills keys, health and forged replies.
+    let before = arm_command_counters(&server).await;
+    let refused_before = (
+        arm_state(&server, "left").await.refused_commands,
+        arm_state(&server, "right").await.refused_commands,
+    );
+    let snoop = viewer
+        .declare_subscriber("dqdmp/arm/*/command")
+        .await
+        .unwrap();
+    let forged_demo = viewer
+        .declare_queryable("dqdmp/demonstrations/**")
+        .callback(|q| {
+            let _ = zenoh::Wait::wait(q.reply(q.key_expr().clone(), b"forged".to_vec()));
+        })
+        .await
+        .unwrap();
+    let cmd = encode(&forged_command()).unwrap();
+    for arm in ["left", "right"] {
+        let key = format!("dqdmp/arm/{arm}/command");
+        viewer
+            .put(&key, cmd.clone())
+            .encoding(encoding::<ArmCommand>())
+            .await
+            .unwrap();
+        viewer.put(&key, vec![0xffu8; 16]).await.unwrap();
+    }
+    let mut forged_state = left.clone();
+    forged_state.sequence = u64::MAX;
+    let server_states = server
+        .declare_subscriber("dqdmp/arm/left/state")
+        .await
+        .unwrap();
+    viewer
+        .put("dqdmp/arm/left/state", encode(&forged_state).unwrap())
+        .encoding(encoding::<ArmState>())
+        .await
+        .unwrap();
+    let denied = [
+        "dqdmp/arm/left/control/state",
+        "dqdmp/arm/left/control/reset",
+        "dqdmp/arm/left/control/stop",
+        "dqdmp/arm/right/control/move_to_joints",
+        "dqdmp/skills/**",
+        "dqdmp/skills/anything/delete",
+        "dqdmp/demonstrations/*",
+        "dqdmp/executions/**",
+        "dqdmp/recordings",
+        "dqdmp/@health/**",
+    ];
+    let answers = futures_join(&viewer, &denied).await;
+    for (key, replies) in denied.iter().zip(&answers) {
+        assert!(
+            replies.is_empty(),
+            "the viewer got replies on {key}: {replies:?}"
+        );
+    }
+    // The server's list holds the real demonstration only, nothing the viewer forged.
+    let listed = get(
+        &server,
+        "dqdmp/demonstrations/*",
+        None,
+        Duration::from_secs(5),
+    )
+    .await;
+    assert!(!listed.is_empty());
+    for r in &listed {
+        let b = r.as_ref().unwrap();
+        assert_ne!(b.as_slice(), b"forged");
+        assert_eq!(decode::<DemonstrationInfo>(b).unwrap().id, demo.id);
+    }
+    drop(forged_demo);
+    // Nothing the viewer sent reached the arm: its command counters did not move.
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    assert_eq!(arm_command_counters(&server).await, before);
+    assert_eq!(
+        (
+            arm_state(&server, "left").await.refused_commands,
+            arm_state(&server, "right").await.refused_commands
+        ),
+        refused_before
+    );
+    while let Ok(Some(s)) = server_states.try_recv() {
+        let st: ArmState = dqdmp_msgs::decode_sample(&s).unwrap();
+        assert_ne!(st.sequence, u64::MAX, "the viewer's forged state arrived");
+    }
+    // The counters do see a command that arrives: the server role's (an undecodable one, so
+    // the arm's state stays as it is).
+    server
+        .put("dqdmp/arm/left/command", vec![0xffu8; 16])
+        .await
+        .unwrap();
+    let t0 = Instant::now();
+    while arm_command_counters(&server).await == before {
+        assert!(
+            t0.elapsed() < LONG,
+            "the server's command never reached the arm"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    // ... and the viewer may not even listen to commands.
+    assert!(snoop.try_recv().unwrap().is_none());
+
+    // No certificate of this CA, no connection: TLS without a client certificate, plain TCP
+    // to the TLS port, and a certificate of another CA.
+    let mut no_cert = role_config(&dir, "viewer");
+    no_cert
+        .insert_json5("transport/link/tls/enable_mtls", "false")
+        .unwrap();
+    no_cert
+        .insert_json5("transport/link/tls/connect_certificate", "null")
+        .unwrap();
+    no_cert
+        .insert_json5("transport/link/tls/connect_private_key", "null")
+        .unwrap();
+    assert!(
+        open(no_cert).await.is_err(),
+        "TLS without a client certificate"
+    );
+    let mut plain = zenoh::Config::default();
+    plain.insert_json5("mode", r#""client""#).unwrap();
+    plain
+        .insert_json5("connect/endpoints", &format!(r#"["tcp/127.0.0.1:{port}"]"#))
+        .unwrap();
+    plain
+        .insert_json5("scouting/multicast/enabled", "false")
+        .unwrap();
+    assert!(open(plain).await.is_err(), "plain TCP");
+    let other = tmp.path().join("other-ca");
+    make_certs(&other, &["--listen", &listen]);
+    assert!(
+        open(role_config(&other, "server")).await.is_err(),
+        "a certificate of another CA"
+    );
+
+    viewer.close().await.unwrap();
+    server.close().await.unwrap();
+}
+
+/// The replies to each of `keys` from `s`, all queried at once.
+async fn futures_join(s: &zenoh::Session, keys: &[&str]) -> Vec<Vec<Result<Vec<u8>, Vec<u8>>>> {
+    let tasks: Vec<_> = keys
+        .iter()
+        .map(|k| {
+            let (s, k) = (s.clone(), (*k).to_owned());
+            tokio::spawn(async move { get(&s, &k, Some(b"x".to_vec()), DENIED_WAIT).await })
+        })
+        .collect();
+    let mut out = Vec::new();
+    for t in tasks {
+        out.push(t.await.unwrap());
+    }
+    out
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn anonymous_tcp_clients_get_the_viewers_rights_only() {
+    if openssl_missing() {
+        println!("skipped anonymous_tcp_clients_get_the_viewers_rights_only: openssl not found");
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("certs");
+    let (tls, tcp) = (free_port(), free_port());
+    make_certs(
+        &dir,
+        &[
+            "--listen",
+            &format!("tls/127.0.0.1:{tls}"),
+            "--anonymous",
+            &format!("tcp/127.0.0.1:{tcp}"),
+        ],
+    );
+    let router_cfg = dir.join("router.json5");
+    let _router = spawn(
+        tmp.path(),
+        "router",
+        &["router", "--zenoh-config", router_cfg.to_str().unwrap()],
+    );
+    wait_listening(tls);
+    wait_listening(tcp);
+    let mocap = open(role_config(&dir, "mocap")).await.unwrap();
+    let robot = open(role_config(&dir, "robot")).await.unwrap();
+    let server = open(role_config(&dir, "server")).await.unwrap();
+    let mut anon_cfg = zenoh::Config::default();
+    anon_cfg.insert_json5("mode", r#""client""#).unwrap();
+    anon_cfg
+        .insert_json5("connect/endpoints", &format!(r#"["tcp/127.0.0.1:{tcp}"]"#))
+        .unwrap();
+    anon_cfg
+        .insert_json5("scouting/multicast/enabled", "false")
+        .unwrap();
+    let anon = open(anon_cfg).await.unwrap();
+
+    // The robot role stands in for the arm: its command subscriber and control queryable.
+    let commands = robot
+        .declare_subscriber("dqdmp/arm/*/command")
+        .await
+        .unwrap();
+    let _control = robot
+        .declare_queryable("dqdmp/arm/*/control/*")
+        .callback(|q| {
+            let _ = zenoh::Wait::wait(q.reply(q.key_expr().clone(), b"done".to_vec()));
+        })
+        .await
+        .unwrap();
+    let poses = anon.declare_subscriber("dqdmp/mocap/**").await.unwrap();
+    // Read-only: the poses reach the anonymous client (declarations take a moment to travel,
+    // so publish until one arrives).
+    let t0 = Instant::now();
+    let got = loop {
+        mocap
+            .put("dqdmp/mocap/hand/pose", b"p".to_vec())
+            .await
+            .unwrap();
+        if let Ok(Ok(s)) =
+            tokio::time::timeout(Duration::from_millis(200), poses.recv_async()).await
+        {
+            break s;
+        }
+        assert!(t0.elapsed() < LONG, "no pose reached the anonymous client");
+    };
+    assert_eq!(got.key_expr().as_str(), "dqdmp/mocap/hand/pose");
+    // Nothing else: no command, no control query.
+    anon.put("dqdmp/arm/left/command", b"forged".to_vec())
+        .await
+        .unwrap();
+    let r = get(&anon, "dqdmp/arm/left/control/stop", None, DENIED_WAIT).await;
+    assert!(r.is_empty(), "{r:?}");
+    // Authorised clients still are: the server role's command and query go through.
+    let t0 = Instant::now();
+    loop {
+        let r = get(&server, "dqdmp/arm/left/control/stop", None, DENIED_WAIT).await;
+        if r.len() == 1 {
+            assert_eq!(r[0].as_deref().unwrap(), b"done");
+            break;
+        }
+        assert!(t0.elapsed() < LONG, "the server's query was never answered");
+    }
+    server
+        .put("dqdmp/arm/left/command", b"real".to_vec())
+        .await
+        .unwrap();
+    let first = tokio::time::timeout(LONG, commands.recv_async())
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(
+        first.payload().to_bytes().as_ref(),
+        b"real",
+        "only the server's command arrives"
+    );
+    for s in [anon, server, robot, mocap] {
+        s.close().await.unwrap();
+    }
+}
