@@ -31,7 +31,7 @@ fn shared_vectors_pass_with_the_documented_json() {
     for k in ["max_err_jacobian", "max_err_dq_jacobian"] {
         assert!(v[k].as_f64().expect(k) <= 1e-9, "{k}");
     }
-    // Field order as in the issue.
+    // Field order is part of the `--json` layout.
     let order: Vec<usize> = [
         "\"cases\"",
         "\"max_err_pose\"",

@@ -23,7 +23,7 @@ fn run(samples: &[io::Sample], rate_hz: f64) -> Experiment {
     experiment::run(samples, &cfg).expect("experiment")
 }
 
-/// The expectations, for any rate.
+/// What the experiment must show at any rate: the paper's limits hold and every row is present.
 fn check(e: &Experiment, expected_samples: u64) {
     let r = &e.report;
     assert_eq!((r.v_max, r.w_max), (0.5, 0.5));

@@ -44,7 +44,7 @@ pub enum Stage {
     Filtered,
 }
 
-/// One row of the report (the JSON layout of issue 4).
+/// One row of the report (the `--json` layout of `dqdmp experiment filter`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Row {
     /// `"coupled"` or `"decoupled"`.
