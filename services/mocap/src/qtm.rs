@@ -72,6 +72,9 @@ pub enum QtmError {
     /// Socket error.
     #[error("io: {0}")]
     Io(String),
+    /// The `GetParameters 6D` reply is not the XML it should be.
+    #[error("6D parameters: {0}")]
+    Parameters(String),
 }
 
 impl From<std::io::Error> for QtmError {
@@ -117,30 +120,33 @@ pub fn packet_text(body: &[u8]) -> String {
     String::from_utf8_lossy(&body[..end]).into_owned()
 }
 
-/// The body names of a `GetParameters 6D` reply, in stream order.
-pub fn body_names(xml: &str) -> Vec<String> {
-    let mut names = Vec::new();
-    let mut rest = xml;
-    while let Some(i) = rest.find("<Body>") {
-        rest = &rest[i + 6..];
-        let end = rest.find("</Body>").unwrap_or(rest.len());
-        let block = &rest[..end];
-        if let Some(a) = block.find("<Name>")
-            && let Some(b) = block[a + 6..].find("</Name>")
-        {
-            names.push(unescape(block[a + 6..a + 6 + b].trim()));
-        }
-        rest = &rest[end..];
-    }
-    names
-}
-
-fn unescape(s: &str) -> String {
-    s.replace("&lt;", "<")
-        .replace("&gt;", ">")
-        .replace("&quot;", "\"")
-        .replace("&apos;", "'")
-        .replace("&amp;", "&")
+/// The body names of a `GetParameters 6D` reply, in stream order: the `Name` of each `Body`
+/// of the `The_6D` element. Parsed as XML, so entities, comments, CDATA and attributes are what
+/// XML says they are.
+pub fn body_names(xml: &str) -> Result<Vec<String>, QtmError> {
+    let doc = roxmltree::Document::parse(xml).map_err(|e| QtmError::Parameters(e.to_string()))?;
+    let six_d = doc
+        .descendants()
+        .find(|n| n.has_tag_name("The_6D"))
+        .ok_or_else(|| QtmError::Parameters("no The_6D element".into()))?;
+    Ok(six_d
+        .children()
+        .filter(|n| n.has_tag_name("Body"))
+        .map(|body| {
+            body.children()
+                .find(|n| n.has_tag_name("Name"))
+                .map(|name| {
+                    // Text and CDATA children together: `text()` would stop at a comment.
+                    let text: String = name
+                        .descendants()
+                        .filter(roxmltree::Node::is_text)
+                        .filter_map(|t| t.text())
+                        .collect();
+                    text.trim().to_owned()
+                })
+                .unwrap_or_default()
+        })
+        .collect())
 }
 
 /// One body of a data frame.
@@ -292,7 +298,7 @@ async fn session(
             reply: xml,
         });
     }
-    let names = body_names(&xml);
+    let names = body_names(&xml)?;
     tracing::info!(addr, bodies = ?names, "connected to QTM");
     counters.connects.inc();
     s.write_all(&string_packet(kind::COMMAND, stream_command(residuals)))
@@ -307,7 +313,11 @@ async fn session(
                         if b.invalid {
                             counters.invalid.inc();
                         }
-                        let name = names.get(i).cloned().unwrap_or_else(|| format!("body{i}"));
+                        let name = names
+                            .get(i)
+                            .filter(|n| !n.is_empty())
+                            .cloned()
+                            .unwrap_or_else(|| format!("body{i}"));
                         bodies.push(BodyObservation {
                             body: name,
                             pose: b.pose,
@@ -570,7 +580,33 @@ mod tests {
     fn body_names_come_in_stream_order() {
         let xml = "<The_6D><Bodies>2</Bodies><Body><Name>R&amp;H</Name><Point><X>1</X></Point></Body>\
                    <Body><Name> tool </Name></Body></The_6D>";
-        assert_eq!(body_names(xml), vec!["R&H", "tool"]);
+        assert_eq!(body_names(xml).unwrap(), vec!["R&H", "tool"]);
+    }
+
+    #[test]
+    fn body_names_read_xml_as_xml() {
+        // What QTM versions and hand-edited projects put there: a declaration, comments (one
+        // holding a fake body), CDATA, attributes, a nested `Name` of a marker, a body without
+        // a name (its slot is kept, so the stream order stays right).
+        let xml = r#"<?xml version="1.0" encoding="UTF-8"?>
+<QTM_Parameters_Ver_1.25>
+  <The_6D>
+    <!-- <Body><Name>commented-out</Name></Body> -->
+    <Bodies>3</Bodies>
+    <Body id="1"><Name><![CDATA[wrist <L>]]></Name><Points><Point><Name>m1</Name></Point></Points></Body>
+    <Body><Color R="1" G="0" B="0"/></Body>
+    <Body><Name>tool<!-- v2 -->0</Name></Body>
+  </The_6D>
+</QTM_Parameters_Ver_1.25>"#;
+        assert_eq!(body_names(xml).unwrap(), vec!["wrist <L>", "", "tool0"]);
+        assert!(matches!(
+            body_names("<The_6D><Body>"),
+            Err(QtmError::Parameters(_))
+        ));
+        assert!(matches!(
+            body_names("<General/>"),
+            Err(QtmError::Parameters(_))
+        ));
     }
 
     proptest::proptest! {

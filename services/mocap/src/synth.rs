@@ -14,41 +14,7 @@ use tokio::sync::mpsc;
 use tokio::time::Instant;
 use tokio_util::sync::CancellationToken;
 
-/// SplitMix64: tiny, seedable, good enough for test noise (not for cryptography).
-#[derive(Debug, Clone)]
-pub struct Rng(u64);
-
-impl Rng {
-    /// A generator from a seed.
-    pub fn new(seed: u64) -> Self {
-        Self(seed)
-    }
-
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in (0, 1].
-    fn uniform(&mut self) -> f64 {
-        ((self.next_u64() >> 11) as f64 + 1.0) / (1u64 << 53) as f64
-    }
-
-    /// Standard normal (Box–Muller).
-    pub fn normal(&mut self) -> f64 {
-        let (u1, u2) = (self.uniform(), self.uniform());
-        (-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos()
-    }
-}
-
-/// Minimum-jerk blend 10s³ − 15s⁴ + 6s⁵ of s ∈ [0, 1].
-pub fn min_jerk(s: f64) -> f64 {
-    let s = s.clamp(0.0, 1.0);
-    s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
-}
+use dqdmp_dmp::synth::{Gauss, min_jerk};
 
 /// A motion generator.
 #[derive(Debug, Clone)]
@@ -57,7 +23,7 @@ pub struct Generator {
     cycle_s: f64,
     noise_m: f64,
     noise_rad: f64,
-    rng: Rng,
+    rng: Gauss,
 }
 
 /// The two body names.
@@ -71,7 +37,7 @@ impl Generator {
             cycle_s,
             noise_m,
             noise_rad,
-            rng: Rng::new(seed),
+            rng: Gauss::new(seed),
         }
     }
 
@@ -93,20 +59,7 @@ impl Generator {
         let bodies = (0..2)
             .map(|i| {
                 let clean = self.clean_pose(i, t);
-                let pose = if self.noise_m > 0.0 || self.noise_rad > 0.0 {
-                    let dp = Vector3::new(self.rng.normal(), self.rng.normal(), self.rng.normal())
-                        * self.noise_m;
-                    let dr = Vector3::new(self.rng.normal(), self.rng.normal(), self.rng.normal())
-                        * self.noise_rad;
-                    let noise = Udq::from_rt(&UnitQuaternion::from_scaled_axis(dr), &dp);
-                    // Noise in the world frame (as a tracker's error is).
-                    (Udq::from_translation(&clean.translation())
-                        * noise
-                        * Udq::from_rotation(&clean.rotation()))
-                    .renormalize()
-                } else {
-                    clean
-                };
+                let pose = self.rng.perturb(&clean, self.noise_m, self.noise_rad);
                 BodyObservation {
                     body: BODIES[i].to_owned(),
                     pose: Some(pose),

@@ -4,6 +4,7 @@
 //! mocap-like noise (a seeded Gaussian on position and rotation), for the demo and the tests.
 
 use dqdmp_dmp::io::Sample;
+use dqdmp_dmp::synth::{Gauss, min_jerk};
 use dqdmp_dq::Udq;
 use dqdmp_dq::nalgebra::{UnitQuaternion, Vector3};
 
@@ -38,11 +39,6 @@ impl Default for Foam {
             duration: 6.0,
         }
     }
-}
-
-fn min_jerk(u: f64) -> f64 {
-    let u = u.clamp(0.0, 1.0);
-    u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
 }
 
 impl Foam {
@@ -106,43 +102,6 @@ impl Foam {
     }
 }
 
-/// A small seeded Gaussian generator (xorshift64* and Box-Muller): reproducible noise without
-/// a dependency.
-#[derive(Debug, Clone)]
-pub struct Gauss(u64);
-
-impl Gauss {
-    /// A generator; any seed works.
-    pub fn new(seed: u64) -> Self {
-        Self(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
-    }
-
-    fn uniform(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        let x = self.0.wrapping_mul(0x2545_F491_4F6C_DD1D);
-        ((x >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-
-    /// A standard normal sample.
-    pub fn normal(&mut self) -> f64 {
-        let (u1, u2) = (self.uniform(), self.uniform());
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
-
-    /// `x` moved by noise in position and rotation.
-    pub fn perturb(&mut self, x: &Udq, sigma_m: f64, sigma_rad: f64) -> Udq {
-        if sigma_m == 0.0 && sigma_rad == 0.0 {
-            return *x;
-        }
-        let dp = Vector3::new(self.normal(), self.normal(), self.normal()) * sigma_m;
-        let dr = Vector3::new(self.normal(), self.normal(), self.normal()) * sigma_rad;
-        let r = UnitQuaternion::from_scaled_axis(dr) * x.rotation();
-        Udq::from_rt(&r, &(x.translation() + dp))
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -169,16 +128,5 @@ mod tests {
             let (b, _) = f.poses(t + h);
             assert!((a.translation() - b.translation()).norm() / h < 1e-3);
         }
-    }
-
-    #[test]
-    fn noise_has_the_requested_spread() {
-        let mut g = Gauss::new(7);
-        let n = 20000;
-        let xs: Vec<f64> = (0..n).map(|_| g.normal()).collect();
-        let mean = xs.iter().sum::<f64>() / n as f64;
-        let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
-        assert!(mean.abs() < 0.03, "{mean}");
-        assert!((var.sqrt() - 1.0).abs() < 0.03, "{var}");
     }
 }

@@ -5,7 +5,8 @@
 //! systems with allocation-free integrators ([`transform`]), the coupled DQ-DMP on the screw
 //! displacement and the decoupled position + quaternion baseline learned from demonstrations
 //! ([`skill`]), multi-arm skills driven by one canonical system, the scissors experiment
-//! ([`scissors`]), trajectory file parsing ([`io`]) and the online filter ([`filter`]).
+//! ([`scissors`]), trajectory file parsing ([`io`]), the online filter ([`filter`]) and the
+//! noise and blends of synthetic demonstrations ([`synth`]).
 //! It *is not*: a robot controller, a planner with obstacles, or a storage layer (skills are
 //! serde values; services decide where they live).
 //!
@@ -52,6 +53,7 @@ pub mod filter;
 pub mod io;
 pub mod scissors;
 pub mod skill;
+pub mod synth;
 pub mod transform;
 
 pub use basis::{Basis, CanonicalSystem};

@@ -1,24 +1,53 @@
 //! Property tests: no output step of either filter ever exceeds the twist limit.
 
 use dqdmp_dmp::filter::{Filter, FilterConfig, FilterOutput, Method, TwistLimit};
-use dqdmp_dq::nalgebra::{UnitQuaternion, Vector3};
+use dqdmp_dq::nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use dqdmp_dq::{Twist, Udq};
 use proptest::prelude::*;
 
 const REL_TOL: f64 = 1e-9;
 
 /// The finite-difference twist of one step, in the method's limit convention: what the robot
-/// sees between two set-points, independent of the reported velocity.
+/// sees between two set-points, independent of the reported velocity. Written here from the
+/// matrix form of SE(3) (rotation log by atan2, t = J(ω) v solved by LU), not with the dual
+/// quaternion log under test.
 fn fd_twist(method: Method, a: &Udq, b: &Udq, dt: f64) -> Twist {
+    let (ra, rb) = (a.rotation(), b.rotation());
+    let rel = ra.inverse() * rb;
+    let w = rotation_log(&rel);
     match method {
-        Method::Coupled => a.error_twist(b) * (1.0 / dt),
-        Method::Decoupled => {
-            let w = Udq::from_rotation(&a.rotation())
-                .error_twist(&Udq::from_rotation(&b.rotation()))
-                .w;
-            Twist::new(w / dt, (b.translation() - a.translation()) / dt)
+        Method::Coupled => {
+            // Exponential coordinates of a⁻¹ b: t = J(ω) v with the left Jacobian of SO(3).
+            let t = ra.inverse_transform_vector(&(b.translation() - a.translation()));
+            let th = w.norm();
+            let k = w.cross_matrix();
+            let (c1, c2) = if th < 1e-4 {
+                (0.5 - th * th / 24.0, 1.0 / 6.0 - th * th / 120.0)
+            } else {
+                (
+                    (1.0 - th.cos()) / (th * th),
+                    (th - th.sin()) / (th * th * th),
+                )
+            };
+            let j = Matrix3::identity() + k * c1 + k * k * c2;
+            let v = j.lu().solve(&t).expect("J(ω) is invertible for |ω| < 2π");
+            Twist::new(w / dt, v / dt)
         }
+        Method::Decoupled => Twist::new(w / dt, (b.translation() - a.translation()) / dt),
     }
+}
+
+/// The rotation vector of a unit quaternion, by atan2 on the shorter of q and −q.
+fn rotation_log(q: &UnitQuaternion<f64>) -> Vector3<f64> {
+    let (mut w, mut v) = (q.w, q.imag());
+    if w < 0.0 {
+        (w, v) = (-w, -v);
+    }
+    let s = v.norm();
+    if s < 1e-12 {
+        return v * (2.0 / w);
+    }
+    v * (2.0 * s.atan2(w) / s)
 }
 
 fn simulate(

@@ -62,10 +62,17 @@ fn coupled_keeps_the_hinge_and_reproduces_at_least_as_well() {
         // The decoupled DMP always lets the hinge move, and more so towards a new goal.
         assert!(d.max_hinge_drift_m > 1e-6, "N={n}: {d:?}");
         assert!(d.new_goal_max_hinge_drift_m > 1e-3, "N={n}: {d:?}");
+        // Towards a new goal the decoupled hinge drift is the geometry's, not the fit's: a few
+        // centimetres at every basis size (37.8-43.1 mm over N = 5..50).
+        assert!(
+            (0.03..=0.05).contains(&d.new_goal_max_hinge_drift_m),
+            "N={n}: {d:?}"
+        );
         if n == 10 {
+            // The paper's setting: 1.51 mm, kept within 20 %.
             assert!(
-                (3e-4..=3e-3).contains(&d.max_hinge_drift_m),
-                "about a millimetre at N = 10: {d:?}"
+                (1.2e-3..=1.8e-3).contains(&d.max_hinge_drift_m),
+                "about 1.5 mm at N = 10: {d:?}"
             );
         }
     }
@@ -79,6 +86,18 @@ fn coupled_keeps_the_hinge_and_reproduces_at_least_as_well() {
             .max_pos_err_m
     };
     assert!(pos(50, Method::Coupled) < pos(5, Method::Coupled) / 100.0);
+    // The decoupled drift at the demonstrated goal is fitting error: it shrinks as the fit does.
+    let drift: Vec<f64> = BASIS_SIZES
+        .iter()
+        .map(|&n| {
+            let r = report
+                .rows
+                .iter()
+                .find(|r| r.basis == n && r.method == Method::Decoupled);
+            r.unwrap().max_hinge_drift_m
+        })
+        .collect();
+    assert!(drift.windows(2).all(|w| w[1] < w[0]), "{drift:?}");
     let json = serde_json::to_value(&report).unwrap();
     let row = &json["rows"][0];
     for key in [

@@ -189,11 +189,18 @@ fn new_start_and_new_goal_converge() {
             p < 1e-6 && r < 1e-6,
             "{method}: {p} m, {r} rad from the new goal"
         );
-        // It still moves like the demonstration: the midpoint is near the demonstrated one
-        // (within the size of the change).
+        // It still moves like the demonstration: the midpoint is near the demonstrated one.
         let mid = traj.arms[0][traj.t.len() / 6];
         let (pm, _) = pose_error(&mid, &smooth_pose(traj.t[traj.t.len() / 6], 0.0));
-        assert!(pm < 0.3, "{method}: {pm}");
+        // The moved motion blends from the new start to the new goal, so halfway it is off the
+        // demonstration by no more than the larger of the two displacements.
+        let moved = (start.translation() - demo.start().translation())
+            .norm()
+            .max((goal.translation() - demo.goal().translation()).norm());
+        assert!(
+            pm <= moved,
+            "{method}: {pm} m off, displacements up to {moved} m"
+        );
     }
 }
 
