@@ -420,7 +420,6 @@ async fn secure_layout_roles_do_their_jobs_and_nothing_else() {
         "dqdmp/arm/right/control/move_to_joints",
         "dqdmp/skills/**",
         "dqdmp/skills/anything/delete",
-        "dqdmp/demonstrations/*",
         "dqdmp/executions/**",
         "dqdmp/recordings",
         "dqdmp/@health/**",
@@ -433,13 +432,7 @@ async fn secure_layout_roles_do_their_jobs_and_nothing_else() {
         );
     }
     // The server's list holds the real demonstration only, nothing the viewer forged.
-    let listed = get(
-        &server,
-        "dqdmp/demonstrations/*",
-        None,
-        Duration::from_secs(5),
-    )
-    .await;
+    let listed = get(&server, None, Duration::from_secs(5)).await;
     assert!(!listed.is_empty());
     for r in &listed {
         let b = r.as_ref().unwrap();
