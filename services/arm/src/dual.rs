@@ -28,6 +28,11 @@ impl ArmSide {
         }
     }
 
+    /// The side named `name` (`right`, `left`): the only arm names the bench has.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::BOTH.into_iter().find(|s| s.name() == name)
+    }
+
     fn index(self) -> usize {
         match self {
             Self::Right => 0,

@@ -17,6 +17,7 @@
 //! - [`sim`]: one arm's controller state machine ([`SimArm`], [`ArmBackend`]).
 //! - [`dual`]: two arms and their base poses. [`rollout`]: trajectory pre-flight check.
 //! - [`vectors`]: `dqdmp arm check-fk`.
+//! - [`lease`]: the command lease of one arm (secret token, expiry, stop and release).
 //! - [`stream`]: the per-arm jitter buffer that puts a command stream on the control ticks.
 //! - [`service`]: the Zenoh service ([`run`]): command and state keys, control lease,
 //!   control queryable.
@@ -29,6 +30,7 @@ pub mod checks;
 pub mod dual;
 mod error;
 pub mod ik;
+pub mod lease;
 pub mod panda;
 pub mod rollout;
 pub mod service;

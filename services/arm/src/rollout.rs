@@ -68,7 +68,7 @@ pub fn check_cartesian_rollout(
     }
     let mut cfg = cfg.clone();
     cfg.initial_q = *start_q;
-    let mut arm = SimArm::new(cfg)?;
+    let mut arm = SimArm::new(cfg)?.for_plan_check();
     let base_inv = world_t_base.conj();
     let (mut max_t, mut max_r) = (0.0_f64, 0.0_f64);
     let last = poses.len() - 1;

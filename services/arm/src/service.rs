@@ -3,10 +3,19 @@
 //! - Subscribes to `<root>/arm/<arm>/command` ([`ArmCommand`], world-frame TCP poses) for the
 //!   arms `right` and `left`, and publishes `<root>/arm/<arm>/state` ([`ArmState`]) at
 //!   [`ArmServiceConfig::state_rate_hz`] (default 1 kHz).
-//! - **Control lease**: the first source (`owner`) whose command reaches an arm without an
-//!   owner holds it; commands of any other owner are refused and counted
-//!   (`refused_commands`). The lease expires when its owner sends nothing for
-//!   [`ArmServiceConfig::lease_timeout_ms`]; the next owner then starts from the current pose.
+//! - **Control lease** ([`crate::lease`]): a client takes an arm's lease with the query
+//!   `<root>/arm/<arm>/control/lease` ([`LeaseRequest`], a non-secret label) and gets a secret
+//!   128-bit token ([`ArmControlReply::Leased`]); only commands and stops carrying that token
+//!   act on the arm. States show the holder's label, never the token. The lease expires when
+//!   its holder sends nothing for [`ArmServiceConfig::lease_timeout_ms`]; the next holder then
+//!   starts from the current pose.
+//! - **Refused input changes nothing**: a command with another or no token, a stale sequence,
+//!   an undecodable packet or one for an arm in error is dropped and counted (`refused_commands`
+//!   in the state, `commands_refused` and one counter per reason in the health summary, a
+//!   rate-limited WARN line); it updates no sequence, refreshes no lease and latches no error.
+//!   Only the holder's own command (its token readable) whose pose is not a unit dual
+//!   quaternion stops the arm with `cartesian_position_motion_generator_invalid_frame`, as the
+//!   FCI does for an invalid frame from the controlling client.
 //! - **Command timing**: the stream is sampled at 1 kHz: a command's `sequence` is its sample
 //!   index, and the arm executes it on the control tick that index names, through a jitter
 //!   buffer ([`crate::stream`], [`ArmServiceConfig::jitter_buffer_ms`]). A late or bursty
@@ -20,14 +29,16 @@
 //!   `communication_constraints_violation` ([`ArmServiceConfig::min_command_success_rate`]).
 //! - **Control queryable** `<root>/arm/<arm>/control/<op>`: `state` (an [`ArmState`]
 //!   snapshot), `reset` (clear a latched error), `move_to_joints` ([`MoveToJoints`], refused
-//!   with `arm_leased` while an owner holds the lease), `stop` ([`StopRequest`]): the lease
-//!   owner ends its stream at once. The buffered commands are dropped and the arm brakes to
-//!   rest from the current tick with the watchdog's jerk-limited stop (no error latched), and
-//!   the lease is free. Without it a cancelled sender that streamed ahead would leave the arm
-//!   running up to `max_lead_ms` of buffered plan, then the watchdog. A stop from another
-//!   owner is refused with `arm_leased`; with no lease held it is a no-op. The stopping
-//!   owner's own commands still in flight cannot re-take the arm: that owner may lease it
-//!   again only after [`ArmServiceConfig::lease_timeout_ms`] of silence.
+//!   with `arm_leased` while a lease is held), `lease` (above), `stop` ([`StopRequest`]): the
+//!   lease holder ends its stream at once. The buffered commands are dropped and the arm brakes
+//!   to rest from the current tick with the watchdog's jerk-limited stop (no error latched),
+//!   and the lease is free. Without it a cancelled sender that streamed ahead would leave the
+//!   arm running up to `max_lead_ms` of buffered plan, then the watchdog. A stop with another
+//!   token is refused with `arm_leased`; with no lease held it is a no-op. The stopped lease's
+//!   commands still in flight are refused (its token is dead), and renewing it is refused with
+//!   `arm_stopped` for [`ArmServiceConfig::lease_timeout_ms`]. `release` ([`StopRequest`]):
+//!   the holder is done; the arm refuses further commands of the lease, runs out the buffered
+//!   ones and then frees the lease.
 //!
 //! The simulation steps in a dedicated thread on a monotonic clock (1 ms ticks, catching up
 //! after a late wake-up, up to [`ArmServiceConfig::max_catch_up_ticks`]), so the simulated
@@ -39,13 +50,14 @@
 
 use crate::dual::{ArmSide, DualArm, DualArmConfig};
 use crate::error::ArmError;
+use crate::lease::{ArmLease, End, Ended, LeaseRefusal};
 use crate::sim::{ArmSnapshot, ArmStatus as SimStatus, SimArm};
 use crate::stream::{CommandStream, StreamConfig, StreamRefusal, TickCommand};
 use dqdmp_msgs::{
     ArmCommand, ArmControlOp, ArmControlReply, ArmState, ArmStatus, DecodeError, ErrorReply, Key,
-    MoveToJoints, StopRequest, decode, decode_sample, encode, encoding,
+    LeaseRequest, MoveToJoints, StopRequest, decode, decode_sample, encode, encoding,
 };
-use dqdmp_runtime::{Counter, ServiceContext};
+use dqdmp_runtime::{Counter, Refusals, ServiceContext};
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -116,44 +128,31 @@ fn zerr(e: impl std::fmt::Display) -> ServiceError {
     ServiceError::Zenoh(e.to_string())
 }
 
-#[derive(Debug, Default)]
-struct Lease {
-    owner: Option<String>,
-    last_sequence: u64,
-    last_seen_tick: u64,
+/// A refused command: the health counter it counts in and why.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct Refused {
+    kind: &'static str,
+    why: String,
 }
 
-/// An owner that stopped its stream, and the tick of its last command (or the stop): its
-/// commands still in transit (they travel apart from the query, at another priority) must
-/// not start a new stream after the stop.
-#[derive(Debug)]
-struct Stopped {
-    owner: String,
-    last_seen_tick: u64,
-}
-
-/// Why a stop was refused.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-enum StopRefusal {
-    #[error("arm {arm} is leased by {owner}, not {asked_by}")]
-    Leased {
-        arm: &'static str,
-        owner: String,
-        asked_by: String,
-    },
+impl Refused {
+    fn new(kind: &'static str, why: impl Into<String>) -> Self {
+        Self {
+            kind,
+            why: why.into(),
+        }
+    }
 }
 
 #[derive(Debug)]
 struct Core {
     bench: DualArm<SimArm>,
-    leases: [Lease; 2],
-    stopped: [Option<Stopped>; 2],
+    leases: [ArmLease; 2],
     streams: [CommandStream; 2],
     refused: [u64; 2],
     sequence: [u64; 2],
     /// Control ticks run.
     tick: u64,
-    lease_ticks: u64,
     /// Tick 0 of the control clock.
     start: Instant,
     /// Ticks dropped after stalls: the control clock is `start` + (tick + slip) ms.
@@ -200,60 +199,41 @@ impl Core {
             tracking_error_rad: s.tracking_error_rotation,
             status: wire_status(&s),
             error: s.error.as_ref().map(|v| v.error.name().to_owned()),
-            owner: self.leases[i].owner.clone(),
+            owner: self.leases[i].owner().map(str::to_owned),
             refused_commands: self.refused[i],
             stream_sequence: self.streams[i].position(),
             stream: self.streams[i].stats(),
         }
     }
 
-    /// One command from the wire, into the arm's jitter buffer. `Err` means refused (counted,
-    /// unless merely late: those count in the stream statistics).
-    fn command(&mut self, side: ArmSide, cmd: &ArmCommand) -> Result<(), String> {
+    /// One command from the wire, into the arm's jitter buffer. A refused command changes no
+    /// state but the counters (merely late ones count in the stream statistics instead).
+    fn command(&mut self, side: ArmSide, cmd: &ArmCommand) -> Result<(), Refused> {
         let i = idx(side);
         let now = self.clock();
-        let lease = &mut self.leases[i];
-        match &lease.owner {
-            Some(o) if *o == cmd.owner => {
-                if cmd.sequence <= lease.last_sequence {
-                    self.refused[i] += 1;
-                    return Err(format!(
-                        "stale sequence {} (last {})",
-                        cmd.sequence, lease.last_sequence
-                    ));
-                }
-            }
-            Some(o) => {
-                self.refused[i] += 1;
-                return Err(format!("arm leased by {o}"));
-            }
-            None => {
-                if let Some(st) = &mut self.stopped[i] {
-                    if st.owner == cmd.owner
-                        && self.tick.saturating_sub(st.last_seen_tick) <= self.lease_ticks
-                    {
-                        // Still in flight from before the stop, or an owner that did not
-                        // wait: either way not a new stream yet.
-                        st.last_seen_tick = self.tick;
-                        self.refused[i] += 1;
-                        return Err(format!(
-                            "{} stopped its stream; it may lease the arm again after {} ms of silence",
-                            cmd.owner, self.lease_ticks
-                        ));
-                    }
-                    self.stopped[i] = None;
-                }
-                tracing::info!(arm = side.name(), owner = %cmd.owner, "lease acquired");
-                lease.owner = Some(cmd.owner.clone());
-                self.streams[i].end();
-            }
+        let r = self.admit(side, cmd, now);
+        match &r {
+            Ok(()) => self.leases[i].accepted(cmd.sequence, self.tick),
+            Err(e) if e.kind == KIND_LATE => {}
+            Err(_) => self.refused[i] += 1,
         }
-        lease.last_sequence = cmd.sequence;
-        lease.last_seen_tick = self.tick;
+        r
+    }
+
+    fn admit(&mut self, side: ArmSide, cmd: &ArmCommand, now: f64) -> Result<(), Refused> {
+        let i = idx(side);
+        self.leases[i]
+            .check(&cmd.token, cmd.sequence)
+            .map_err(|e| match e {
+                LeaseRefusal::Stale { .. } => Refused::new("commands_refused_stale", e.to_string()),
+                _ => Refused::new("commands_refused_lease", e.to_string()),
+            })?;
         let arm = self.bench.arm(side);
         if let Some(v) = arm.error() {
-            self.refused[i] += 1;
-            return Err(format!("error latched until reset: {v}"));
+            return Err(Refused::new(
+                "commands_refused_arm",
+                format!("error latched until reset: {v}"),
+            ));
         }
         if !self.streams[i].is_active()
             && !matches!(
@@ -261,17 +241,33 @@ impl Core {
                 SimStatus::Idle | SimStatus::CartesianStreaming
             )
         {
-            self.refused[i] += 1;
-            return Err(format!("arm is busy ({:?})", arm.status()));
+            return Err(Refused::new(
+                "commands_refused_arm",
+                format!("arm is busy ({:?})", arm.status()),
+            ));
         }
         match self.streams[i].push(cmd.sequence, cmd.pose, now) {
             Ok(()) => Ok(()),
-            Err(e @ StreamRefusal::Late { .. }) => Err(e.to_string()),
-            Err(e) => {
-                self.refused[i] += 1;
-                Err(e.to_string())
-            }
+            Err(e @ StreamRefusal::Late { .. }) => Err(Refused::new(KIND_LATE, e.to_string())),
+            Err(e) => Err(Refused::new("commands_refused_stream", e.to_string())),
         }
+    }
+
+    /// Takes or renews the lease (the `lease` control op).
+    fn lease(
+        &mut self,
+        side: ArmSide,
+        req: &LeaseRequest,
+    ) -> Result<dqdmp_msgs::LeaseGrant, LeaseRefusal> {
+        let i = idx(side);
+        let (grant, new) = self.leases[i].grant(req, self.tick)?;
+        if new {
+            // Whatever the previous holder left is over; this lease's first command starts
+            // a new stream from the pose the arm stands at.
+            self.streams[i].end();
+            tracing::info!(arm = side.name(), owner = %grant.owner, "lease granted");
+        }
+        Ok(grant)
     }
 
     /// One control tick: each arm executes the command due now (or bridges), then steps.
@@ -320,39 +316,39 @@ impl Core {
         self.expire_leases();
     }
 
-    /// The owner's explicit stop: see the module docs. Returns what the stop did.
-    fn stop(&mut self, side: ArmSide, owner: &str) -> Result<String, StopRefusal> {
+    /// The holder's explicit stop or release: see the module docs. Returns what it did.
+    fn end(
+        &mut self,
+        side: ArmSide,
+        token: &dqdmp_msgs::LeaseToken,
+        how: End,
+    ) -> Result<String, LeaseRefusal> {
         let i = idx(side);
-        match &self.leases[i].owner {
-            None => return Ok("no lease held: nothing to stop".into()),
-            Some(o) if o != owner => {
-                return Err(StopRefusal::Leased {
-                    arm: side.name(),
-                    owner: o.clone(),
-                    asked_by: owner.to_owned(),
-                });
-            }
-            Some(_) => {}
-        }
+        let owner = match self.leases[i].end(token, how, self.tick)? {
+            Ended::NotHeld => return Ok("no lease held: nothing to do".into()),
+            Ended::Ended { owner } => owner,
+        };
         let at = self.streams[i].position();
         let dropped = self.streams[i].buffered();
+        if how == End::Release {
+            tracing::info!(arm = side.name(), %owner, at_sequence = ?at, buffered = dropped, "lease released by its holder");
+            self.expire_leases();
+            return Ok(format!(
+                "released; {dropped} buffered commands still run, then the lease is free"
+            ));
+        }
         // Ending the stream drops the buffer, so no later tick executes or bridges a command;
         // the arm then brakes from the state the last executed tick left it in, exactly as a
         // watchdog stop would (continuous within the joint limits, nothing latched).
         self.streams[i].end();
         self.bench.arm_mut(side).stop();
-        self.leases[i] = Lease::default();
-        self.stopped[i] = Some(Stopped {
-            owner: owner.to_owned(),
-            last_seen_tick: self.tick,
-        });
         tracing::info!(
             arm = side.name(),
-            owner,
+            %owner,
             at_sequence = ?at,
             dropped,
             tick = self.tick,
-            "stream stopped by its owner; lease released"
+            "stream stopped by its holder; lease freed"
         );
         Ok(match at {
             Some(q) => format!("stopping at sequence {q}; {dropped} buffered commands dropped"),
@@ -364,19 +360,23 @@ impl Core {
 
     fn expire_leases(&mut self) {
         for side in ArmSide::BOTH {
+            let i = idx(side);
             // An owner whose buffered commands still run is not silent.
-            if self.streams[idx(side)].is_active() {
-                continue;
-            }
-            let l = &mut self.leases[idx(side)];
-            if l.owner.is_some() && self.tick.saturating_sub(l.last_seen_tick) > self.lease_ticks {
-                tracing::info!(arm = side.name(), owner = ?l.owner, "lease expired");
-                *l = Lease::default();
-                self.streams[idx(side)].end();
+            let active = self.streams[i].is_active();
+            if let Some((owner, released)) = self.leases[i].expire(self.tick, active) {
+                if released {
+                    tracing::info!(arm = side.name(), %owner, "released lease freed");
+                } else {
+                    tracing::info!(arm = side.name(), %owner, "lease expired");
+                }
+                self.streams[i].end();
             }
         }
     }
 }
+
+/// A command that came after its tick: counted in the stream statistics, not a refusal.
+const KIND_LATE: &str = "late";
 
 fn lock(core: &Mutex<Core>) -> MutexGuard<'_, Core> {
     // A panic while holding the lock leaves the arms in a consistent state (every mutation is
@@ -392,13 +392,41 @@ fn error_reply(code: &str, message: impl Into<String>) -> Vec<u8> {
     encode(&e).unwrap_or_default()
 }
 
+/// A refused control query: the error reply's code and message.
+#[derive(Debug)]
+struct ControlRefusal {
+    code: &'static str,
+    message: String,
+}
+
+fn refuse(code: &'static str, message: impl Into<String>) -> ControlRefusal {
+    ControlRefusal {
+        code,
+        message: message.into(),
+    }
+}
+
+fn payload<T: dqdmp_msgs::Payload>(
+    op: ArmControlOp,
+    bytes: Option<Vec<u8>>,
+) -> Result<T, ControlRefusal> {
+    let bytes = bytes.ok_or_else(|| {
+        refuse(
+            "invalid_request",
+            format!("{op} needs a {} payload", T::NAME),
+        )
+    })?;
+    decode(&bytes).map_err(|e| refuse("invalid_request", e.to_string()))
+}
+
 fn control(
     core: &Mutex<Core>,
     side: ArmSide,
     op: ArmControlOp,
-    payload: Option<Vec<u8>>,
-) -> Result<ArmControlReply, Vec<u8>> {
+    bytes: Option<Vec<u8>>,
+) -> Result<ArmControlReply, ControlRefusal> {
     let mut c = lock(core);
+    let lease_refusal = |e: LeaseRefusal| refuse(e.code(), format!("arm {}: {e}", side.name()));
     match op {
         ArmControlOp::State => Ok(ArmControlReply::State(Box::new(c.state(side)))),
         ArmControlOp::Reset => {
@@ -411,16 +439,9 @@ fn control(
             })
         }
         ArmControlOp::MoveToJoints => {
-            let bytes = payload.ok_or_else(|| {
-                error_reply(
-                    "invalid_request",
-                    "move_to_joints needs a MoveToJoints payload",
-                )
-            })?;
-            let req: MoveToJoints =
-                decode(&bytes).map_err(|e| error_reply("invalid_request", e.to_string()))?;
-            if let Some(o) = &c.leases[idx(side)].owner {
-                return Err(error_reply(
+            let req: MoveToJoints = payload(op, bytes)?;
+            if let Some(o) = c.leases[idx(side)].owner() {
+                return Err(refuse(
                     "arm_leased",
                     format!("arm {} is leased by {o}", side.name()),
                 ));
@@ -433,24 +454,27 @@ fn control(
                 Ok(d) => Ok(ArmControlReply::Accepted {
                     message: format!("moving to {:?} in {d:.3} s", req.q),
                 }),
-                Err(e @ ArmError::Latched(_)) => Err(error_reply("error_latched", e.to_string())),
-                Err(e @ ArmError::Busy { .. }) => Err(error_reply("busy", e.to_string())),
-                Err(e) => Err(error_reply("invalid_request", e.to_string())),
+                Err(e @ ArmError::Latched(_)) => Err(refuse("error_latched", e.to_string())),
+                Err(e @ ArmError::Busy { .. }) => Err(refuse("busy", e.to_string())),
+                Err(e) => Err(refuse("invalid_request", e.to_string())),
             }
         }
-        ArmControlOp::Stop => {
-            let bytes = payload.ok_or_else(|| {
-                error_reply("invalid_request", "stop needs a StopRequest payload")
-            })?;
-            let req: StopRequest =
-                decode(&bytes).map_err(|e| error_reply("invalid_request", e.to_string()))?;
-            match c.stop(side, &req.owner) {
-                Ok(message) => Ok(ArmControlReply::Accepted { message }),
-                Err(e @ StopRefusal::Leased { .. }) => {
-                    tracing::debug!(arm = side.name(), error = %e, "stop refused");
-                    Err(error_reply("arm_leased", e.to_string()))
-                }
-            }
+        ArmControlOp::Lease => {
+            let req: LeaseRequest = payload(op, bytes)?;
+            c.lease(side, &req)
+                .map(ArmControlReply::Leased)
+                .map_err(lease_refusal)
+        }
+        ArmControlOp::Stop | ArmControlOp::Release => {
+            let req: StopRequest = payload(op, bytes)?;
+            let how = if op == ArmControlOp::Stop {
+                End::Stop
+            } else {
+                End::Release
+            };
+            c.end(side, &req.token, how)
+                .map(|message| ArmControlReply::Accepted { message })
+                .map_err(lease_refusal)
         }
     }
 }
@@ -481,19 +505,21 @@ pub async fn run(cfg: ArmServiceConfig, ctx: ServiceContext) -> Result<(), Servi
     };
     let core = Arc::new(Mutex::new(Core {
         bench: DualArm::simulated(&cfg.arms)?,
-        leases: Default::default(),
-        stopped: Default::default(),
+        leases: [
+            ArmLease::new(cfg.lease_timeout_ms),
+            ArmLease::new(cfg.lease_timeout_ms),
+        ],
         streams: [stream(ArmSide::Right), stream(ArmSide::Left)],
         refused: [0; 2],
         sequence: [0; 2],
         tick: 0,
-        lease_ticks: cfg.lease_timeout_ms,
         start: Instant::now(),
         slip: 0,
     }));
     let accepted = ctx.health.counter("commands_accepted");
     let refused = ctx.health.counter("commands_refused");
     let published = ctx.health.counter("states_published");
+    let refusals = Refusals::new(&ctx.health);
     let session = &ctx.session;
     let keys = &ctx.keys;
 
@@ -502,24 +528,41 @@ pub async fn run(cfg: ArmServiceConfig, ctx: ServiceContext) -> Result<(), Servi
     let mut publishers = Vec::new();
     for side in ArmSide::BOTH {
         let name = side.name();
-        let (core_c, acc, rej) = (core.clone(), accepted.clone(), refused.clone());
+        let (core_c, acc, rej, log) = (
+            core.clone(),
+            accepted.clone(),
+            refused.clone(),
+            refusals.clone(),
+        );
         let sub = session
             .declare_subscriber(keys.arm_command(name)?)
             .callback(move |sample| {
                 let cmd = match decode_sample::<ArmCommand>(&sample) {
                     Ok(c) => c,
                     Err(e) => {
-                        on_undecodable(&core_c, side, &e);
                         rej.inc();
+                        let bytes = sample.payload().to_bytes();
+                        on_undecodable(&core_c, side, &bytes, &e, &log);
                         return;
                     }
                 };
                 let r = lock(&core_c).command(side, &cmd);
                 match r {
                     Ok(()) => acc.inc(),
-                    Err(why) => {
+                    Err(r) if r.kind == KIND_LATE => {
+                        tracing::debug!(arm = side.name(), why = %r.why, "late command dropped");
+                    }
+                    Err(r) => {
                         rej.inc();
-                        tracing::debug!(arm = side.name(), owner = %cmd.owner, %why, "command refused");
+                        log.refuse(
+                            r.kind,
+                            format_args!(
+                                "arm {}: command {} refused: {}",
+                                side.name(),
+                                cmd.sequence,
+                                r.why
+                            ),
+                        );
                     }
                 }
             })
@@ -528,27 +571,23 @@ pub async fn run(cfg: ArmServiceConfig, ctx: ServiceContext) -> Result<(), Servi
         subscribers.push(sub);
         let core_q = core.clone();
         let keys_q = keys.clone();
+        let log_q = refusals.clone();
         let q = session
             .declare_queryable(keys.arm_control_queryable(name)?)
             .callback(move |query| {
-                let op = match keys_q.parse(query.key_expr().as_str()) {
-                    Some(Key::ArmControl { op, .. }) => op,
-                    _ => {
-                        let r = query
-                            .reply_err(error_reply(
-                                "invalid_request",
-                                format!("unknown control key {}", query.key_expr()),
-                            ))
-                            .encoding(encoding::<ErrorReply>())
-                            .wait();
-                        if let Err(e) = r {
-                            tracing::debug!(error = %e, "reply failed");
-                        }
-                        return;
+                let reply = match keys_q.parse(query.key_expr().as_str()) {
+                    Some(Key::ArmControl { op, .. }) => {
+                        let payload = query.payload().map(|p| p.to_bytes().to_vec());
+                        control(&core_q, side, op, payload).map_err(|r| (Some(op), r))
                     }
+                    _ => Err((
+                        None,
+                        refuse(
+                            "invalid_request",
+                            format!("unknown control key {}", query.key_expr()),
+                        ),
+                    )),
                 };
-                let payload = query.payload().map(|p| p.to_bytes().to_vec());
-                let reply = control(&core_q, side, op, payload);
                 let r = match reply.map(|ok| encode(&ok)) {
                     Ok(Ok(bytes)) => query
                         .reply(query.key_expr().clone(), bytes)
@@ -558,10 +597,22 @@ pub async fn run(cfg: ArmServiceConfig, ctx: ServiceContext) -> Result<(), Servi
                         .reply_err(error_reply("internal", e.to_string()))
                         .encoding(encoding::<ErrorReply>())
                         .wait(),
-                    Err(err_bytes) => query
-                        .reply_err(err_bytes)
-                        .encoding(encoding::<ErrorReply>())
-                        .wait(),
+                    Err((op, r)) => {
+                        log_q.refuse(
+                            "control_refused",
+                            format_args!(
+                                "arm {} control {}: {}: {}",
+                                side.name(),
+                                op.map_or("?", ArmControlOp::as_str),
+                                r.code,
+                                r.message
+                            ),
+                        );
+                        query
+                            .reply_err(error_reply(r.code, r.message))
+                            .encoding(encoding::<ErrorReply>())
+                            .wait()
+                    }
                 };
                 if let Err(e) = r {
                     tracing::debug!(error = %e, "reply failed");
@@ -635,19 +686,41 @@ pub async fn run(cfg: ArmServiceConfig, ctx: ServiceContext) -> Result<(), Servi
     }
 }
 
-/// A command that does not decode: refused. If it is a broken pose while the arm follows a
-/// stream, the stream itself is broken, so the arm stops on `invalid_frame` as the FCI would.
-fn on_undecodable(core: &Mutex<Core>, side: ArmSide, e: &DecodeError) {
-    tracing::debug!(arm = side.name(), error = %e, "undecodable command");
+/// A command that does not decode: dropped and counted, nothing else, unless it is the lease
+/// holder's own (its token readable and right) with a broken pose: the holder's stream itself
+/// is then broken, so the arm stops on `invalid_frame` as the FCI does for an invalid frame
+/// from the controlling client. A stranger's packet, whatever it holds, never
+/// touches the holder's stream.
+fn on_undecodable(
+    core: &Mutex<Core>,
+    side: ArmSide,
+    bytes: &[u8],
+    e: &DecodeError,
+    log: &Refusals,
+) {
     let mut c = lock(core);
-    c.refused[idx(side)] += 1;
-    if matches!(e, DecodeError::Pose(_)) && c.leases[idx(side)].owner.is_some() {
-        c.streams[idx(side)].end();
+    let i = idx(side);
+    c.refused[i] += 1;
+    let holders = matches!(e, DecodeError::Pose(_))
+        && ArmCommand::token_of(bytes).is_some_and(|t| c.leases[i].holds(&t));
+    if holders {
+        c.streams[i].end();
         let _ = c
             .bench
             .arm_mut(side)
             .command_pose(&[f64::NAN; 8], crate::panda::CONTROL_PERIOD);
+        drop(c);
+        log.refuse(
+            "commands_invalid_frame",
+            format_args!("arm {}: the lease holder sent an invalid pose: {e}", side.name()),
+        );
+        return;
     }
+    drop(c);
+    log.refuse(
+        "commands_undecodable",
+        format_args!("arm {}: undecodable command dropped: {e}", side.name()),
+    );
 }
 
 fn publish_loop(

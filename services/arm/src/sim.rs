@@ -232,6 +232,9 @@ pub struct SimArm {
     fresh: bool,
     track: (f64, f64),
     tick: u64,
+    /// A plan check's replay ([`crate::rollout`]), not an arm: its violations are findings
+    /// about a plan, logged under their own target at debug level, never as a latched error.
+    plan_check: bool,
 }
 
 impl SimArm {
@@ -268,7 +271,14 @@ impl SimArm {
             fresh: false,
             track: (0.0, 0.0),
             tick: 0,
+            plan_check: false,
         })
+    }
+
+    /// This arm replays a plan for a check ([`crate::rollout`]) instead of being an arm.
+    pub(crate) fn for_plan_check(mut self) -> Self {
+        self.plan_check = true;
+        self
     }
 
     /// The configuration.
@@ -313,7 +323,16 @@ impl SimArm {
     }
 
     fn latch(&mut self, v: Violation) -> ArmError {
-        tracing::warn!(error = %v.error, detail = %v.detail, "arm error latched; stopping");
+        if self.plan_check {
+            tracing::debug!(
+                target: "dqdmp_arm::plan_check",
+                error = %v.error,
+                detail = %v.detail,
+                "the planned motion would stop the arm with this error"
+            );
+        } else {
+            tracing::warn!(error = %v.error, detail = %v.detail, "arm error latched; stopping");
+        }
         self.error = Some(v.clone());
         self.begin_stop(StopCause::Error);
         ArmError::Violation(v)

@@ -1,133 +1,18 @@
 //! The arm service in-process on Zenoh (one loopback session, multicast scouting off): lease,
 //! watchdog, control queryable. Every await is time-limited.
 
+use dqdmp_arm::ArmServiceConfig;
 use dqdmp_arm::panda::{PANDA_JOINT_LIMITS, Q_READY};
-use dqdmp_arm::{ArmServiceConfig, ServiceError};
 use dqdmp_dq::Udq;
 use dqdmp_dq::nalgebra::Vector3;
 use dqdmp_msgs::{
-    ArmCommand, ArmControlOp, ArmControlReply, ArmState, ArmStatus, ErrorReply, Keys, MoveToJoints,
-    StopRequest, decode, encode, encoding,
+    ArmCommand, ArmControlOp, ArmControlReply, ArmState, ArmStatus, LeaseToken, MoveToJoints,
+    decode, encode, encoding,
 };
-use dqdmp_runtime::{CommonArgs, Node};
-use std::future::IntoFuture;
 use std::time::Duration;
-use tokio::task::JoinHandle;
 
-const T: Duration = Duration::from_secs(10);
-
-async fn within<F: IntoFuture>(f: F) -> F::Output {
-    tokio::time::timeout(T, f.into_future())
-        .await
-        .expect("timed out")
-}
-
-struct Bench {
-    node: Node,
-    service: JoinHandle<Result<(), ServiceError>>,
-}
-
-impl Bench {
-    async fn start(cfg: ArmServiceConfig) -> Self {
-        let node = within(Node::open(&CommonArgs::default()))
-            .await
-            .expect("session");
-        assert!(!node.settings.multicast_scouting);
-        let ctx = within(node.service("arm")).await.expect("service context");
-        let service = tokio::spawn(dqdmp_arm::run(cfg, ctx));
-        let b = Self { node, service };
-        // The service is up once its queryable answers.
-        for _ in 0..200 {
-            if b.try_control("right", ArmControlOp::State, None)
-                .await
-                .is_some()
-            {
-                return b;
-            }
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-        panic!("arm service did not come up");
-    }
-
-    fn keys(&self) -> &Keys {
-        &self.node.keys
-    }
-
-    async fn try_control(
-        &self,
-        arm: &str,
-        op: ArmControlOp,
-        payload: Option<Vec<u8>>,
-    ) -> Option<Result<ArmControlReply, ErrorReply>> {
-        let key = self.keys().arm_control(arm, op).expect("key");
-        let mut get = self.node.session.get(key).timeout(Duration::from_secs(2));
-        if let Some(p) = payload {
-            get = get.payload(p);
-        }
-        let replies = within(get).await.expect("get");
-        let reply = within(replies.recv_async()).await.ok()?;
-        Some(match reply.result() {
-            Ok(s) => Ok(decode::<ArmControlReply>(&s.payload().to_bytes()).expect("reply decodes")),
-            Err(e) => Err(decode::<ErrorReply>(&e.payload().to_bytes()).expect("error decodes")),
-        })
-    }
-
-    async fn control(
-        &self,
-        arm: &str,
-        op: ArmControlOp,
-        payload: Option<Vec<u8>>,
-    ) -> Result<ArmControlReply, ErrorReply> {
-        self.try_control(arm, op, payload).await.expect("a reply")
-    }
-
-    async fn state(&self, arm: &str) -> ArmState {
-        match self.control(arm, ArmControlOp::State, None).await {
-            Ok(ArmControlReply::State(s)) => *s,
-            other => panic!("not a state: {other:?}"),
-        }
-    }
-
-    async fn send(&self, arm: &str, owner: &str, sequence: u64, pose: &Udq) {
-        let cmd = ArmCommand {
-            owner: owner.into(),
-            sequence,
-            time_ns: dqdmp_msgs::unix_ns(),
-            pose: *pose,
-            velocity: None,
-        };
-        let key = self.keys().arm_command(arm).expect("key");
-        within(
-            self.node
-                .session
-                .put(key, encode(&cmd).expect("encodes"))
-                .encoding(encoding::<ArmCommand>()),
-        )
-        .await
-        .expect("put");
-    }
-
-    async fn wait_for(&self, arm: &str, what: impl Fn(&ArmState) -> bool) -> ArmState {
-        let mut s = self.state(arm).await;
-        for _ in 0..500 {
-            if what(&s) {
-                return s;
-            }
-            tokio::time::sleep(Duration::from_millis(10)).await;
-            s = self.state(arm).await;
-        }
-        panic!("condition not reached on {arm}: {s:?}");
-    }
-
-    async fn stop(self) {
-        self.node.shutdown.cancel();
-        within(self.service)
-            .await
-            .expect("joined")
-            .expect("service ran cleanly");
-        within(self.node.close()).await.expect("close");
-    }
-}
+mod common;
+use common::{Bench, within};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn one_owner_at_a_time_and_the_lease_expires_when_silent() {
@@ -341,7 +226,7 @@ async fn a_broken_pose_in_a_leased_stream_latches_invalid_frame() {
     // The next command with its pose's real part scaled to norm 2: decodes as bytes but not as
     // a unit dual quaternion. The f64s of the pose follow the header fields in postcard.
     let cmd = ArmCommand {
-        owner: "teleop/a".into(),
+        token: b.token("right", "teleop/a").await,
         sequence: 6,
         time_ns: 1,
         pose: p0,
@@ -392,7 +277,7 @@ struct Sender {
 fn spawn_sender(
     b: &Bench,
     arm: &str,
-    owner: &'static str,
+    token: LeaseToken,
     poses: Vec<Udq>,
     how: Sender,
 ) -> std::thread::JoinHandle<()> {
@@ -417,7 +302,7 @@ fn spawn_sender(
                 let sequence = next + 1;
                 if !(how.lose)(sequence) {
                     let cmd = ArmCommand {
-                        owner: owner.into(),
+                        token,
                         sequence,
                         time_ns: dqdmp_msgs::unix_ns(),
                         pose: poses[next as usize],
@@ -508,7 +393,7 @@ async fn a_stalling_bursty_sender_is_executed_on_its_own_ticks() {
         stall: Some((50, 10)),
         lose: |_| false,
     };
-    let sender = spawn_sender(&b, "right", "skill/bursty", poses, how);
+    let sender = spawn_sender(&b, "right", b.token("right", "skill/bursty").await, poses, how);
     tokio::task::spawn_blocking(move || sender.join().expect("sender"))
         .await
         .expect("joined");
@@ -570,7 +455,7 @@ async fn a_stream_that_keeps_losing_commands_aborts_with_communication_constrain
         stall: None,
         lose: |q| q % 3 == 0,
     };
-    let sender = spawn_sender(&b, "left", "teleop/lossy", vec![p0; 400], how);
+    let sender = spawn_sender(&b, "left", b.token("left", "teleop/lossy").await, vec![p0; 400], how);
     let s = b.wait_for("left", |s| s.error.is_some()).await;
     assert_eq!(
         s.error.as_deref(),
@@ -592,7 +477,7 @@ async fn a_stream_that_keeps_losing_commands_aborts_with_communication_constrain
 fn spawn_halting_sender(
     b: &Bench,
     arm: &str,
-    owner: &'static str,
+    token: LeaseToken,
     poses: Vec<Udq>,
     lead: u64,
     halt: std::sync::Arc<std::sync::atomic::AtomicBool>,
@@ -608,7 +493,7 @@ fn spawn_halting_sender(
             let upto = (start.elapsed().as_millis() as u64 + 1 + lead).min(n);
             while next < upto {
                 let cmd = ArmCommand {
-                    owner: owner.into(),
+                    token,
                     sequence: next,
                     time_ns: dqdmp_msgs::unix_ns(),
                     pose: poses[next as usize],
@@ -625,15 +510,6 @@ fn spawn_halting_sender(
         }
         next
     })
-}
-
-fn stop_request(owner: &str) -> Option<Vec<u8>> {
-    Some(
-        encode(&StopRequest {
-            owner: owner.into(),
-        })
-        .expect("encodes"),
-    )
 }
 
 /// A quintic of `dist` m along world x over `n` samples from `p0`.
@@ -658,7 +534,7 @@ async fn an_owners_stop_drops_the_buffer_and_brakes_within_the_limits() {
     let sender = spawn_halting_sender(
         &b,
         "right",
-        "skill/stopper",
+        b.token("right", "skill/stopper").await,
         poses.clone(),
         250,
         halt.clone(),
@@ -673,10 +549,10 @@ async fn an_owners_stop_drops_the_buffer_and_brakes_within_the_limits() {
     let before = b.state("right").await;
     let q_before = before.stream_sequence.expect("streaming");
     let r = b
-        .control("right", ArmControlOp::Stop, stop_request("skill/stopper"))
+        .control("right", ArmControlOp::Stop, b.stop_request("right", "skill/stopper"))
         .await;
     assert!(matches!(r, Ok(ArmControlReply::Accepted { .. })), "{r:?}");
-    // A command of the stopper still in flight cannot re-take the arm.
+    // A command of the stopped lease still in flight is refused: its token is dead.
     b.send(
         "right",
         "skill/stopper",
@@ -750,14 +626,20 @@ async fn a_stop_from_another_owner_is_refused_and_the_stream_goes_on() {
     let b = Bench::start(ArmServiceConfig::default()).await;
     // Nobody holds the lease: nothing to stop, and that is no error.
     let r = b
-        .control("left", ArmControlOp::Stop, stop_request("teleop/b"))
+        .control("left", ArmControlOp::Stop, b.stop_request("left", "teleop/b"))
         .await;
     assert!(matches!(r, Ok(ArmControlReply::Accepted { .. })), "{r:?}");
     match b.control("left", ArmControlOp::Stop, None).await {
         Err(e) => assert_eq!(e.code, "invalid_request"),
         other => panic!("{other:?}"),
     }
+    // A version 1 stop (an owner string), and a truncated token.
     let bad = vec![1u8, 9, b'a', b' ', b'b', b'c', b'd', b'e', b'f', b'g'];
+    match b.control("left", ArmControlOp::Stop, Some(bad)).await {
+        Err(e) => assert_eq!(e.code, "invalid_request"),
+        other => panic!("{other:?}"),
+    }
+    let bad = vec![2u8, 1, 2, 3];
     match b.control("left", ArmControlOp::Stop, Some(bad)).await {
         Err(e) => assert_eq!(e.code, "invalid_request"),
         other => panic!("{other:?}"),
@@ -766,12 +648,12 @@ async fn a_stop_from_another_owner_is_refused_and_the_stream_goes_on() {
     let n = 800;
     let poses = quintic_x(&p0, 0.05, n);
     let halt = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let sender = spawn_halting_sender(&b, "left", "skill/a", poses.clone(), 250, halt);
+    let sender = spawn_halting_sender(&b, "left", b.token("left", "skill/a").await, poses.clone(), 250, halt);
     let s = b
         .wait_for("left", |s| s.stream_sequence.is_some_and(|q| q >= 100))
         .await;
     match b
-        .control("left", ArmControlOp::Stop, stop_request("teleop/b"))
+        .control("left", ArmControlOp::Stop, b.stop_request("left", "teleop/b"))
         .await
     {
         Err(e) => {

@@ -135,6 +135,18 @@ pub enum EncodeError {
     Postcard(String),
 }
 
+/// A query reply's payload: `Ok` bytes decoded as `T`, `Err` bytes as the queryable's
+/// [`crate::ErrorReply`], given back as `code: message`.
+pub fn decode_reply<T: Payload>(reply: Result<&[u8], &[u8]>) -> Result<T, String> {
+    match reply {
+        Ok(b) => decode::<T>(b).map_err(|e| format!("undecodable reply: {e}")),
+        Err(b) => match decode::<crate::ErrorReply>(b) {
+            Ok(er) => Err(format!("{}: {}", er.code, er.message)),
+            Err(e) => Err(format!("undecodable error reply: {e}")),
+        },
+    }
+}
+
 /// `dqdmp/<NAME>/<VERSION>`, e.g. `dqdmp/Pose/1`.
 pub fn schema<T: Payload>() -> String {
     format!("dqdmp/{}/{}", T::NAME, T::VERSION)

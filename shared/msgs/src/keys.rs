@@ -6,7 +6,7 @@
 //! <root>/teleop/<arm>/setpoint             SetPoint          pub/sub  (filter → skills recorder, plots)
 //! <root>/arm/<arm>/command                 ArmCommand        pub/sub  (filter or skill execution → arm)
 //! <root>/arm/<arm>/state                   ArmState          pub/sub  (arm → everyone)
-//! <root>/arm/<arm>/control/<op>            query             op = state | reset | move_to_joints | stop
+//! <root>/arm/<arm>/control/<op>            query             op = state | reset | move_to_joints | lease | stop | release
 //! <root>/skills/<name>                     query → SkillSummary (latest version)
 //! <root>/skills/<name>/version/<n>         query → SkillSummary (version n)
 //! <root>/skills/<name>/learn               query, LearnRequest → SkillSummary
@@ -92,14 +92,27 @@ pub enum ArmControlOp {
     Reset,
     /// Move to a joint configuration; request payload [`crate::MoveToJoints`].
     MoveToJoints,
-    /// The lease owner ends its stream now: the arm drops the commands it buffered, brakes to
+    /// Take (or renew) the command lease; request payload [`crate::LeaseRequest`], reply
+    /// [`crate::ArmControlReply::Leased`] with the lease's secret token.
+    Lease,
+    /// The lease holder ends its stream now: the arm drops the commands it buffered, brakes to
     /// rest within its limits and frees the lease; request payload [`crate::StopRequest`].
     Stop,
+    /// The lease holder is done: the arm refuses further commands of the lease, runs out the
+    /// ones it buffered and then frees the lease; request payload [`crate::StopRequest`].
+    Release,
 }
 
 impl ArmControlOp {
     /// All operations, in key order.
-    pub const ALL: [ArmControlOp; 4] = [Self::State, Self::Reset, Self::MoveToJoints, Self::Stop];
+    pub const ALL: [ArmControlOp; 6] = [
+        Self::State,
+        Self::Reset,
+        Self::MoveToJoints,
+        Self::Lease,
+        Self::Stop,
+        Self::Release,
+    ];
 
     /// The key chunk of this operation.
     pub fn as_str(self) -> &'static str {
@@ -107,7 +120,9 @@ impl ArmControlOp {
             Self::State => "state",
             Self::Reset => "reset",
             Self::MoveToJoints => "move_to_joints",
+            Self::Lease => "lease",
             Self::Stop => "stop",
+            Self::Release => "release",
         }
     }
 
@@ -542,6 +557,20 @@ mod tests {
                 },
             ),
             (
+                k.arm_control("left", ArmControlOp::Lease).unwrap(),
+                Key::ArmControl {
+                    arm: "left".into(),
+                    op: ArmControlOp::Lease,
+                },
+            ),
+            (
+                k.arm_control("right", ArmControlOp::Release).unwrap(),
+                Key::ArmControl {
+                    arm: "right".into(),
+                    op: ArmControlOp::Release,
+                },
+            ),
+            (
                 k.skill("foam").unwrap(),
                 Key::Skill {
                     name: "foam".into(),
@@ -722,6 +751,7 @@ mod tests {
             "dqdmp/arm/left/control/explode",
             "dqdmp/arm/left/control/stop/now",
             "dqdmp/arm/left/control/Stop",
+            "dqdmp/arm/left/control/lease/x",
             "dqdmp/skills/s/version/-1",
             "dqdmp/skills/s/version/+1",
             "dqdmp/skills/s/version/99999999999",

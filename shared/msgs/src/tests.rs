@@ -109,6 +109,10 @@ fn demonstration_info() -> DemonstrationInfo {
     }
 }
 
+fn token() -> LeaseToken {
+    LeaseToken::from_bytes(*b"0123456789abcdef")
+}
+
 fn roundtrip<T: Payload + PartialEq + std::fmt::Debug>(v: &T) {
     let bytes = encode(v).expect("encodes");
     assert_eq!(bytes[0], T::VERSION);
@@ -126,7 +130,7 @@ fn every_type_round_trips() {
     });
     roundtrip(&set_point());
     roundtrip(&ArmCommand {
-        owner: "skill/exec-1".into(),
+        token: token(),
         sequence: 1,
         time_ns: 2,
         pose: pose(),
@@ -141,9 +145,16 @@ fn every_type_round_trips() {
         q: [0.1; 7],
         speed_scale: 0.5,
     });
-    roundtrip(&StopRequest {
+    roundtrip(&StopRequest { token: token() });
+    roundtrip(&LeaseRequest {
         owner: "skill/exec-7".into(),
+        renew: Some(token()),
     });
+    roundtrip(&ArmControlReply::Leased(LeaseGrant {
+        owner: "skill/exec-7".into(),
+        token: token(),
+        timeout_ms: 200,
+    }));
     roundtrip(&ErrorReply {
         code: "not_found".into(),
         message: "no skill \"x\"".into(),
@@ -408,6 +419,7 @@ fn try_all(bytes: &[u8]) {
     one::<ArmControlReply>(bytes);
     one::<MoveToJoints>(bytes);
     one::<StopRequest>(bytes);
+    one::<LeaseRequest>(bytes);
     one::<ErrorReply>(bytes);
     one::<SkillSummary>(bytes);
     one::<LearnRequest>(bytes);
@@ -442,7 +454,7 @@ proptest! {
     ) {
         let mut b = match which {
             0 => encode(&pose_sample()).unwrap(),
-            5 => encode(&StopRequest { owner: "skill/exec-7".into() }).unwrap(),
+            5 => encode(&LeaseRequest { owner: "skill/exec-7".into(), renew: Some(token()) }).unwrap(),
             1 => encode(&set_point()).unwrap(),
             2 => encode(&arm_state()).unwrap(),
             3 => encode(&create_demonstration()).unwrap(),
@@ -458,15 +470,13 @@ proptest! {
     }
 }
 
-/// The stop request's layout by hand (version, LEB128 length, bytes), and its owner checked
-/// like a command's: a stop can only name an owner a command could have carried.
+/// The stop request's layout by hand (version, the 16 token bytes), and the lease request's
+/// label checked like any owner label.
 #[test]
-fn stop_requests_decode_bounded_and_refuse_bad_owners() {
-    let good = StopRequest {
-        owner: "teleop/filter.host1".into(),
-    };
-    let mut want = vec![1u8, 19];
-    want.extend_from_slice(b"teleop/filter.host1");
+fn stop_and_lease_requests_decode_bounded_and_refuse_bad_owners() {
+    let good = StopRequest { token: token() };
+    let mut want = vec![2u8];
+    want.extend_from_slice(b"0123456789abcdef");
     assert_eq!(encode(&good).unwrap(), want);
     for cut in 1..want.len() {
         assert!(
@@ -477,14 +487,29 @@ fn stop_requests_decode_bounded_and_refuse_bad_owners() {
             "cut at {cut}"
         );
     }
+    let mut long = want.clone();
+    long.push(0);
+    assert!(matches!(
+        decode::<StopRequest>(&long),
+        Err(DecodeError::TrailingBytes { count: 1, .. })
+    ));
+    // A version 1 stop (an owner string) is refused by its version byte.
+    assert!(matches!(
+        decode::<StopRequest>(&[1, 3, b'a', b'b', b'c']),
+        Err(DecodeError::Version {
+            found: 1,
+            expected: 2,
+            ..
+        })
+    ));
     for owner in [String::new(), "two words".into(), "x".repeat(129)] {
-        let bad = StopRequest { owner };
+        let bad = LeaseRequest { owner, renew: None };
         assert!(matches!(encode(&bad), Err(EncodeError::Invalid(_))));
         let mut bytes = vec![1u8];
         bytes.extend(postcard::to_allocvec(&bad).unwrap());
         assert!(
             matches!(
-                decode::<StopRequest>(&bytes),
+                decode::<LeaseRequest>(&bytes),
                 Err(DecodeError::Invalid(ValidationError::Invalid {
                     field: "owner",
                     ..
@@ -492,6 +517,29 @@ fn stop_requests_decode_bounded_and_refuse_bad_owners() {
             ),
             "{bad:?}"
         );
+    }
+}
+
+/// The token never shows in a log line, and equal means every byte equal.
+#[test]
+fn lease_tokens_are_redacted_and_compared_whole() {
+    let t = token();
+    let printed = format!(
+        "{t:?} {:?} {:?}",
+        StopRequest { token: t },
+        ArmControlReply::Leased(LeaseGrant {
+            owner: "o".into(),
+            token: t,
+            timeout_ms: 1
+        })
+    );
+    assert!(!printed.contains("0123"), "{printed}");
+    assert!(!printed.contains("48, 49"), "{printed}");
+    assert_eq!(t, token());
+    for i in 0..LeaseToken::LEN {
+        let mut b = *b"0123456789abcdef";
+        b[i] ^= 1;
+        assert_ne!(LeaseToken::from_bytes(b), t, "byte {i}");
     }
 }
 

@@ -123,16 +123,95 @@ impl Payload for SetPoint {
     }
 }
 
+/// The secret of one arm lease: 128 random bits the arm draws from the operating system's
+/// generator when it grants the lease ([`ArmControlReply::Leased`]). Every [`ArmCommand`] and
+/// [`StopRequest`] of the lease carries it; the arm never publishes it (its state shows only
+/// the holder's non-secret label, [`ArmState::owner`]).
+///
+/// `Debug` prints no bytes, so a token cannot end up in a log, and `==` compares in constant
+/// time, so a timing probe learns nothing about how much of a guess matched.
+#[derive(Clone, Copy, Serialize, Deserialize)]
+pub struct LeaseToken([u8; LeaseToken::LEN]);
+
+impl LeaseToken {
+    /// Token length in bytes (128 bits).
+    pub const LEN: usize = 16;
+
+    /// A token from its bytes (the arm draws them at random; clients only echo them).
+    pub const fn from_bytes(bytes: [u8; Self::LEN]) -> Self {
+        Self(bytes)
+    }
+
+    /// Constant-time comparison: every byte is looked at whatever the first difference.
+    pub fn ct_eq(&self, other: &Self) -> bool {
+        let mut diff = 0u8;
+        for (a, b) in self.0.iter().zip(other.0.iter()) {
+            diff |= std::hint::black_box(a ^ b);
+        }
+        std::hint::black_box(diff) == 0
+    }
+}
+
+impl PartialEq for LeaseToken {
+    fn eq(&self, other: &Self) -> bool {
+        self.ct_eq(other)
+    }
+}
+
+impl Eq for LeaseToken {}
+
+impl std::fmt::Debug for LeaseToken {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("LeaseToken(<secret>)")
+    }
+}
+
+/// Request payload of `<root>/arm/<arm>/control/lease`: take the arm's command lease.
+///
+/// Granted (reply [`ArmControlReply::Leased`]) when nobody holds the lease, or when `renew` is
+/// the token of the lease still held, which then stays the same (a client that keeps a long
+/// stream, such as teleoperation, renews to learn whether its lease is still alive). Refused
+/// with `arm_leased` while another lease is held, and with `arm_stopped` for a lease its holder
+/// stopped less than the lease timeout ago (its commands may still be in flight).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LeaseRequest {
+    /// Non-secret label of the holder, shown in [`ArmState::owner`] (e.g. `teleop/filter.host1`,
+    /// `skill/exec-17`): 1..=128 printable ASCII characters.
+    pub owner: String,
+    /// The token of a lease this client holds, to renew it instead of taking a new one.
+    pub renew: Option<LeaseToken>,
+}
+
+impl Payload for LeaseRequest {
+    const NAME: &'static str = "LeaseRequest";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        ident("owner", &self.owner)
+    }
+}
+
+/// A granted lease (in [`ArmControlReply::Leased`]).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LeaseGrant {
+    /// The holder's label, as the arm's states will show it.
+    pub owner: String,
+    /// The secret the lease's commands and stop carry.
+    pub token: LeaseToken,
+    /// The lease ends after this much silence of its holder [ms].
+    pub timeout_ms: u64,
+}
+
 /// A Cartesian pose command for one arm, streamed at the controller rate
 /// (key `<root>/arm/<arm>/command`).
 ///
-/// The arm accepts commands from one owner at a time (its lease); `owner` names the source,
-/// e.g. `teleop/filter.host1` or `skill/exec-17`.
+/// The arm accepts commands of one lease at a time: `token` is the secret of a lease taken
+/// with `<root>/arm/<arm>/control/lease` ([`LeaseRequest`]). A command with another token is
+/// refused and changes nothing but the arm's refusal counters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ArmCommand {
-    /// Lease source id: 1..=128 printable ASCII characters.
-    pub owner: String,
-    /// Per-owner counter, +1 per command.
+    /// The lease's secret ([`LeaseGrant::token`]).
+    pub token: LeaseToken,
+    /// Per-lease counter, +1 per command: the control tick the command is for.
     pub sequence: u64,
     /// Sender's wall clock, UNIX ns.
     pub time_ns: u64,
@@ -143,11 +222,22 @@ pub struct ArmCommand {
     pub velocity: Option<[f64; 6]>,
 }
 
+impl ArmCommand {
+    /// The token of an encoded command whose body did not decode or validate (its token is the
+    /// first field, so it is readable whenever the version and the first 16 bytes are there):
+    /// lets the arm tell the lease holder's own broken command from a stranger's packet.
+    pub fn token_of(bytes: &[u8]) -> Option<LeaseToken> {
+        let (&version, body) = bytes.split_first()?;
+        let token: [u8; LeaseToken::LEN] = body.get(..LeaseToken::LEN)?.try_into().ok()?;
+        (version == <Self as Payload>::VERSION).then_some(LeaseToken::from_bytes(token))
+    }
+}
+
 impl Payload for ArmCommand {
     const NAME: &'static str = "ArmCommand";
-    const VERSION: u8 = 1;
+    // 2: the lease token replaces the owner string.
+    const VERSION: u8 = 2;
     fn validate(&self) -> Result<(), ValidationError> {
-        ident("owner", &self.owner)?;
         if let Some(v) = &self.velocity {
             finite_all("velocity", v)?;
         }
@@ -194,9 +284,10 @@ pub struct ArmState {
     /// The latched error, named as libfranka names it
     /// (e.g. `cartesian_motion_generator_velocity_limits_violation`); `None` when clear.
     pub error: Option<String>,
-    /// The current command owner (lease holder), if any.
+    /// The label of the current lease holder ([`LeaseRequest::owner`]), if any; never its
+    /// token.
     pub owner: Option<String>,
-    /// Commands refused since start (wrong owner, invalid, while in error).
+    /// Commands refused since start (wrong or no lease, stale, invalid, while in error).
     pub refused_commands: u64,
     /// The owner's command sequence this control tick stands at (executed, or bridged when
     /// its command was missing); `None` when no command stream runs. Lets a sender align what
@@ -285,20 +376,21 @@ impl Payload for MoveToJoints {
     }
 }
 
-/// Request payload of `<root>/arm/<arm>/control/stop`: who asks. Only the lease owner may stop
-/// its own stream (another owner's stop is refused with `arm_leased`), so a stale or foreign
-/// client cannot cut a running stream short.
+/// Request payload of `<root>/arm/<arm>/control/stop` and `.../control/release`: the lease
+/// whose stream ends. Only the lease holder may stop or release it (any other token is refused
+/// with `arm_leased`), so a stale or foreign client cannot cut a running stream short.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct StopRequest {
-    /// The owner string the stream's commands carry ([`ArmCommand::owner`]).
-    pub owner: String,
+    /// The lease's secret ([`LeaseGrant::token`]).
+    pub token: LeaseToken,
 }
 
 impl Payload for StopRequest {
     const NAME: &'static str = "StopRequest";
-    const VERSION: u8 = 1;
+    // 2: the lease token replaces the owner string.
+    const VERSION: u8 = 2;
     fn validate(&self) -> Result<(), ValidationError> {
-        ident("owner", &self.owner)
+        Ok(())
     }
 }
 
@@ -307,22 +399,25 @@ impl Payload for StopRequest {
 pub enum ArmControlReply {
     /// Reply to `state`.
     State(Box<ArmState>),
-    /// Reply to `reset`, `move_to_joints` and `stop`: accepted (a move or a stop is then in
-    /// progress).
+    /// Reply to `reset`, `move_to_joints`, `stop` and `release`: accepted (a move or a stop is
+    /// then in progress).
     Accepted {
         /// Human-readable detail.
         message: String,
     },
+    /// Reply to `lease`: the lease is the caller's.
+    Leased(LeaseGrant),
 }
 
 impl Payload for ArmControlReply {
     const NAME: &'static str = "ArmControlReply";
-    // 2: embeds ArmState 2.
-    const VERSION: u8 = 2;
+    // 2: embeds ArmState 2. 3: `Leased`.
+    const VERSION: u8 = 3;
     fn validate(&self) -> Result<(), ValidationError> {
         match self {
             Self::State(s) => s.validate(),
             Self::Accepted { message } => text("message", message),
+            Self::Leased(g) => ident("owner", &g.owner),
         }
     }
 }

@@ -19,10 +19,12 @@
 
 pub mod args;
 pub mod health;
+pub mod refusals;
 pub mod shutdown;
 
 pub use args::{CommonArgs, ConfigFile, Mode, SessionConfig, Settings};
 pub use health::{Counter, Health, ServiceHandle};
+pub use refusals::Refusals;
 pub use shutdown::{run_with_shutdown, shutdown_on_signals};
 pub use tokio_util::sync::CancellationToken;
 
