@@ -712,7 +712,10 @@ fn on_undecodable(
         drop(c);
         log.refuse(
             "commands_invalid_frame",
-            format_args!("arm {}: the lease holder sent an invalid pose: {e}", side.name()),
+            format_args!(
+                "arm {}: the lease holder sent an invalid pose: {e}",
+                side.name()
+            ),
         );
         return;
     }

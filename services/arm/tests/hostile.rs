@@ -14,7 +14,6 @@ use dqdmp_msgs::{
     encode, encoding,
 };
 
-
 use std::time::Duration;
 
 /// A small deterministic generator (xorshift64*), so a failure replays.
@@ -230,23 +229,33 @@ async fn hostile_commands_and_control_queries_leave_the_holders_stream_alone() {
     }
     // An unknown operation under the control queryable.
     let key = format!("{}/arm/right/control/explode", b.keys().root());
-    let replies = within(b.node.session.get(key.as_str()).timeout(Duration::from_secs(2)))
-        .await
-        .expect("get");
+    let replies = within(
+        b.node
+            .session
+            .get(key.as_str())
+            .timeout(Duration::from_secs(2)),
+    )
+    .await
+    .expect("get");
     let reply = within(replies.recv_async()).await.expect("a reply");
     assert!(reply.result().is_err(), "unknown op must be refused");
     control_refused += 1;
 
     // The holder's stream is untouched: it runs to the end on its own ticks.
     let done = b
-        .wait_for("right", |s| s.stream.is_some_and(|x| x.executed == n as u64))
+        .wait_for("right", |s| {
+            s.stream.is_some_and(|x| x.executed == n as u64)
+        })
         .await;
     tokio::task::spawn_blocking(move || sender.join().expect("sender"))
         .await
         .expect("joined");
     assert_eq!(done.error, None, "{done:?}");
     assert_eq!(done.owner.as_deref(), Some("skill/holder"));
-    assert_eq!(done.refused_commands, hostile, "exactly the hostile packets");
+    assert_eq!(
+        done.refused_commands, hostile,
+        "exactly the hostile packets"
+    );
     let st = done.stream.expect("stream statistics");
     assert_eq!(st.received, n as u64, "{st:?}");
     let rest = b.wait_for("right", |s| s.status == ArmStatus::Idle).await;
@@ -255,12 +264,24 @@ async fn hostile_commands_and_control_queries_leave_the_holders_stream_alone() {
     // The left arm: every packet refused, nothing latched, no lease taken by any of them.
     let left = b.state("left").await;
     assert_eq!(left.refused_commands, hostile + 1);
-    assert_eq!((left.error, left.owner, left.status), (None, None, ArmStatus::Idle));
+    assert_eq!(
+        (left.error, left.owner, left.status),
+        (None, None, ArmStatus::Idle)
+    );
     // The health counters tell the reasons apart.
     let undecodable = counter(&b, "commands_undecodable");
     let lease = counter(&b, "commands_refused_lease");
-    assert_eq!(undecodable + lease, 2 * hostile + 1, "{:?}", b.health.summary());
-    assert_eq!(lease, 2 + 1, "the two forged max-sequence commands and the wrong arm");
+    assert_eq!(
+        undecodable + lease,
+        2 * hostile + 1,
+        "{:?}",
+        b.health.summary()
+    );
+    assert_eq!(
+        lease,
+        2 + 1,
+        "the two forged max-sequence commands and the wrong arm"
+    );
     assert_eq!(counter(&b, "commands_refused"), 2 * hostile + 1);
     assert_eq!(counter(&b, "commands_invalid_frame"), 0);
     assert_eq!(counter(&b, "control_refused"), control_refused);
@@ -297,7 +318,12 @@ async fn forged_commands_do_not_keep_a_lease_alive_or_move_its_sequence() {
     let t0 = std::time::Instant::now();
     let mut sent = 0;
     while t0.elapsed() < Duration::from_millis(400) {
-        put(&b, "left", encode(&cmd(forged, u64::MAX - sent)).expect("encodes")).await;
+        put(
+            &b,
+            "left",
+            encode(&cmd(forged, u64::MAX - sent)).expect("encodes"),
+        )
+        .await;
         sent += 1;
         tokio::time::sleep(Duration::from_millis(2)).await;
     }
@@ -306,9 +332,7 @@ async fn forged_commands_do_not_keep_a_lease_alive_or_move_its_sequence() {
     assert_eq!(s.refused_commands, 2 + sent);
     // The old token is dead; a new lease works and starts a fresh sequence.
     put(&b, "left", encode(&cmd(token, 6)).expect("encodes")).await;
-    let s = b
-        .wait_for("left", |s| s.refused_commands == 3 + sent)
-        .await;
+    let s = b.wait_for("left", |s| s.refused_commands == 3 + sent).await;
     assert_eq!(s.owner, None);
     let again = b.lease("left", "teleop/real").await.expect("lease again");
     assert_ne!(again, token);

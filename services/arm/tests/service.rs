@@ -393,7 +393,13 @@ async fn a_stalling_bursty_sender_is_executed_on_its_own_ticks() {
         stall: Some((50, 10)),
         lose: |_| false,
     };
-    let sender = spawn_sender(&b, "right", b.token("right", "skill/bursty").await, poses, how);
+    let sender = spawn_sender(
+        &b,
+        "right",
+        b.token("right", "skill/bursty").await,
+        poses,
+        how,
+    );
     tokio::task::spawn_blocking(move || sender.join().expect("sender"))
         .await
         .expect("joined");
@@ -455,7 +461,13 @@ async fn a_stream_that_keeps_losing_commands_aborts_with_communication_constrain
         stall: None,
         lose: |q| q % 3 == 0,
     };
-    let sender = spawn_sender(&b, "left", b.token("left", "teleop/lossy").await, vec![p0; 400], how);
+    let sender = spawn_sender(
+        &b,
+        "left",
+        b.token("left", "teleop/lossy").await,
+        vec![p0; 400],
+        how,
+    );
     let s = b.wait_for("left", |s| s.error.is_some()).await;
     assert_eq!(
         s.error.as_deref(),
@@ -549,7 +561,11 @@ async fn an_owners_stop_drops_the_buffer_and_brakes_within_the_limits() {
     let before = b.state("right").await;
     let q_before = before.stream_sequence.expect("streaming");
     let r = b
-        .control("right", ArmControlOp::Stop, b.stop_request("right", "skill/stopper"))
+        .control(
+            "right",
+            ArmControlOp::Stop,
+            b.stop_request("right", "skill/stopper"),
+        )
         .await;
     assert!(matches!(r, Ok(ArmControlReply::Accepted { .. })), "{r:?}");
     // A command of the stopped lease still in flight is refused: its token is dead.
@@ -626,7 +642,11 @@ async fn a_stop_from_another_owner_is_refused_and_the_stream_goes_on() {
     let b = Bench::start(ArmServiceConfig::default()).await;
     // Nobody holds the lease: nothing to stop, and that is no error.
     let r = b
-        .control("left", ArmControlOp::Stop, b.stop_request("left", "teleop/b"))
+        .control(
+            "left",
+            ArmControlOp::Stop,
+            b.stop_request("left", "teleop/b"),
+        )
         .await;
     assert!(matches!(r, Ok(ArmControlReply::Accepted { .. })), "{r:?}");
     match b.control("left", ArmControlOp::Stop, None).await {
@@ -648,12 +668,23 @@ async fn a_stop_from_another_owner_is_refused_and_the_stream_goes_on() {
     let n = 800;
     let poses = quintic_x(&p0, 0.05, n);
     let halt = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let sender = spawn_halting_sender(&b, "left", b.token("left", "skill/a").await, poses.clone(), 250, halt);
+    let sender = spawn_halting_sender(
+        &b,
+        "left",
+        b.token("left", "skill/a").await,
+        poses.clone(),
+        250,
+        halt,
+    );
     let s = b
         .wait_for("left", |s| s.stream_sequence.is_some_and(|q| q >= 100))
         .await;
     match b
-        .control("left", ArmControlOp::Stop, b.stop_request("left", "teleop/b"))
+        .control(
+            "left",
+            ArmControlOp::Stop,
+            b.stop_request("left", "teleop/b"),
+        )
         .await
     {
         Err(e) => {

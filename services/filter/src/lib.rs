@@ -34,14 +34,21 @@
 //! of the mocap service makes it a robot pose). `relative` (default): the first command is the
 //! arm's current pose (from its state stream) and later ones move it by the same world-frame
 //! displacement as the set-point, so the arm never starts with a jump.
+//!
+//! The commands carry the arm's lease token: the filter takes each arm's lease with
+//! `<root>/arm/<arm>/control/lease` (label `teleop.owner`, default `teleop/<instance>`) and
+//! renews it every [`LEASE_CHECK`], so a lease that expired (the arm latched an error and
+//! refused the stream, say) is taken again, and relative teleoperation then re-engages from
+//! the arm's pose. While another client holds the arm the filter sends no commands.
 
 use dqdmp_dmp::filter::{Filter, FilterConfig, Method};
 use dqdmp_dq::Udq;
 use dqdmp_msgs::{
-    ArmCommand, ArmState, PoseSample, SetPoint, SetPointStatus, SourceRef, decode_sample, encode,
-    encoding, unix_ns, validate_name,
+    ArmCommand, ArmControlOp, ArmControlReply, ArmState, LeaseRequest, LeaseToken, PoseSample,
+    SetPoint, SetPointStatus, SourceRef, decode_reply, decode_sample, encode, encoding, unix_ns,
+    validate_name,
 };
-use dqdmp_runtime::{Counter, Health, ServiceContext};
+use dqdmp_runtime::{Counter, Health, Refusals, ServiceContext};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -56,6 +63,9 @@ pub const MAX_CATCH_UP: u64 = 200;
 
 /// A stall longer than this (seconds) restarts the filters instead of stepping through it.
 pub const MAX_STALL_S: f64 = 10.0;
+
+/// How often the teleoperation lease of each arm is renewed (or taken, when it is not held).
+pub const LEASE_CHECK: Duration = Duration::from_millis(500);
 
 /// Why the service cannot start.
 #[derive(Debug, Error)]
@@ -205,7 +215,6 @@ impl FilterServiceConfig {
 #[derive(Clone)]
 struct Counters {
     samples_in: Counter,
-    malformed: Counter,
     gaps_in: Counter,
     accepted: Counter,
     rejected: Counter,
@@ -223,9 +232,10 @@ struct Counters {
 
 impl Counters {
     fn new(h: &Health) -> Self {
+        // Bumped by the refusal log (`Refusals`); listed from the start, at zero.
+        h.counter("malformed");
         Self {
             samples_in: h.counter("samples_in"),
-            malformed: h.counter("malformed"),
             gaps_in: h.counter("gaps_in"),
             accepted: h.counter("accepted"),
             rejected: h.counter("rejected"),
@@ -273,6 +283,8 @@ struct ArmLoop {
     arm_pose: Arc<Mutex<Option<Udq>>>,
     /// `arm pose ← set-point` offset, fixed at the first command (relative teleoperation).
     offset: Option<Udq>,
+    /// The arm's lease, when the filter holds it: commands go out only then.
+    token: Option<LeaseToken>,
     /// Set-point sequence: one per filter step, so unpublished steps show as a gap.
     sequence: u64,
     /// The slot the arm's output stands at (at most one ahead of the clock).
@@ -302,6 +314,7 @@ struct Loop {
 pub async fn run(cfg: FilterServiceConfig, ctx: ServiceContext) -> Result<(), FilterServiceError> {
     cfg.validate()?;
     let counters = Counters::new(&ctx.health);
+    let refusals = Refusals::new(&ctx.health);
     let owner = cfg
         .teleop
         .owner
@@ -339,15 +352,21 @@ pub async fn run(cfg: FilterServiceConfig, ctx: ServiceContext) -> Result<(), Fi
         let arm_pose = Arc::new(Mutex::new(None));
         if cfg.teleop.enabled && cfg.teleop.mode == TeleopMode::Relative {
             let slot = arm_pose.clone();
+            let log = refusals.clone();
+            let arm_name = arm.clone();
             let sub = ctx
                 .session
                 .declare_subscriber(ctx.keys.arm_state(arm)?)
-                .callback(move |s| {
-                    if let Ok(st) = decode_sample::<ArmState>(&s)
-                        && let Ok(mut g) = slot.lock()
-                    {
-                        *g = Some(st.pose);
+                .callback(move |s| match decode_sample::<ArmState>(&s) {
+                    Ok(st) => {
+                        if let Ok(mut g) = slot.lock() {
+                            *g = Some(st.pose);
+                        }
                     }
+                    Err(e) => log.refuse(
+                        "arm_states_undecodable",
+                        format_args!("undecodable state of arm {arm_name} dropped: {e}"),
+                    ),
                 })
                 .await
                 .map_err(zerr)?;
@@ -361,6 +380,7 @@ pub async fn run(cfg: FilterServiceConfig, ctx: ServiceContext) -> Result<(), Fi
             commands,
             arm_pose,
             offset: None,
+            token: None,
             sequence: 0,
             stepped: 0,
             fresh: false,
@@ -386,6 +406,7 @@ pub async fn run(cfg: FilterServiceConfig, ctx: ServiceContext) -> Result<(), Fi
         let c = counters.clone();
         let shared = shared.clone();
         let arm_name = arm.clone();
+        let log = refusals.clone();
         let sub = ctx
             .session
             .declare_subscriber(key.clone())
@@ -399,10 +420,11 @@ pub async fn run(cfg: FilterServiceConfig, ctx: ServiceContext) -> Result<(), Fi
                             g.on_sample(i, &sample, received, received_ns);
                         }
                     }
-                    Err(e) => {
-                        c.malformed.inc();
-                        tracing::warn!(arm = arm_name, error = %e, "malformed pose sample dropped");
-                    }
+                    // Counted in `malformed`.
+                    Err(e) => log.refuse(
+                        "malformed",
+                        format_args!("malformed pose sample for arm {arm_name} dropped: {e}"),
+                    ),
                 }
             })
             .await
@@ -419,7 +441,17 @@ pub async fn run(cfg: FilterServiceConfig, ctx: ServiceContext) -> Result<(), Fi
             .spawn(move || tick_loop(&shared, &stop))
             .map_err(|e| FilterServiceError::Config(format!("cannot spawn the tick thread: {e}")))?
     };
-    ctx.shutdown.cancelled().await;
+    if cfg.teleop.enabled {
+        let owner = lock_loop(&shared)
+            .map(|g| g.owner.clone())
+            .unwrap_or_default();
+        tokio::select! {
+            () = keep_leases(&ctx, &shared, &owner) => {}
+            () = ctx.shutdown.cancelled() => {}
+        }
+    } else {
+        ctx.shutdown.cancelled().await;
+    }
     stop.store(true, Ordering::Relaxed);
     let _ = tokio::task::spawn_blocking(move || ticker.join()).await;
     for s in subscribers {
@@ -428,6 +460,83 @@ pub async fn run(cfg: FilterServiceConfig, ctx: ServiceContext) -> Result<(), Fi
     let summary = ctx.health.summary();
     tracing::info!(counters = ?summary.counters, "filter stopped");
     Ok(())
+}
+
+fn lock_loop(shared: &Mutex<Loop>) -> Option<std::sync::MutexGuard<'_, Loop>> {
+    shared.lock().ok()
+}
+
+/// Takes and renews the lease of every arm, forever (see the module docs).
+async fn keep_leases(ctx: &ServiceContext, shared: &Mutex<Loop>, owner: &str) {
+    let names: Vec<String> = lock_loop(shared)
+        .map(|g| g.arms.iter().map(|a| a.name.clone()).collect())
+        .unwrap_or_default();
+    loop {
+        for (i, arm) in names.iter().enumerate() {
+            let held = lock_loop(shared).and_then(|g| g.arms.get(i).and_then(|a| a.token));
+            let got = lease(ctx, arm, owner, held).await;
+            let Some(mut g) = lock_loop(shared) else {
+                return;
+            };
+            let Some(a) = g.arms.get_mut(i) else { continue };
+            match got {
+                Ok(t) if Some(t) == held => {}
+                Ok(t) => {
+                    tracing::info!(arm, owner, "teleoperation lease taken");
+                    a.token = Some(t);
+                    // A new lease may start where another stream left the arm.
+                    a.offset = None;
+                }
+                Err(e) => {
+                    if held.is_some() {
+                        tracing::warn!(arm, error = %e, "teleoperation lease lost; commands paused");
+                    } else {
+                        tracing::debug!(arm, error = %e, "teleoperation lease not granted");
+                    }
+                    a.token = None;
+                }
+            }
+        }
+        tokio::time::sleep(LEASE_CHECK).await;
+    }
+}
+
+/// One lease query: `renew` the held lease, or take a new one.
+async fn lease(
+    ctx: &ServiceContext,
+    arm: &str,
+    owner: &str,
+    renew: Option<LeaseToken>,
+) -> Result<LeaseToken, String> {
+    let key = ctx
+        .keys
+        .arm_control(arm, ArmControlOp::Lease)
+        .map_err(|e| e.to_string())?;
+    let req = LeaseRequest {
+        owner: owner.to_owned(),
+        renew,
+    };
+    let bytes = encode(&req).map_err(|e| e.to_string())?;
+    let replies = ctx
+        .session
+        .get(key)
+        .payload(bytes)
+        .encoding(encoding::<LeaseRequest>())
+        .timeout(LEASE_CHECK)
+        .await
+        .map_err(|e| e.to_string())?;
+    let reply = replies
+        .recv_async()
+        .await
+        .map_err(|_| format!("arm {arm} did not answer the lease query"))?;
+    let r = match reply.result() {
+        Ok(s) => decode_reply::<ArmControlReply>(Ok(&s.payload().to_bytes())),
+        Err(e) => decode_reply::<ArmControlReply>(Err(&e.payload().to_bytes())),
+    };
+    match r? {
+        ArmControlReply::Leased(g) => Ok(g.token),
+        other => Err(format!("unexpected reply to lease: {other:?}")),
+    }
 }
 
 /// Steps every arm at its slot. The thread sleeps to the absolute deadline of the next slot;
@@ -548,26 +657,12 @@ impl Loop {
         while arm.stepped < slot {
             arm.stepped += 1;
             let publish = arm.stepped > published_from;
-            step_arm(
-                arm,
-                publish,
-                &self.frame,
-                self.mode,
-                &self.owner,
-                &self.counters,
-            );
+            step_arm(arm, publish, &self.frame, self.mode, &self.counters);
         }
     }
 }
 
-fn step_arm(
-    arm: &mut ArmLoop,
-    publish_it: bool,
-    frame: &str,
-    mode: TeleopMode,
-    owner: &str,
-    c: &Counters,
-) {
+fn step_arm(arm: &mut ArmLoop, publish_it: bool, frame: &str, mode: TeleopMode, c: &Counters) {
     let Some(out) = arm.filter.step() else {
         return;
     };
@@ -600,7 +695,7 @@ fn step_arm(
         source: arm.last_source,
     };
     publish(&arm.setpoints, &sp, &c.setpoints, &c.publish_errors);
-    if let Some(cmd_pub) = &arm.commands {
+    if let (Some(cmd_pub), Some(token)) = (&arm.commands, arm.token) {
         let target = match mode {
             TeleopMode::Absolute => Some(out.pose),
             TeleopMode::Relative => {
@@ -616,7 +711,7 @@ fn step_arm(
         };
         if let Some(pose) = target {
             let cmd = ArmCommand {
-                owner: owner.to_owned(),
+                token,
                 sequence: sp.sequence,
                 time_ns: sp.publish_time_ns,
                 pose,

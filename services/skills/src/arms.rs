@@ -8,18 +8,26 @@
 //! wall clock (`realtime`), or as fast as it steps, so tests can execute skills
 //! deterministically and faster than real time.
 //!
-//! A cancelled or failed execution ends its streams with [`ArmLink::stop`]: the arm drops what
-//! it buffered and brakes at once, instead of running out the lead and its watchdog.
+//! An execution takes each arm's lease first ([`ArmLink::lease`]: a secret token every
+//! command carries). A cancelled or failed execution ends its streams with [`ArmLink::stop`]:
+//! the arm drops what it buffered and brakes at once, instead of running out the lead and its
+//! watchdog; a finished one releases the lease ([`ArmLink::release`]).
+//!
+//! Only the bench's arm names (`left`, `right`) are followed: a state for any other name is
+//! dropped and counted, so made-up names cannot grow memory. [`SimArms`] keeps its lease with
+//! the arm service's own rules ([`dqdmp_arm::lease`]).
 
+use dqdmp_arm::lease::{ArmLease, End, Ended};
 use dqdmp_arm::{ArmSide, DualArm, DualArmConfig, sim::ArmConfig};
 use dqdmp_dq::Udq;
 use dqdmp_msgs::{
-    ArmCommand, ArmControlOp, ArmControlReply, ArmState, ArmStatus, ErrorReply, Keys, StopRequest,
-    decode, encode, encoding,
+    ArmCommand, ArmControlOp, ArmControlReply, ArmState, ArmStatus, Keys, LeaseRequest, LeaseToken,
+    Payload, StopRequest, decode_reply, encode, encoding,
 };
+use dqdmp_runtime::{Health, Refusals};
 use std::collections::{BTreeMap, VecDeque};
-use std::sync::{Arc, Mutex};
-use std::time::Instant;
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::{Duration, Instant};
 
 /// One arm's kinematic description, for checking plans before they run.
 #[derive(Debug, Clone)]
@@ -51,19 +59,30 @@ pub trait ArmLink: Send + Sync + std::fmt::Debug + 'static {
     /// Every state of an arm since the last call, oldest first (a bounded backlog: the
     /// oldest go when nobody takes them).
     fn take_states(&self, arm: &str) -> Vec<ArmState>;
+    /// The arm's state from the arm itself rather than the stream (which anyone who may
+    /// publish there could write into), to confirm a state that would end an execution.
+    /// `None`: no better source than the stream. `fresh`: ask the arm now, even if a recent
+    /// answer could be reused (a reused answer may predate the state being judged).
+    fn confirm(&self, _arm: &str, _fresh: bool) -> Option<ArmState> {
+        None
+    }
     /// The arm's model, for plan checks.
     fn model(&self, arm: &str) -> Option<ArmModel>;
-    /// Sends one command.
+    /// Takes the arm's command lease for `owner` (a non-secret label, shown in the arm's
+    /// states); `Ok` with the lease's secret token, `Err` when the arm refused or did not
+    /// answer. Blocks until the arm answers (bounded).
+    fn lease(&self, arm: &str, owner: &str) -> Result<LeaseToken, String>;
+    /// Sends one command (carrying the lease's token).
     fn command(&self, arm: &str, cmd: &ArmCommand) -> Result<(), String>;
     /// Called once per control period after every arm got its command.
     fn tick(&self) {}
-    /// The execution no longer commands this arm (it stops or holds on its own).
-    fn release(&self, _arm: &str) {}
-    /// `owner` ends its stream now: the arm drops the commands it has not executed yet, brakes
-    /// to rest within its limits and frees the lease. `Ok` with what the arm did (a no-op when
-    /// nobody holds the lease); `Err` when another owner holds it or the arm did not answer.
-    /// Blocks until the arm answers (bounded).
-    fn stop(&self, arm: &str, owner: &str) -> Result<String, String>;
+    /// The lease `token` is done: the arm runs out what it buffered and frees the lease.
+    fn release(&self, arm: &str, token: &LeaseToken);
+    /// The holder of `token` ends its stream now: the arm drops the commands it has not
+    /// executed yet, brakes to rest within its limits and frees the lease. `Ok` with what the
+    /// arm did (a no-op when nobody holds the lease); `Err` when another lease is held or the
+    /// arm did not answer. Blocks until the arm answers (bounded).
+    fn stop(&self, arm: &str, token: &LeaseToken) -> Result<String, String>;
     /// Whether executions must pace themselves at the control rate (false: as fast as the
     /// link steps, for simulation in tests).
     fn realtime(&self) -> bool;
@@ -85,11 +104,7 @@ fn push_bounded(q: &mut VecDeque<ArmState>, s: ArmState) {
 }
 
 fn side(arm: &str) -> Option<ArmSide> {
-    match arm {
-        "left" => Some(ArmSide::Left),
-        "right" => Some(ArmSide::Right),
-        _ => None,
-    }
+    ArmSide::from_name(arm)
 }
 
 fn status_of(s: dqdmp_arm::ArmStatus, error: bool) -> ArmStatus {
@@ -105,10 +120,14 @@ fn status_of(s: dqdmp_arm::ArmStatus, error: bool) -> ArmStatus {
     }
 }
 
+/// The arm service's default lease timeout: the simulation ticks only while commanded, so
+/// its leases expire after this many silent steps.
+const SIM_LEASE_TICKS: u64 = 200;
+
 #[derive(Debug)]
 struct SimInner {
     dual: DualArm,
-    owners: [Option<String>; 2],
+    leases: [ArmLease; 2],
     sequence: u64,
     refused: [u64; 2],
     /// Sequence of the command given this tick, per arm.
@@ -134,7 +153,10 @@ impl SimArms {
         Ok(Self {
             inner: Mutex::new(SimInner {
                 dual,
-                owners: [None, None],
+                leases: [
+                    ArmLease::new(SIM_LEASE_TICKS),
+                    ArmLease::new(SIM_LEASE_TICKS),
+                ],
                 sequence: 0,
                 refused: [0, 0],
                 commanded: [None, None],
@@ -182,7 +204,7 @@ impl SimInner {
             tracking_error_rad: snap.tracking_error_rotation,
             status: status_of(snap.status, snap.error.is_some()),
             error: snap.error.map(|v| v.error.name().to_owned()),
-            owner: self.owners[i].clone(),
+            owner: self.leases[i].owner().map(str::to_owned),
             refused_commands: self.refused[i],
             stream_sequence,
             stream,
@@ -212,25 +234,39 @@ impl ArmLink for SimArms {
         ArmModel::of(&self.cfg, arm)
     }
 
+    fn lease(&self, arm: &str, owner: &str) -> Result<LeaseToken, String> {
+        let s = side(arm).ok_or_else(|| format!("no arm {arm:?}"))?;
+        let mut g = self.lock();
+        let i = Self::idx(s);
+        let tick = g.sequence;
+        let req = LeaseRequest {
+            owner: owner.to_owned(),
+            renew: None,
+        };
+        let (grant, new) = g.leases[i]
+            .grant(&req, tick)
+            .map_err(|e| format!("{}: arm {arm}: {e}", e.code()))?;
+        if new {
+            g.executed[i] = 0;
+        }
+        Ok(grant.token)
+    }
+
     fn command(&self, arm: &str, cmd: &ArmCommand) -> Result<(), String> {
         let s = side(arm).ok_or_else(|| format!("no arm {arm:?}"))?;
         let mut g = self.lock();
         let i = Self::idx(s);
-        if let Some(o) = g.owners[i].clone()
-            && o != cmd.owner
-        {
+        if let Err(e) = g.leases[i].check(&cmd.token, cmd.sequence) {
             g.refused[i] += 1;
-            return Err(format!("arm {arm} is leased by {o}"));
-        }
-        if g.owners[i].as_deref() != Some(cmd.owner.as_str()) {
-            g.owners[i] = Some(cmd.owner.clone());
-            g.executed[i] = 0;
+            return Err(format!("arm {arm}: {e}"));
         }
         let r =
             g.dual
                 .command_pose_world(s, &cmd.pose.to_array(), dqdmp_arm::panda::CONTROL_PERIOD);
         match r {
             Ok(()) => {
+                let tick = g.sequence;
+                g.leases[i].accepted(cmd.sequence, tick);
                 g.executed[i] += 1;
                 g.commanded[i] = Some(cmd.sequence);
                 Ok(())
@@ -251,31 +287,40 @@ impl ArmLink for SimArms {
             let seq = g.commanded[i].take();
             let st = g.state(s, seq);
             push_bounded(&mut g.backlog[i], st);
+            let tick = g.sequence;
+            // Each command runs on its own step: nothing is ever buffered.
+            g.leases[i].expire(tick, false);
         }
     }
 
-    fn stop(&self, arm: &str, owner: &str) -> Result<String, String> {
+    fn stop(&self, arm: &str, token: &LeaseToken) -> Result<String, String> {
         let s = side(arm).ok_or_else(|| format!("no arm {arm:?}"))?;
         let mut g = self.lock();
         let i = Self::idx(s);
-        match g.owners[i].clone() {
-            None => Ok("no lease held: nothing to stop".into()),
-            Some(o) if o != owner => Err(format!("arm {arm} is leased by {o}, not {owner}")),
-            Some(_) => {
+        let tick = g.sequence;
+        match g.leases[i].end(token, End::Stop, tick) {
+            Ok(Ended::NotHeld) => Ok("no lease held: nothing to stop".into()),
+            Err(e) => Err(format!("{}: arm {arm}: {e}", e.code())),
+            Ok(Ended::Ended { .. }) => {
                 // Nothing is buffered here (each command runs on its own step), so the stop
                 // starts braking on the next step, as the arm service's does.
-                g.owners[i] = None;
                 g.dual.stop(s);
                 Ok("stopping".into())
             }
         }
     }
 
-    fn release(&self, arm: &str) {
+    fn release(&self, arm: &str, token: &LeaseToken) {
         let Some(s) = side(arm) else { return };
         let mut g = self.lock();
         let i = Self::idx(s);
-        g.owners[i] = None;
+        let tick = g.sequence;
+        // Refused when another lease holds the arm, a no-op when ours was stopped already.
+        let _ = g.leases[i].end(token, End::Release, tick);
+        g.leases[i].expire(tick, false);
+        if g.leases[i].owner().is_some() {
+            return;
+        }
         // The real arm's watchdog brings it to rest; do the same here, synchronously.
         dqdmp_arm::ArmBackend::stop(g.dual.arm_mut(s));
         for _ in 0..2000 {
@@ -294,11 +339,26 @@ impl ArmLink for SimArms {
 
 #[derive(Debug, Default)]
 struct Followed {
+    /// Keyed by the bench's arm names only (see [`ZenohArms::new`]): at most two entries.
     latest: BTreeMap<String, (ArmState, Instant)>,
     backlog: BTreeMap<String, VecDeque<ArmState>>,
 }
 
 type StateMap = Arc<Mutex<Followed>>;
+
+/// Where [`ZenohArms`] counts the states it drops: the service's health once known
+/// ([`ZenohArms::count_in`]), a private one before.
+#[derive(Debug)]
+struct DropLog {
+    service: OnceLock<Refusals>,
+    fallback: Refusals,
+}
+
+impl DropLog {
+    fn get(&self) -> &Refusals {
+        self.service.get().unwrap_or(&self.fallback)
+    }
+}
 
 /// Samples an execution streams ahead over Zenoh by default (250 ms): with the arm service's
 /// 5 ms jitter buffer, the sender may stall 255 ms before the arm misses a command, and
@@ -309,8 +369,15 @@ type StateMap = Arc<Mutex<Followed>>;
 /// at once.
 pub const DEFAULT_LEAD_SAMPLES: usize = 250;
 
-/// How long [`ZenohArms::stop`] waits for the arm service's answer.
-const STOP_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(1);
+/// How long [`ZenohArms::stop`], [`ZenohArms::lease`] and [`ZenohArms::release`] wait for
+/// the arm service's answer.
+const STOP_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// How long [`ZenohArms::confirm`] waits for the arm's state, and how long one confirmation
+/// stands for the states that follow it (so a flood of forged states costs one query each
+/// time, not one each).
+const CONFIRM_TIMEOUT: Duration = Duration::from_millis(200);
+const CONFIRM_REUSE: Duration = Duration::from_millis(20);
 
 /// The arms over Zenoh: commands published, states followed.
 pub struct ZenohArms {
@@ -321,6 +388,8 @@ pub struct ZenohArms {
     publishers: BTreeMap<String, zenoh::pubsub::Publisher<'static>>,
     _sub: zenoh::pubsub::Subscriber<()>,
     cfg: DualArmConfig,
+    drops: Arc<DropLog>,
+    confirmed: Mutex<BTreeMap<String, (Instant, ArmState)>>,
 }
 
 impl std::fmt::Debug for ZenohArms {
@@ -343,12 +412,23 @@ impl ZenohArms {
         let states: StateMap = Arc::default();
         let st = states.clone();
         let k = keys.clone();
+        let drops = Arc::new(DropLog {
+            service: OnceLock::new(),
+            fallback: Refusals::new(&Health::new("skills", "arms").map_err(|e| e.to_string())?),
+        });
+        let dl = drops.clone();
         let sub = session
             .declare_subscriber(keys.arm_state_any().map_err(|e| e.to_string())?)
             .callback(move |sample| {
-                let Some(dqdmp_msgs::Key::ArmState { arm }) = k.parse(sample.key_expr().as_str())
-                else {
-                    return;
+                let arm = match k.parse(sample.key_expr().as_str()) {
+                    Some(dqdmp_msgs::Key::ArmState { arm }) if side(&arm).is_some() => arm,
+                    _ => {
+                        dl.get().refuse(
+                            "arm_states_unknown_arm",
+                            format_args!("state for unknown arm key {} dropped", sample.key_expr()),
+                        );
+                        return;
+                    }
                 };
                 match dqdmp_msgs::decode_sample::<ArmState>(&sample) {
                     Ok(s) => {
@@ -356,7 +436,10 @@ impl ZenohArms {
                         push_bounded(g.backlog.entry(arm.clone()).or_default(), s.clone());
                         g.latest.insert(arm, (s, Instant::now()));
                     }
-                    Err(e) => tracing::debug!(error = %e, "dropping undecodable arm state"),
+                    Err(e) => dl.get().refuse(
+                        "arm_states_undecodable",
+                        format_args!("undecodable state of arm {arm} dropped: {e}"),
+                    ),
                 }
             })
             .await
@@ -381,9 +464,60 @@ impl ZenohArms {
             publishers,
             _sub: sub,
             cfg,
+            drops,
+            confirmed: Mutex::default(),
         })
     }
 
+    /// Counts the states it drops in `health` (unknown arm names, undecodable) from now on;
+    /// call once, when the service's health exists.
+    pub fn count_in(&self, health: &Health) {
+        let _ = self.drops.service.set(Refusals::new(health));
+    }
+
+    /// How many states for made-up arm names were dropped, and how many arms are followed.
+    pub fn followed(&self) -> (u64, usize) {
+        let g = self.states.lock().unwrap_or_else(|p| p.into_inner());
+        (
+            self.drops.get().count("arm_states_unknown_arm"),
+            g.latest.len().max(g.backlog.len()),
+        )
+    }
+
+    /// One control query to `arm`, its reply decoded.
+    fn control(
+        &self,
+        arm: &str,
+        op: ArmControlOp,
+        body: Option<(Vec<u8>, zenoh::bytes::Encoding)>,
+        timeout: Duration,
+    ) -> Result<ArmControlReply, String> {
+        use zenoh::Wait;
+        let key = self.keys.arm_control(arm, op).map_err(|e| e.to_string())?;
+        let mut get = self.session.get(key).timeout(timeout);
+        if let Some((b, enc)) = body {
+            get = get.payload(b).encoding(enc);
+        }
+        let replies = get.wait().map_err(|e| e.to_string())?;
+        let reply = replies
+            .recv()
+            .map_err(|_| format!("arm {arm} did not answer {op} within {timeout:?}"))?;
+        let r = match reply.result() {
+            Ok(sample) => decode_reply(Ok(&sample.payload().to_bytes())),
+            Err(e) => decode_reply(Err(&e.payload().to_bytes())),
+        };
+        r.map_err(|e| format!("arm {arm} {op}: {e}"))
+    }
+}
+
+fn body<T: Payload>(v: &T) -> Result<Option<(Vec<u8>, zenoh::bytes::Encoding)>, String> {
+    Ok(Some((
+        encode(v).map_err(|e| e.to_string())?,
+        encoding::<T>(),
+    )))
+}
+
+impl ZenohArms {
     /// Streams `samples` ahead instead of [`DEFAULT_LEAD_SAMPLES`]; at most the arm service's
     /// `max_lead_ms`.
     pub fn with_lead(mut self, samples: usize) -> Self {
@@ -430,37 +564,57 @@ impl ArmLink for ZenohArms {
         p.put(bytes).wait().map_err(|e| e.to_string())
     }
 
-    fn stop(&self, arm: &str, owner: &str) -> Result<String, String> {
-        use zenoh::Wait;
-        let key = self
-            .keys
-            .arm_control(arm, ArmControlOp::Stop)
-            .map_err(|e| e.to_string())?;
-        let req = encode(&StopRequest {
+    fn confirm(&self, arm: &str, fresh: bool) -> Option<ArmState> {
+        let mut cache = self.confirmed.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some((at, st)) = cache.get(arm)
+            && !fresh
+            && at.elapsed() < CONFIRM_REUSE
+        {
+            return Some(st.clone());
+        }
+        drop(cache);
+        match self.control(arm, ArmControlOp::State, None, CONFIRM_TIMEOUT) {
+            Ok(ArmControlReply::State(st)) => {
+                cache = self.confirmed.lock().unwrap_or_else(|p| p.into_inner());
+                if side(arm).is_some() {
+                    cache.insert(arm.to_owned(), (Instant::now(), (*st).clone()));
+                }
+                Some(*st)
+            }
+            // No answer: the stream is all there is to go by.
+            _ => None,
+        }
+    }
+
+    fn lease(&self, arm: &str, owner: &str) -> Result<LeaseToken, String> {
+        let req = LeaseRequest {
             owner: owner.to_owned(),
-        })
-        .map_err(|e| e.to_string())?;
-        let replies = self
-            .session
-            .get(key)
-            .payload(req)
-            .encoding(encoding::<StopRequest>())
-            .timeout(STOP_TIMEOUT)
-            .wait()
-            .map_err(|e| e.to_string())?;
-        let reply = replies
-            .recv()
-            .map_err(|_| format!("arm {arm} did not answer the stop within {STOP_TIMEOUT:?}"))?;
-        match reply.result() {
-            Ok(sample) => match decode::<ArmControlReply>(&sample.payload().to_bytes()) {
-                Ok(ArmControlReply::Accepted { message }) => Ok(message),
-                Ok(other) => Err(format!("unexpected reply to stop: {other:?}")),
-                Err(e) => Err(format!("undecodable reply to stop: {e}")),
-            },
-            Err(e) => match decode::<ErrorReply>(&e.payload().to_bytes()) {
-                Ok(er) => Err(format!("{}: {}", er.code, er.message)),
-                Err(d) => Err(format!("undecodable error reply to stop: {d}")),
-            },
+            renew: None,
+        };
+        match self.control(arm, ArmControlOp::Lease, body(&req)?, STOP_TIMEOUT)? {
+            ArmControlReply::Leased(g) => Ok(g.token),
+            other => Err(format!("unexpected reply to lease: {other:?}")),
+        }
+    }
+
+    fn release(&self, arm: &str, token: &LeaseToken) {
+        let r = body(&StopRequest { token: *token })
+            .and_then(|b| self.control(arm, ArmControlOp::Release, b, STOP_TIMEOUT));
+        if let Err(e) = r {
+            // The lease then expires after its timeout of silence.
+            tracing::warn!(arm, error = %e, "lease release not confirmed");
+        }
+    }
+
+    fn stop(&self, arm: &str, token: &LeaseToken) -> Result<String, String> {
+        match self.control(
+            arm,
+            ArmControlOp::Stop,
+            body(&StopRequest { token: *token })?,
+            STOP_TIMEOUT,
+        )? {
+            ArmControlReply::Accepted { message } => Ok(message),
+            other => Err(format!("unexpected reply to stop: {other:?}")),
         }
     }
 

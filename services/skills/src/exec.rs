@@ -12,12 +12,18 @@
 //! its buffer and brakes from the current tick, the healthy arm too when the other one failed,
 //! so two arms that hold one object stop together instead of one running out its buffer.
 //!
+//! Before the first command the execution takes every arm's lease ([`ArmLink::lease`]); its
+//! commands carry the lease's secret token, and the end of the execution stops or releases
+//! each lease by that token.
+//!
 //! The execution follows every state the arms publish, each naming the command sequence its
 //! tick executed (`stream_sequence`), so tracking and the relative pose between the arms are
 //! judged against the plan sample that was actually executed, whatever the buffering delay. A
 //! latched arm error, a lost lease or a watchdog stop fails the execution at once and stops
 //! streaming; a cancel does the same. The execution ends when every arm has executed the last
-//! sample. The report compares what the arms did with what was planned and with the
+//! sample. A state that would end the execution is confirmed with the arm first
+//! ([`ArmLink::confirm`]): one the arm contradicts, or one claiming a command not sent yet, is
+//! not the arm's and is dropped, so a forged state cannot fail an execution. The report compares what the arms did with what was planned and with the
 //! demonstration, and shows the command stream's timing as the arm saw it.
 
 use crate::arms::ArmLink;
@@ -25,7 +31,7 @@ use crate::plan::{DT, Plan};
 use dqdmp_dmp::io::Sample;
 use dqdmp_dmp::skill::pose_error;
 use dqdmp_dq::Udq;
-use dqdmp_msgs::{ArmCommand, ArmState, ExecutionState, ExecutionStatus, StreamStats};
+use dqdmp_msgs::{ArmCommand, ArmState, ExecutionState, ExecutionStatus, LeaseToken, StreamStats};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -201,6 +207,9 @@ struct Monitor<'a> {
     rel: RelativeReport,
     rel_sum: f64,
     rel_n: usize,
+    /// States that would have ended the execution but that the arm itself contradicted, or
+    /// that claim a command not sent yet: not the arm's (forged or misrouted), dropped.
+    forged: u64,
 }
 
 impl<'a> Monitor<'a> {
@@ -227,6 +236,7 @@ impl<'a> Monitor<'a> {
             },
             rel_sum: 0.0,
             rel_n: 0,
+            forged: 0,
         }
     }
 
@@ -235,11 +245,28 @@ impl<'a> Monitor<'a> {
         self.position.iter().copied().min().flatten()
     }
 
-    /// Takes the arms' new states; `Err` ends the execution.
-    fn absorb(&mut self, link: &dyn ArmLink) -> Result<(), (ExecutionState, String)> {
+    /// Takes the arms' new states (`sent`: commands sent so far); `Err` ends the execution.
+    fn absorb(&mut self, link: &dyn ArmLink, sent: u64) -> Result<(), (ExecutionState, String)> {
         let n = self.job.plan.streams.first().map_or(0, Vec::len) as u64;
         for a in 0..self.job.arms.len() {
             for st in link.take_states(&self.job.arms[a]) {
+                // No arm executes a command before it was sent.
+                if st.owner.as_deref() == Some(self.owner)
+                    && st.stream_sequence.is_some_and(|q| q >= sent)
+                {
+                    self.forged += 1;
+                    continue;
+                }
+                // A fault is believed only when the arm itself confirms it; a recent answer may
+                // dismiss one, but only a fresh one confirms it.
+                if self.ends(a, &st, n) {
+                    let arm = &self.job.arms[a];
+                    let dismissed = |c: Option<ArmState>| c.is_some_and(|c| !self.ends(a, &c, n));
+                    if dismissed(link.confirm(arm, false)) || dismissed(link.confirm(arm, true)) {
+                        self.forged += 1;
+                        continue;
+                    }
+                }
                 self.state(a, st, n)?;
             }
         }
@@ -247,6 +274,15 @@ impl<'a> Monitor<'a> {
             self.pair();
         }
         Ok(())
+    }
+
+    /// Whether `st` would end the execution (an error, another owner, a stream that stopped
+    /// short): such a state is confirmed with the arm before it does.
+    fn ends(&self, a: usize, st: &ArmState, n: u64) -> bool {
+        let ours = st.owner.as_deref() == Some(self.owner);
+        st.error.is_some()
+            || (!ours && self.seen[a])
+            || (ours && st.stream_sequence.is_none() && self.position[a].is_some_and(|p| p + 1 < n))
     }
 
     fn state(&mut self, a: usize, st: ArmState, n: u64) -> Result<(), (ExecutionState, String)> {
@@ -351,16 +387,41 @@ impl<'a> Monitor<'a> {
     }
 }
 
-/// Stops every arm of `job` that `owner` still leases, right after each other (a failed arm
-/// included: the stop also frees its lease). A refusal (the lease went to someone else) is
-/// logged, not an error: that arm is no longer ours to stop.
-fn stop_arms(job: &Job, link: &dyn ArmLink, owner: &str) {
-    for arm in &job.arms {
-        match link.stop(arm, owner) {
+/// Stops every arm of `job` that this execution still leases, right after each other (a
+/// failed arm included: the stop also frees its lease). A refusal (the lease went to someone
+/// else) is logged, not an error: that arm is no longer ours to stop.
+fn stop_arms(job: &Job, link: &dyn ArmLink, tokens: &[Option<LeaseToken>]) {
+    for (arm, token) in job.arms.iter().zip(tokens) {
+        let Some(token) = token else { continue };
+        match link.stop(arm, token) {
             Ok(what) => tracing::info!(id = %job.id, arm = %arm, %what, "arm stopped"),
             Err(e) => tracing::warn!(id = %job.id, arm = %arm, error = %e, "arm stop refused"),
         }
     }
+}
+
+/// Takes the lease of every arm of `job` for `owner`; on a refusal the ones taken are
+/// released again.
+fn lease_arms(
+    job: &Job,
+    link: &dyn ArmLink,
+    owner: &str,
+) -> Result<Vec<Option<LeaseToken>>, String> {
+    let mut tokens = Vec::with_capacity(job.arms.len());
+    for arm in &job.arms {
+        match link.lease(arm, owner) {
+            Ok(t) => tokens.push(Some(t)),
+            Err(e) => {
+                for (a, t) in job.arms.iter().zip(&tokens) {
+                    if let Some(t) = t {
+                        link.release(a, t);
+                    }
+                }
+                return Err(format!("arm {arm} refused the lease: {e}"));
+            }
+        }
+    }
+    Ok(tokens)
 }
 
 /// Runs `job` to its end on the calling thread; `on_progress` is called about 10 times a
@@ -397,6 +458,13 @@ pub fn run(
     let mut mon = Monitor::new(&job, &owner);
     let t0 = Instant::now();
     let mut outcome: Result<(), (ExecutionState, String)> = Ok(());
+    let tokens = match lease_arms(&job, link.as_ref(), &owner) {
+        Ok(t) => t,
+        Err(e) => {
+            outcome = Err((ExecutionState::Failed, e));
+            vec![None; job.arms.len()]
+        }
+    };
     let mut sent = 0usize;
     let mut last_progress = Instant::now();
     let mut progress = |mon: &Monitor<'_>, force: bool| {
@@ -409,7 +477,8 @@ pub fn run(
             on_progress(&handle.snapshot());
         }
     };
-    'ticks: for k in 0..n {
+    let streaming = if outcome.is_ok() { n } else { 0 };
+    'ticks: for k in 0..streaming {
         if handle.cancel.load(Ordering::SeqCst) {
             outcome = Err((ExecutionState::Cancelled, "cancelled".into()));
             break;
@@ -426,8 +495,9 @@ pub fn run(
             }
         }
         for (a, arm) in job.arms.iter().enumerate() {
+            let Some(token) = tokens[a] else { break 'ticks };
             let cmd = ArmCommand {
-                owner: owner.clone(),
+                token,
                 sequence: k as u64,
                 time_ns: dqdmp_msgs::unix_ns(),
                 pose: job.plan.streams[a][k],
@@ -444,7 +514,7 @@ pub fn run(
         }
         link.tick();
         sent = k + 1;
-        if let Err(e) = mon.absorb(link.as_ref()) {
+        if let Err(e) = mon.absorb(link.as_ref(), sent as u64) {
             outcome = Err(e);
             break;
         }
@@ -489,7 +559,7 @@ pub fn run(
                 break;
             }
             std::thread::sleep(Duration::from_millis(1));
-            if let Err(e) = mon.absorb(link.as_ref()) {
+            if let Err(e) = mon.absorb(link.as_ref(), sent as u64) {
                 outcome = Err(e);
                 break;
             }
@@ -498,7 +568,7 @@ pub fn run(
     }
     // Even a refusal of the very first command may follow one the other arm took.
     if outcome.is_err() {
-        stop_arms(&job, link.as_ref(), &owner);
+        stop_arms(&job, link.as_ref(), &tokens);
     }
     let mut arm_reports = std::mem::take(&mut mon.reports);
     for (a, arm) in job.arms.iter().enumerate() {
@@ -513,7 +583,16 @@ pub fn run(
             arm_reports[a].refused_commands =
                 arm_reports[a].refused_commands.max(st.refused_commands);
         }
-        link.release(arm);
+        if let Some(t) = &tokens[a] {
+            link.release(arm, t);
+        }
+    }
+    if mon.forged > 0 {
+        tracing::warn!(
+            id = %job.id,
+            dropped = mon.forged,
+            "arm states the arms contradicted were dropped (forged or misrouted)"
+        );
     }
     let sums = mon.sums.clone();
     let (rel_sum, rel_n) = (mon.rel_sum, mon.rel_n);

@@ -17,12 +17,16 @@
 //!   `get <root>/recordings/<id>/stop`: stores it, replies `DemonstrationInfo`.
 //!
 //! Failures are `reply_err` with a `SkillsError` (`code` as in [`crate::api::ErrorCode`], and
-//! `min_tau` for a refused plan), so a client gets what the in-process API returns.
+//! `min_tau` for a refused plan), so a client gets what the in-process API returns. A request
+//! refused as malformed (`invalid_request`: an undecodable, truncated, wrong-version or
+//! oversized payload, a missing one) is also counted (`queries_invalid`) and logged at WARN,
+//! at most once a second ([`serve_counted`]).
 
-use crate::api::{ApiError, SkillsApi};
+use crate::api::{ApiError, ErrorCode, SkillsApi};
 use dqdmp_msgs::{
     Key, Keys, Payload, SkillDeleted, SkillPlot, SkillsError, decode, encode, encoding,
 };
+use dqdmp_runtime::{Health, Refusals};
 use std::sync::Arc;
 use tokio_util::sync::CancellationToken;
 use zenoh::key_expr::KeyExpr;
@@ -92,7 +96,7 @@ enum Scope {
     Recordings,
 }
 
-async fn handle(api: Arc<dyn SkillsApi>, keys: Keys, q: Query, scope: Scope) {
+async fn handle(api: Arc<dyn SkillsApi>, keys: Keys, q: Query, scope: Scope, log: Refusals) {
     let key = q.key_expr().as_str().to_owned();
     let parsed = keys.parse(&key);
     let res: Result<(), ApiError> = async {
@@ -161,6 +165,12 @@ async fn handle(api: Arc<dyn SkillsApi>, keys: Keys, q: Query, scope: Scope) {
     }
     .await;
     if let Err(e) = res {
+        if e.code == ErrorCode::InvalidRequest {
+            log.refuse(
+                "queries_invalid",
+                format_args!("query {key} refused: {}", e.message),
+            );
+        }
         reply_err(&q, &e).await;
     }
 }
@@ -191,13 +201,28 @@ async fn list(api: &dyn SkillsApi, keys: &Keys, q: &Query, scope: Scope) -> Resu
 }
 
 /// Serves `api` on the skills, executions, demonstrations and recordings queryables until
-/// `shutdown`.
+/// `shutdown`; malformed requests are counted in a health of their own (see
+/// [`serve_counted`]).
 pub async fn serve(
     api: Arc<dyn SkillsApi>,
     session: zenoh::Session,
     keys: Keys,
     shutdown: CancellationToken,
 ) -> Result<(), String> {
+    let health = Health::new("skills", "queryables").map_err(|e| e.to_string())?;
+    serve_counted(api, session, keys, shutdown, &health).await
+}
+
+/// [`serve`], counting malformed requests in `health` (the service's, so `/v1/health` and the
+/// Zenoh health reply show them).
+pub async fn serve_counted(
+    api: Arc<dyn SkillsApi>,
+    session: zenoh::Session,
+    keys: Keys,
+    shutdown: CancellationToken,
+    health: &Health,
+) -> Result<(), String> {
+    let log = Refusals::new(health);
     let declare = |k: Result<KeyExpr<'static>, dqdmp_msgs::KeyError>| {
         let session = session.clone();
         async move {
@@ -222,7 +247,7 @@ pub async fn serve(
         };
         match q {
             Ok(q) => {
-                tokio::spawn(handle(api.clone(), keys.clone(), q, scope));
+                tokio::spawn(handle(api.clone(), keys.clone(), q, scope, log.clone()));
             }
             Err(_) => break,
         }

@@ -247,13 +247,18 @@ async fn a_final_state_is_stored_and_the_arms_free_when_a_client_sees_it() {
     assert_eq!(finish(&api, &id).await.state, ExecutionState::Succeeded);
 }
 
-/// `SimArms::stop` follows the arm service's rules: a no-op without a lease, refused for
-/// another owner, and for the owner a brake to rest (no error) with the lease freed.
+/// `SimArms` keeps the arm service's lease rules: a stop is a no-op without a lease, refused
+/// for another token, and for the holder a brake to rest (no error) with the lease freed; a
+/// command without the holder's token is refused and changes nothing.
 #[test]
 fn sim_arms_stop_only_for_their_owner_and_brake_without_an_error() {
-    use dqdmp_msgs::{ArmCommand, ArmStatus};
+    use dqdmp_msgs::{ArmCommand, ArmStatus, LeaseToken};
     let link = SimArms::new(DualArmConfig::default(), false).unwrap();
-    assert!(link.stop("left", "skill/x").unwrap().contains("nothing"));
+    let forged = LeaseToken::from_bytes([1; 16]);
+    assert!(link.stop("left", &forged).unwrap().contains("nothing"));
+    let token = link.lease("left", "skill/x").unwrap();
+    let e = link.lease("left", "skill/x").unwrap_err();
+    assert!(e.contains("arm_leased"), "{e}");
     let p0 = link.latest("left").unwrap().0.pose;
     // From rest, a cubic start to 0.15 m/s along world x in 0.2 s.
     for k in 0..200u64 {
@@ -264,20 +269,30 @@ fn sim_arms_stop_only_for_their_owner_and_brake_without_an_error() {
             0.0,
         )) * p0;
         let cmd = ArmCommand {
-            owner: "skill/x".into(),
+            token,
             sequence: k,
             time_ns: 0,
             pose,
             velocity: None,
         };
         link.command("left", &cmd).unwrap();
+        // A forged command of the same tick, even with the highest sequence, is refused and
+        // leaves the holder's stream going.
+        let forged_cmd = ArmCommand {
+            token: forged,
+            sequence: u64::MAX,
+            ..cmd
+        };
+        assert!(link.command("left", &forged_cmd).is_err());
         link.tick();
     }
     let moving = link.latest("left").unwrap().0;
     assert_eq!(moving.status, ArmStatus::Following);
-    let e = link.stop("left", "teleop/y").unwrap_err();
+    assert_eq!(moving.owner.as_deref(), Some("skill/x"));
+    assert_eq!(moving.refused_commands, 200);
+    let e = link.stop("left", &forged).unwrap_err();
     assert!(e.contains("skill/x"), "{e}");
-    link.stop("left", "skill/x").unwrap();
+    link.stop("left", &token).unwrap();
     link.tick();
     let st = link.latest("left").unwrap().0;
     assert_eq!(

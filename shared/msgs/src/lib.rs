@@ -23,7 +23,8 @@ pub mod types;
 
 pub use codec::{
     DecodeError, ENCODING_PREFIX, EncodeError, MAX_PAYLOAD_LEN, MAX_UPLOAD_LEN, Payload,
-    ValidationError, decode, decode_reply, decode_sample, encode, encoding, encoding_matches, schema,
+    ValidationError, decode, decode_reply, decode_sample, encode, encoding, encoding_matches,
+    schema,
 };
 pub use keys::{ArmControlOp, DEFAULT_ROOT, Key, KeyError, Keys, validate_name};
 pub use types::*;

@@ -32,12 +32,14 @@ pub fn run(args: SkillsArgs) -> anyhow::Result<ExitCode> {
             .file
             .section("arm")
             .context("reading the [arm] section")?;
-        let link = ZenohArms::new(&node.session, &node.keys, arm_cfg.arms)
-            .await
-            .map_err(anyhow::Error::msg)?;
+        let link = Arc::new(
+            ZenohArms::new(&node.session, &node.keys, arm_cfg.arms)
+                .await
+                .map_err(anyhow::Error::msg)?,
+        );
         let skills = Skills::open(
             cfg,
-            Arc::new(link),
+            link.clone(),
             Some((node.session.clone(), node.keys.clone())),
         )
         .map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -45,11 +47,13 @@ pub fn run(args: SkillsArgs) -> anyhow::Result<ExitCode> {
             .service("skills")
             .await
             .context("declaring the service")?;
-        dqdmp_skills::queryable::serve(
+        link.count_in(&ctx.health);
+        dqdmp_skills::queryable::serve_counted(
             Arc::new(LocalSkills(skills)),
             node.session.clone(),
             node.keys.clone(),
             ctx.shutdown.clone(),
+            &ctx.health,
         )
         .await
         .map_err(anyhow::Error::msg)?;

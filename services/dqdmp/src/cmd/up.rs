@@ -126,15 +126,18 @@ impl Embedded {
             .section("skills")
             .context("reading the [skills] section")?;
         scfg.data_dir = data_dir;
+        let mut zenoh_arms = None;
         let link: Arc<dyn dqdmp_skills::arms::ArmLink> = if let Some(realtime) = direct_arms {
             Arc::new(SimArms::new(arms, realtime).map_err(anyhow::Error::msg)?)
         } else {
-            Arc::new(
+            let z = Arc::new(
                 ZenohArms::new(&node.session, &node.keys, arms)
                     .await
                     .map_err(anyhow::Error::msg)
                     .context("connecting to the arms")?,
-            )
+            );
+            zenoh_arms = Some(z.clone());
+            z
         };
         let skills = Skills::open(scfg, link, Some((node.session.clone(), node.keys.clone())))
             .map_err(|e| anyhow::anyhow!("{e}"))
@@ -143,16 +146,25 @@ impl Embedded {
             .service("skills")
             .await
             .context("declaring the skills service")?;
+        if let Some(z) = &zenoh_arms {
+            z.count_in(&ctx.health);
+        }
         let api: Arc<dyn dqdmp_skills::api::SkillsApi> = Arc::new(LocalSkills(skills.clone()));
         let (session, keys) = (node.session.clone(), node.keys.clone());
         tasks.push((
             "skills",
             tokio::spawn(async move {
                 let _ctx = &ctx;
-                dqdmp_skills::queryable::serve(api, session, keys, ctx.shutdown.clone())
-                    .await
-                    .map_err(anyhow::Error::msg)
-                    .context("skills queryables")
+                dqdmp_skills::queryable::serve_counted(
+                    api,
+                    session,
+                    keys,
+                    ctx.shutdown.clone(),
+                    &ctx.health,
+                )
+                .await
+                .map_err(anyhow::Error::msg)
+                .context("skills queryables")
             }),
         ));
         Ok(Self {
