@@ -10,6 +10,7 @@ use dqdmp_msgs::{
     SkillSummary, Start, Tau, TrainingError,
 };
 use dqdmp_skills::api::{ApiError, ArmView};
+use dqdmp_skills::limits;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -40,9 +41,10 @@ pub struct LearnBody {
     /// `coupled` (default) or `decoupled`.
     #[serde(default)]
     pub method: Option<String>,
-    /// Number of basis functions.
+    /// Number of basis functions (a JSON number, so `1e9` is refused by the limit, not as a
+    /// type error).
     #[serde(default)]
-    pub basis: Option<u32>,
+    pub basis: Option<f64>,
     /// Stiffness K.
     #[serde(default)]
     pub k: Option<f64>,
@@ -63,20 +65,26 @@ impl LearnBody {
                 )));
             }
         };
-        for (n, v) in [("k", self.k), ("alpha_s", self.alpha_s)] {
-            if let Some(v) = v
-                && !(v.is_finite() && v > 0.0)
-            {
-                return Err(ApiError::invalid(format!("{n} must be a positive number")));
+        // k and alpha_s are checked by the skills service (as for a Zenoh client); the basis
+        // count only has to become an integer first.
+        let basis = match self.basis {
+            None => None,
+            Some(b) if b.fract() != 0.0 || b < 1.0 => {
+                return Err(ApiError::invalid(format!(
+                    "basis {b} must be a whole number of at least 1"
+                )));
             }
-        }
-        if self.basis == Some(0) {
-            return Err(ApiError::invalid("basis must be at least 1"));
-        }
+            Some(b) => {
+                // Saturating: anything beyond u64 is refused by the limit all the same.
+                let n = b as u64;
+                limits::check_basis(n)?;
+                Some(u32::try_from(n).map_err(|_| ApiError::invalid("basis is too large"))?)
+            }
+        };
         Ok(LearnRequest {
             demonstration: self.demonstration.clone(),
             method,
-            basis: self.basis,
+            basis,
             k: self.k,
             alpha_s: self.alpha_s,
         })

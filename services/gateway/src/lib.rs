@@ -42,6 +42,21 @@ pub const DEFAULT_BODY_LIMIT: usize = 16 * 1024 * 1024;
 /// Default listen address: loopback only.
 pub const DEFAULT_HTTP_ADDR: &str = "127.0.0.1:8080";
 
+/// Default longest time a request may take (headers to response; an SSE stream's body is
+/// bounded by [`DEFAULT_SSE_LIFETIME_S`] instead). Learning a long demonstration with many
+/// basis functions or the τ search of a long plan take seconds, not minutes.
+pub const DEFAULT_REQUEST_TIMEOUT_S: f64 = 120.0;
+
+/// Default most requests in progress at once; one more is answered 503 at once.
+pub const DEFAULT_MAX_CONCURRENT_REQUESTS: usize = 64;
+
+/// Default most Server-Sent Event streams open at once.
+pub const DEFAULT_MAX_SSE_STREAMS: usize = 16;
+
+/// Default longest life of one SSE stream, s (longer than the longest plan; a client that
+/// still wants events reconnects).
+pub const DEFAULT_SSE_LIFETIME_S: f64 = 7200.0;
+
 /// Gateway settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -52,6 +67,14 @@ pub struct GatewayConfig {
     pub token: Option<String>,
     /// Largest request body, bytes.
     pub body_limit: usize,
+    /// Longest time a request may take, s (408 after it).
+    pub request_timeout_s: f64,
+    /// Most requests in progress at once (503 beyond).
+    pub max_concurrent_requests: usize,
+    /// Most SSE streams open at once (503 beyond).
+    pub max_sse_streams: usize,
+    /// Longest life of one SSE stream, s.
+    pub sse_lifetime_s: f64,
 }
 
 impl Default for GatewayConfig {
@@ -60,6 +83,10 @@ impl Default for GatewayConfig {
             http_addr: SocketAddr::from(([127, 0, 0, 1], 8080)),
             token: None,
             body_limit: DEFAULT_BODY_LIMIT,
+            request_timeout_s: DEFAULT_REQUEST_TIMEOUT_S,
+            max_concurrent_requests: DEFAULT_MAX_CONCURRENT_REQUESTS,
+            max_sse_streams: DEFAULT_MAX_SSE_STREAMS,
+            sse_lifetime_s: DEFAULT_SSE_LIFETIME_S,
         }
     }
 }
@@ -103,14 +130,59 @@ impl ServicesSeen {
 pub struct AppState {
     /// The skills service.
     pub api: Arc<dyn SkillsApi>,
-    /// Bearer token, if auth is on.
-    pub token: Option<Arc<str>>,
+    /// Digest of the bearer token, if auth is on.
+    pub token: Option<TokenDigest>,
     /// Largest request body.
     pub body_limit: usize,
     /// Services seen.
     pub services: ServicesSeen,
     /// Poll period of the SSE progress stream.
     pub sse_period: Duration,
+    /// Longest time a request may take.
+    pub request_timeout: Duration,
+    /// Most requests in progress at once.
+    pub max_concurrent_requests: usize,
+    /// One permit per open SSE stream.
+    pub sse_streams: Arc<tokio::sync::Semaphore>,
+    /// Longest life of one SSE stream.
+    pub sse_lifetime: Duration,
+}
+
+/// SHA-256 of the bearer token. Requests are compared digest to digest in constant time, so
+/// neither the token's content nor its length shows in the response time.
+#[derive(Clone)]
+pub struct TokenDigest([u8; 32]);
+
+impl TokenDigest {
+    /// The digest of `token`.
+    pub fn of(token: &str) -> Self {
+        Self(sha256(token.as_bytes()))
+    }
+
+    /// Whether `given` is the token (constant time in the token; linear in `given`, which
+    /// the client knows anyway).
+    pub fn matches(&self, given: &[u8]) -> bool {
+        use subtle::ConstantTimeEq;
+        sha256(given).ct_eq(&self.0).into()
+    }
+}
+
+impl std::fmt::Debug for TokenDigest {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("TokenDigest(..)")
+    }
+}
+
+fn sha256(b: &[u8]) -> [u8; 32] {
+    sha2_const_stable::Sha256::new().update(b).finalize()
+}
+
+/// Duration from seconds in a config; a non-positive or non-finite value is the default.
+fn secs(s: f64, default: f64) -> Duration {
+    Duration::try_from_secs_f64(s)
+        .ok()
+        .filter(|d| !d.is_zero())
+        .unwrap_or_else(|| Duration::from_secs_f64(default))
 }
 
 impl std::fmt::Debug for AppState {
@@ -127,10 +199,14 @@ impl AppState {
     pub fn new(api: Arc<dyn SkillsApi>, cfg: &GatewayConfig) -> Self {
         Self {
             api,
-            token: cfg.token.as_deref().map(Arc::from),
+            token: cfg.token.as_deref().map(TokenDigest::of),
             body_limit: cfg.body_limit,
             services: ServicesSeen::default(),
             sse_period: Duration::from_millis(100),
+            request_timeout: secs(cfg.request_timeout_s, DEFAULT_REQUEST_TIMEOUT_S),
+            max_concurrent_requests: cfg.max_concurrent_requests.max(1),
+            sse_streams: Arc::new(tokio::sync::Semaphore::new(cfg.max_sse_streams.max(1))),
+            sse_lifetime: secs(cfg.sse_lifetime_s, DEFAULT_SSE_LIFETIME_S),
         }
     }
 }
@@ -160,7 +236,7 @@ impl HttpError {
 pub fn status_of(code: ErrorCode) -> StatusCode {
     match code {
         ErrorCode::InvalidRequest => StatusCode::BAD_REQUEST,
-        ErrorCode::InvalidDemonstration | ErrorCode::PlanRejected => {
+        ErrorCode::InvalidDemonstration | ErrorCode::PlanRejected | ErrorCode::LimitExceeded => {
             StatusCode::UNPROCESSABLE_ENTITY
         }
         ErrorCode::NotFound => StatusCode::NOT_FOUND,
@@ -275,8 +351,17 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/openapi.json"),
 ];
 
-/// The router (no socket): every route of [`ROUTES`], auth, JSON fallbacks.
+/// The router (no socket): every route of [`ROUTES`], auth, JSON fallbacks, and the request
+/// bounds: a timeout (408) and a concurrency limit shared by every route (503 at once when
+/// full, rather than a queue that grows).
 pub fn app(state: AppState) -> Router {
+    let bounds = tower::ServiceBuilder::new()
+        .layer(axum::error_handling::HandleErrorLayer::new(bound_error))
+        .load_shed()
+        .layer(tower::limit::GlobalConcurrencyLimitLayer::new(
+            state.max_concurrent_requests,
+        ))
+        .timeout(state.request_timeout);
     Router::new()
         .route("/v1/health", get(health))
         .route(
@@ -298,7 +383,30 @@ pub fn app(state: AppState) -> Router {
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(middleware::from_fn_with_state(state.clone(), auth))
+        .layer(bounds)
         .with_state(state)
+}
+
+async fn bound_error(e: tower::BoxError) -> HttpError {
+    if e.is::<tower::timeout::error::Elapsed>() {
+        HttpError::new(
+            StatusCode::REQUEST_TIMEOUT,
+            "timeout",
+            "the request took longer than the gateway's request timeout",
+        )
+    } else if e.is::<tower::load_shed::error::Overloaded>() {
+        HttpError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "overloaded",
+            "too many requests in progress; try again shortly",
+        )
+    } else {
+        HttpError::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            "internal",
+            format!("request failed: {e}"),
+        )
+    }
 }
 
 async fn not_found() -> HttpError {
@@ -313,18 +421,6 @@ async fn method_not_allowed() -> HttpError {
     )
 }
 
-/// Constant-time comparison, so the token cannot be guessed byte by byte from timings.
-fn token_matches(given: &[u8], want: &[u8]) -> bool {
-    if given.len() != want.len() {
-        return false;
-    }
-    given
-        .iter()
-        .zip(want)
-        .fold(0u8, |acc, (a, b)| acc | (a ^ b))
-        == 0
-}
-
 async fn auth(
     State(state): State<AppState>,
     headers: HeaderMap,
@@ -337,12 +433,16 @@ async fn auth(
     if req.uri().path() == "/v1/health" {
         return next.run(req).await;
     }
+    // RFC 9110: the scheme is case-insensitive, one or more spaces before the credentials.
     let given = headers
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "));
+        .and_then(|v| {
+            let (scheme, cred) = v.trim().split_once([' ', '\t'])?;
+            scheme.eq_ignore_ascii_case("bearer").then_some(cred.trim())
+        });
     match given {
-        Some(g) if token_matches(g.trim().as_bytes(), token.as_bytes()) => next.run(req).await,
+        Some(g) if token.matches(g.as_bytes()) => next.run(req).await,
         Some(_) => HttpError::new(
             StatusCode::UNAUTHORIZED,
             "unauthorized",
@@ -498,9 +598,18 @@ async fn execution_events(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> HttpResult<Response> {
+    // The permit lives in the stream: it is released when the client goes or the stream ends.
+    let permit = s.sse_streams.clone().try_acquire_owned().map_err(|_| {
+        HttpError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "overloaded",
+            "too many event streams open; close one or poll GET /v1/executions/{id}",
+        )
+    })?;
     let first = s.api.execution(&id).await?;
     let api = s.api.clone();
     let period = s.sse_period;
+    let deadline = tokio::time::Instant::now() + s.sse_lifetime;
     // (last sent, finished): the stream ends after sending a terminal status.
     let init: (
         Option<(ExecutionState, f64)>,
@@ -510,6 +619,7 @@ async fn execution_events(
     let stream = futures_util::stream::unfold(init, move |(last, pending, done)| {
         let api = api.clone();
         let id = id.clone();
+        let _permit = &permit;
         async move {
             if done {
                 return None;
@@ -519,6 +629,11 @@ async fn execution_events(
                 let st = match pending.take() {
                     Some(st) => st,
                     None => {
+                        if tokio::time::Instant::now() >= deadline {
+                            // The longest a stream lives: the client reconnects if it still
+                            // wants events.
+                            return None;
+                        }
                         tokio::time::sleep(period).await;
                         match api.execution(&id).await {
                             Ok(st) => st,

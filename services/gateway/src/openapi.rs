@@ -1,6 +1,7 @@
 //! The OpenAPI 3.1 document served at `/openapi.json`, written by hand next to the routes
 //! (a test checks that it lists exactly [`crate::ROUTES`]).
 
+use dqdmp_skills::{limits, plan};
 use serde_json::{Value, json};
 
 fn err_ref() -> Value {
@@ -49,7 +50,7 @@ pub fn document() -> Value {
         "/v1/demonstrations/{id}": {"get": op("One demonstration's metadata", &["id"], None,
             json!({"200": ok("found", sref("Demonstration")), "404": e}))},
         "/v1/recordings": {"post": op("Start recording the live set-points (or mocap poses)", &[], Some(sref("StartRecording")),
-            json!({"201": ok("recording", sref("Recording")), "400": e, "503": e}))},
+            json!({"201": ok("recording", sref("Recording")), "400": e, "422": e, "503": e}))},
         "/v1/recordings/{id}/stop": {"post": op("Stop a recording and store it as a demonstration", &["id"], None,
             json!({"201": ok("stored", sref("Demonstration")), "404": e, "422": e}))},
         "/v1/skills": {
@@ -65,14 +66,14 @@ pub fn document() -> Value {
                 json!({"200": ok("deleted", json!({"type": "object", "properties": {"deleted": {"type": "string"}, "versions": {"type": "integer"}}})), "404": e}))
         },
         "/v1/skills/{name}/plot.svg": {"get": op("Demonstration vs learned rollout per arm, SVG (?version=n)", &["name"], None,
-            json!({"200": {"description": "plot", "content": {"image/svg+xml": {"schema": {"type": "string"}}}}, "404": e}))},
+            json!({"200": {"description": "plot", "content": {"image/svg+xml": {"schema": {"type": "string"}}}}, "404": e, "422": e}))},
         "/v1/skills/{name}/executions": {"post": op("Execute a skill on the arms", &["name"], Some(sref("Execute")),
             json!({"202": ok("started", json!({"type": "object", "required": ["id"], "properties": {"id": {"type": "string"}}})),
                    "400": e, "404": e, "409": e, "422": e, "503": e}))},
         "/v1/executions/{id}": {"get": op("An execution's state, progress and report", &["id"], None,
             json!({"200": ok("status", sref("Execution")), "404": e}))},
         "/v1/executions/{id}/events": {"get": op("Progress as Server-Sent Events (`progress` events, then one `done`)", &["id"], None,
-            json!({"200": {"description": "event stream", "content": {"text/event-stream": {"schema": {"type": "string"}}}}, "404": e}))},
+            json!({"200": {"description": "event stream", "content": {"text/event-stream": {"schema": {"type": "string"}}}}, "404": e, "503": e}))},
         "/v1/executions/{id}/cancel": {"post": op("Cancel an execution (the arms stop smoothly)", &["id"], None,
             json!({"200": ok("status", sref("Execution")), "404": e}))},
         "/v1/arms": {"get": op("Both arms' latest state", &[], None,
@@ -86,14 +87,25 @@ pub fn document() -> Value {
         "Pose": pose,
         "Error": {"type": "object", "required": ["error"], "properties": {"error": {"type": "object", "required": ["code", "message"], "properties": {
             "code": {"type": "string", "enum": ["invalid_json", "invalid_request", "invalid_demonstration", "not_found", "arm_leased", "plan_rejected",
-                "payload_too_large", "unauthorized", "method_not_allowed", "unavailable", "internal"]},
+                "limit_exceeded", "payload_too_large", "unauthorized", "method_not_allowed", "timeout", "overloaded", "unavailable", "internal"]},
             "message": {"type": "string"},
             "min_tau": {"type": "number", "description": "plan_rejected: the smallest tau that passes"}}}}},
+        "Limits": {"type": "object", "description": "What one request may ask (refused with 422 limit_exceeded, the message naming the limit)",
+            "properties": {
+                "max_basis": {"const": limits::MAX_BASIS}, "k_range": {"const": [limits::K_RANGE.0, limits::K_RANGE.1]},
+                "alpha_s_range": {"const": [limits::ALPHA_S_RANGE.0, limits::ALPHA_S_RANGE.1]},
+                "max_demo_samples": {"const": limits::MAX_DEMO_SAMPLES}, "max_demo_span_s": {"const": limits::MAX_DEMO_SPAN_S},
+                "min_demo_span_s": {"const": limits::MIN_DEMO_SPAN_S}, "max_plan_s": {"const": limits::MAX_PLAN_S},
+                "max_approach_s": {"const": limits::MAX_APPROACH_S}, "max_translation_m": {"const": limits::MAX_TRANSLATION_M}, "max_recording_s": {"const": limits::MAX_RECORDING_S},
+                "max_recordings": {"const": limits::MAX_RECORDINGS}, "max_concurrent_learns": {"const": limits::MAX_CONCURRENT_LEARNS},
+                "max_concurrent_executions": {"const": limits::MAX_CONCURRENT_EXECUTIONS}}},
         "Health": {"type": "object", "properties": {"status": {"type": "string"}, "version": {"type": "string"},
             "services": {"type": "array", "items": {"type": "object", "properties": {"service": {"type": "string"}, "instance": {"type": "string"}}}}}},
         "CreateDemonstration": {"type": "object", "additionalProperties": false, "required": ["name", "arms"], "properties": {
-            "name": {"type": "string"},
-            "arms": {"type": "object", "description": "arm name (left, right) -> file", "additionalProperties": {
+            "name": {"type": "string", "minLength": 1, "maxLength": 128},
+            "arms": {"type": "object", "minProperties": 1, "maxProperties": 2,
+                "description": format!("arm name (left, right) -> file; per arm at most max_demo_samples = {} samples spanning {} to {} s",
+                    limits::MAX_DEMO_SAMPLES, limits::MIN_DEMO_SPAN_S, limits::MAX_DEMO_SPAN_S), "additionalProperties": {
                 "type": "object", "additionalProperties": false, "required": ["format", "data"], "properties": {
                     "format": {"type": "string", "enum": ["tum", "csv", "qtm"]}, "data": {"type": "string"},
                     "body": {"type": "string", "description": "QTM: body name (default: the first)"}}}}}},
@@ -102,15 +114,17 @@ pub fn document() -> Value {
             "arms": {"type": "array", "items": {"type": "object", "properties": {"arm": {"type": "string"}, "format": {"type": "string"},
                 "samples": {"type": "integer"}, "duration_s": {"type": "number"}, "rate_hz": {"type": "number"}}}}}},
         "StartRecording": {"type": "object", "additionalProperties": false, "required": ["name"], "properties": {
-            "name": {"type": "string"}, "arms": {"type": "array", "items": {"type": "string"}},
-            "bodies": {"type": "object", "additionalProperties": {"type": "string"}},
+            "name": {"type": "string", "minLength": 1, "maxLength": 128}, "arms": {"type": "array", "items": {"type": "string"}, "minItems": 1, "maxItems": 2},
+            "bodies": {"type": "object", "additionalProperties": {"type": "string"}, "minProperties": 1, "maxProperties": 2},
             "source": {"type": "string", "enum": ["setpoint", "mocap"]}, "decimate": {"type": "integer", "minimum": 1}}},
         "Recording": {"type": "object", "properties": {"id": {"type": "string"}, "name": {"type": "string"}, "state": {"type": "string"},
             "source": {"type": "string"}, "samples": {"type": "object", "additionalProperties": {"type": "integer"}}}},
         "Learn": {"type": "object", "additionalProperties": false, "required": ["name", "demonstration"], "properties": {
             "name": {"type": "string"}, "demonstration": {"type": "string"},
             "method": {"type": "string", "enum": ["coupled", "decoupled"], "default": "coupled"},
-            "basis": {"type": "integer", "minimum": 1}, "k": {"type": "number", "exclusiveMinimum": 0}, "alpha_s": {"type": "number", "exclusiveMinimum": 0}}},
+            "basis": {"type": "integer", "minimum": 1, "maximum": limits::MAX_BASIS},
+            "k": {"type": "number", "minimum": limits::K_RANGE.0, "maximum": limits::K_RANGE.1},
+            "alpha_s": {"type": "number", "minimum": limits::ALPHA_S_RANGE.0, "maximum": limits::ALPHA_S_RANGE.1}}},
         "Skill": {"type": "object", "properties": {"name": {"type": "string"}, "version": {"type": "integer"},
             "method": {"type": "string", "enum": ["coupled", "decoupled"]}, "arms": {"type": "array", "items": {"type": "string"}},
             "basis": {"type": "integer"}, "k": {"type": "number"}, "alpha_s": {"type": "number"}, "duration_s": {"type": "number"},
@@ -118,7 +132,10 @@ pub fn document() -> Value {
             "training_errors": {"type": "array", "items": {"type": "object", "properties": {"arm": {"type": "string"},
                 "position_rms_m": {"type": "number"}, "position_max_m": {"type": "number"}, "rotation_rms_rad": {"type": "number"}, "rotation_max_rad": {"type": "number"}}}}}},
         "Execute": {"type": "object", "additionalProperties": false, "properties": {
-            "tau": {"oneOf": [{"type": "number", "exclusiveMinimum": 0}, {"type": "string", "enum": ["auto", "default"]}]},
+            "tau": {"oneOf": [{"type": "number", "exclusiveMinimum": 0,
+                "description": format!("at least min_tau_floor = basis x {} s / duration (one control step per basis function; below it 422 plan_rejected with min_tau), \
+                    and the plan (duration + 3 s) x tau at most max_plan_s = {} s (422 limit_exceeded)", plan::DT, limits::MAX_PLAN_S)},
+                {"type": "string", "enum": ["auto", "default"]}]},
             "start": {"oneOf": [{"type": "string", "enum": ["current"]},
                 {"type": "object", "additionalProperties": false, "required": ["transform"], "properties": {"transform": sref("Pose")}}]},
             "goal": {"oneOf": [sref("Pose"), {"type": "object", "additionalProperties": sref("Pose")}]},

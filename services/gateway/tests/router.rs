@@ -143,6 +143,91 @@ async fn health_version_and_auth() {
     assert_eq!(s, StatusCode::OK);
     let (s, _) = raw(&f, "GET", "/v1/skills", None, Some("Basic s3cret")).await;
     assert_eq!(s, StatusCode::UNAUTHORIZED);
+    // The scheme in any case, any blanks around the token; anything longer, shorter or
+    // different is refused.
+    for ok in ["bearer s3cret", "BEARER   s3cret ", "BeArEr\ts3cret"] {
+        let (s, _) = raw(&f, "GET", "/v1/skills", None, Some(ok)).await;
+        assert_eq!(s, StatusCode::OK, "{ok:?}");
+    }
+    for bad in ["Bearer s3cre", "Bearer s3crett", "Bearer", "Bearers3cret", "s3cret", ""] {
+        let (s, _) = raw(&f, "GET", "/v1/skills", None, Some(bad)).await;
+        assert_eq!(s, StatusCode::UNAUTHORIZED, "{bad:?}");
+    }
+}
+
+fn fixture_with(gw: GatewayConfig, realtime: bool) -> Fixture {
+    let mut f = fixture(None, realtime);
+    let api = f.state.api.clone();
+    let sse_period = f.state.sse_period;
+    f.state = AppState::new(api, &gw);
+    f.state.sse_period = sse_period;
+    f
+}
+
+#[tokio::test]
+async fn a_request_over_the_timeout_is_408_and_the_service_stays_up() {
+    let f = fixture_with(
+        GatewayConfig {
+            request_timeout_s: 1e-9,
+            ..GatewayConfig::default()
+        },
+        false,
+    );
+    let (left, right, _) = foam_at_arms(&f.link, 2.0);
+    let body = json!({"name": "foam", "arms": {"left": {"format": "csv", "data": left}, "right": {"format": "csv", "data": right}}});
+    let (s, v) = call(&f, "POST", "/v1/demonstrations", Some(body)).await;
+    assert_eq!((s, code(&v)), (StatusCode::REQUEST_TIMEOUT, "timeout"), "{v}");
+    // Whatever is quick still answers.
+    let (s, _) = call(&f, "GET", "/v1/health", None).await;
+    assert_eq!(s, StatusCode::OK);
+}
+
+#[tokio::test]
+async fn event_streams_are_bounded_in_number_and_life() {
+    // A live execution to follow (real time, several seconds).
+    let f = fixture_with(
+        GatewayConfig {
+            max_sse_streams: 1,
+            sse_lifetime_s: 0.3,
+            ..GatewayConfig::default()
+        },
+        true,
+    );
+    let (left, right, _) = foam_at_arms(&f.link, 3.0);
+    let (_, d) = call(&f, "POST", "/v1/demonstrations", Some(json!({"name": "foam", "arms": {"left": {"format": "csv", "data": left}, "right": {"format": "csv", "data": right}}}))).await;
+    let (s, sk) = call(&f, "POST", "/v1/skills", Some(json!({"name": "foam", "demonstration": d["id"], "basis": 30, "k": 25.0, "alpha_s": 0.1}))).await;
+    assert_eq!(s, StatusCode::CREATED, "{sk}");
+    let (s, e) = call(&f, "POST", "/v1/skills/foam/executions", Some(json!({"tau": "auto"}))).await;
+    assert_eq!(s, StatusCode::ACCEPTED, "{e}");
+    let id = e["id"].as_str().unwrap().to_owned();
+    let req = || {
+        Request::builder()
+            .uri(format!("/v1/executions/{id}/events"))
+            .body(Body::empty())
+            .unwrap()
+    };
+    let first = app(f.state.clone()).oneshot(req()).await.unwrap();
+    assert_eq!(first.status(), StatusCode::OK);
+    // The only permit is held by the open stream: a second one is refused at once.
+    let second = app(f.state.clone()).oneshot(req()).await.unwrap();
+    assert_eq!(second.status(), StatusCode::SERVICE_UNAVAILABLE);
+    // The first ends at its lifetime, long before the execution does, and gives the permit
+    // back.
+    let body = tokio::time::timeout(
+        Duration::from_secs(10),
+        axum::body::to_bytes(first.into_body(), usize::MAX),
+    )
+    .await
+    .unwrap()
+    .unwrap();
+    let events = String::from_utf8(body.to_vec()).unwrap();
+    assert!(events.contains("event: progress") && !events.contains("event: done"), "{events}");
+    let third = app(f.state.clone()).oneshot(req()).await.unwrap();
+    assert_eq!(third.status(), StatusCode::OK);
+    drop(third);
+    let (s, _) = call(&f, "POST", &format!("/v1/executions/{id}/cancel"), None).await;
+    assert_eq!(s, StatusCode::OK);
+    poll_done(&f, &id).await;
 }
 
 #[tokio::test]

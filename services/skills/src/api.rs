@@ -30,6 +30,8 @@ pub enum ErrorCode {
     ArmLeased,
     /// The planned motion breaks the arm limits (422); the message names the smallest τ.
     PlanRejected,
+    /// A request beyond a documented limit of [`crate::limits`] (422); the message names it.
+    LimitExceeded,
     /// A needed service (arm states, recording source) is not reachable (503).
     Unavailable,
     /// A bug or a storage failure (500).
@@ -45,6 +47,7 @@ impl ErrorCode {
             Self::NotFound => "not_found",
             Self::ArmLeased => "arm_leased",
             Self::PlanRejected => "plan_rejected",
+            Self::LimitExceeded => "limit_exceeded",
             Self::Unavailable => "unavailable",
             Self::Internal => "internal",
         }
@@ -58,6 +61,7 @@ impl ErrorCode {
             Self::NotFound,
             Self::ArmLeased,
             Self::PlanRejected,
+            Self::LimitExceeded,
             Self::Unavailable,
         ]
         .into_iter()

@@ -16,6 +16,7 @@ pub mod api;
 pub mod arms;
 pub mod client;
 pub mod exec;
+pub mod limits;
 pub mod plan;
 pub mod plot;
 pub mod queryable;

@@ -9,6 +9,7 @@
 //! full check (which adds the joint limits through the IK) and steps τ up until that passes.
 
 use crate::arms::ArmModel;
+use crate::limits;
 use dqdmp_arm::checks::CartesianChecker;
 use dqdmp_arm::{RolloutOptions as CheckOptions, Violation, check_cartesian_rollout};
 use dqdmp_dmp::skill::{RolloutOptions, Skill};
@@ -160,6 +161,17 @@ pub struct Plan {
 pub enum PlanError {
     /// The inputs do not fit together.
     Invalid(String),
+    /// The plan would be longer than a limit of [`crate::limits`] allows (the message names it).
+    Limit(String),
+    /// τ is below [`PlanInput::tau_floor`]: the motion would be skipped, not executed.
+    TooFast {
+        /// τ that was asked for.
+        tau: f64,
+        /// The floor.
+        floor: f64,
+        /// The smallest τ that passes, when one was found.
+        min_tau: Option<f64>,
+    },
     /// The plan at `tau` breaks a limit; `min_tau` passes (if one ≤ [`TAU_MAX`] was found).
     Limits {
         /// τ that was asked for.
@@ -180,7 +192,26 @@ pub enum PlanError {
 impl std::fmt::Display for PlanError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Self::Invalid(m) => f.write_str(m),
+            Self::Invalid(m) | Self::Limit(m) => f.write_str(m),
+            Self::TooFast {
+                tau,
+                floor,
+                min_tau,
+            } => {
+                write!(
+                    f,
+                    "tau = {tau} is below min_tau_floor = {floor}: the planned motion must last at \
+                     least one {} ms control step per basis function",
+                    DT * 1e3
+                )?;
+                match min_tau {
+                    Some(t) => write!(
+                        f,
+                        "; the smallest tau that passes is {t} (send \"tau\": {t} or \"tau\": \"auto\")"
+                    ),
+                    None => write!(f, "; no tau passes"),
+                }
+            }
             Self::Limits {
                 tau,
                 arm,
@@ -221,6 +252,21 @@ impl PlanInput {
             .collect()
     }
 
+    /// Smallest τ that is planned at all: one control step per basis function of the
+    /// nominal motion. Below it the rollout would jump over the learned motion in a few
+    /// commands (τ = 1e-300 would "succeed" after one).
+    pub fn tau_floor(&self) -> f64 {
+        let segments = self.skill.basis.len().max(1) as f64;
+        segments * DT / self.skill.duration
+    }
+
+    /// Largest τ whose plan (rollout and settling tail) fits in [`limits::MAX_PLAN_S`].
+    pub fn tau_ceiling(&self) -> f64 {
+        let c = limits::MAX_PLAN_S / (self.skill.duration + 3.0);
+        // On the search grid, rounded down, so the ceiling itself passes the length check.
+        (c * TAU_GRID).floor() / TAU_GRID
+    }
+
     /// The streams at `tau` (not checked).
     pub fn streams(&self, tau: f64) -> Result<(Vec<Vec<Udq>>, usize, usize), PlanError> {
         let skill = &self.skill;
@@ -231,6 +277,15 @@ impl PlanInput {
         let ts = self.transforms();
         let settle = 3.0 * tau;
         let duration = skill.duration * tau + settle;
+        // Before anything is allocated from τ: the rollout below holds `duration / DT` poses.
+        if !(duration <= limits::MAX_PLAN_S) {
+            return Err(PlanError::Limit(format!(
+                "tau = {tau} makes a planned motion of {duration:.1} s, longer than max_plan_s = {} s \
+                 (the largest tau for this skill is {})",
+                limits::MAX_PLAN_S,
+                self.tau_ceiling()
+            )));
+        }
         let overrides = self.goals.iter().any(Option::is_some);
         let traj = if overrides {
             let starts: Vec<Udq> = ts
@@ -299,6 +354,13 @@ impl PlanInput {
             .zip(&streams)
             .map(|(c, s)| approach_duration(c, &s[0], &self.approach))
             .fold(0.0, f64::max);
+        if !(t_app <= limits::MAX_APPROACH_S) {
+            return Err(PlanError::Limit(format!(
+                "the approach to the start would take {t_app:.1} s, longer than max_approach_s = {} s \
+                 (is the start or goal far outside the workspace?)",
+                limits::MAX_APPROACH_S
+            )));
+        }
         let mut approach_len = 0;
         if t_app > 0.0 {
             for (c, s) in self.current.iter().zip(streams.iter_mut()) {
@@ -367,6 +429,7 @@ impl PlanInput {
     /// the bracket.
     fn smallest_passing(
         k_from: u64,
+        tau_max: f64,
         mut passes: impl FnMut(f64) -> Result<Option<String>, PlanError>,
     ) -> Result<Result<u64, String>, PlanError> {
         let tau = |k: u64| k as f64 / TAU_GRID;
@@ -378,9 +441,9 @@ impl PlanInput {
         loop {
             lo = hi;
             hi = ((hi as f64 * 1.5).ceil() as u64).max(hi + 1);
-            if tau(hi) > TAU_MAX {
+            if tau(hi) > tau_max {
                 // The last grid value within range gets a try before giving up.
-                let last = (TAU_MAX * TAU_GRID).floor() as u64;
+                let last = (tau_max * TAU_GRID).floor() as u64;
                 if last <= lo {
                     return Ok(Err(reason));
                 }
@@ -412,14 +475,21 @@ impl PlanInput {
     /// returned is always one that passed the full check.
     pub fn min_tau(&self, from: f64) -> Result<Result<f64, String>, PlanError> {
         // The epsilon keeps a grid value (1.0, 0.07) from rounding up past itself.
+        let from = from.max(self.tau_floor());
+        let tau_max = TAU_MAX.min(self.tau_ceiling());
+        if !(from <= tau_max) {
+            return Ok(Err(format!(
+                "the smallest plannable tau ({from}) is above the largest ({tau_max})"
+            )));
+        }
         let k_from = ((from * TAU_GRID - 1e-9).ceil() as u64).max(1);
         let reason = |v: Option<(usize, usize, Violation)>| v.map(|(_, _, v)| v.to_string());
-        let cheap = match Self::smallest_passing(k_from, |t| self.check(t, false).map(reason))? {
+        let cheap = match Self::smallest_passing(k_from, tau_max, |t| self.check(t, false).map(reason))? {
             Ok(k) => k,
             Err(r) => return Ok(Err(r)),
         };
         Ok(
-            Self::smallest_passing(cheap, |t| self.check(t, true).map(reason))?
+            Self::smallest_passing(cheap, tau_max, |t| self.check(t, true).map(reason))?
                 .map(|k| k as f64 / TAU_GRID),
         )
     }
@@ -443,6 +513,14 @@ impl PlanInput {
                 if !(t.is_finite() && t > 0.0) {
                     return Err(PlanError::Invalid(format!("tau {t} must be positive")));
                 }
+                let floor = self.tau_floor();
+                if t < floor {
+                    return Err(PlanError::TooFast {
+                        tau: t,
+                        floor,
+                        min_tau: self.refusal_min_tau(floor)?.ok(),
+                    });
+                }
                 if let Some((a, k, v)) = self.check(t, true)? {
                     let found = self.refusal_min_tau(t)?;
                     let (min_tau, reason) = match found {
@@ -464,11 +542,12 @@ impl PlanInput {
             None => match self.min_tau(1.0)? {
                 Ok(t) => t,
                 Err(reason) => {
+                    let last = TAU_MAX.min(self.tau_ceiling());
                     let (a, k, v) = self
-                        .check(TAU_MAX, true)?
+                        .check(last, true)?
                         .ok_or_else(|| PlanError::Invalid(reason.clone()))?;
                     return Err(PlanError::Limits {
-                        tau: TAU_MAX,
+                        tau: last,
                         arm: self.arms[a].clone(),
                         index: k,
                         violation: v,

@@ -6,13 +6,14 @@ use crate::api::{
 };
 use crate::arms::ArmLink;
 use crate::exec::{self, ExecHandle, Job};
+use crate::limits::{self, Slots};
 use crate::plan::{ApproachLimits, Placement, PlanError, PlanInput};
 use crate::store::{
     DemoArm, DemoSource, Demonstration, DemonstrationInfo, NewDemonstration, Store,
 };
 use dqdmp_dmp::demo::Demonstration as DmpDemo;
 use dqdmp_dmp::io::{self, Format, Sample};
-use dqdmp_dmp::skill::{LearnConfig, Method, RolloutOptions, Skill, pose_error};
+use dqdmp_dmp::skill::{LearnConfig, Method, RolloutOptions, Skill};
 use dqdmp_msgs::{
     ExecuteRequest, ExecutionState, ExecutionStatus, Keys, LearnMethod, LearnRequest, SkillSummary,
     Start, Tau, TrainingError, validate_name,
@@ -51,6 +52,9 @@ impl Default for SkillsConfig {
     }
 }
 
+/// Points of the learned curve in a skill plot.
+const PLOT_POINTS: f64 = 5000.0;
+
 /// Lowercase name of an execution state.
 pub fn state_name(s: ExecutionState) -> &'static str {
     s.as_str()
@@ -76,6 +80,8 @@ pub struct Skills {
     executions: Mutex<BTreeMap<String, Arc<ExecHandle>>>,
     leases: Arc<Mutex<BTreeMap<String, String>>>,
     recordings: Mutex<BTreeMap<String, Recording>>,
+    learns: Arc<Slots>,
+    execution_slots: Arc<Slots>,
     counter: AtomicU64,
     /// Number of the last execution, continued from the store so ids never repeat.
     exec_counter: AtomicU64,
@@ -124,45 +130,27 @@ fn from_zero(samples: &[Sample]) -> Vec<Sample> {
 }
 
 /// Per-arm training errors (RMS and max) of a τ = 1 rollout against the demonstration, at
-/// the demonstration's sample times.
+/// the demonstration's sample times. The rollout is stepped, not stored, so the cost follows
+/// the samples and the span, never a preallocated 1 kHz trajectory of the whole span.
 pub fn training_errors(
     skill: &Skill,
     names: &[String],
-    demos: &[Vec<Sample>],
+    demos: &[DmpDemo],
 ) -> Result<Vec<TrainingError>, ApiError> {
-    let traj = skill
-        .rollout(&RolloutOptions::default())
+    let errs = skill
+        .reproduction_errors(demos)
         .map_err(|e| ApiError::internal(format!("rollout: {e}")))?;
-    let mut out = Vec::new();
-    for (a, demo) in demos.iter().enumerate() {
-        let rolled: Vec<Sample> = traj
-            .t
-            .iter()
-            .zip(&traj.arms[a])
-            .map(|(t, p)| Sample { t: *t, pose: *p })
-            .collect();
-        let (mut sp, mut sr, mut mp, mut mr) = (0.0, 0.0, 0.0f64, 0.0f64);
-        let d = from_zero(demo);
-        for s in &d {
-            let Some(p) = exec::interpolate(&rolled, s.t) else {
-                continue;
-            };
-            let (ep, er) = pose_error(&p, &s.pose);
-            sp += ep * ep;
-            sr += er * er;
-            mp = mp.max(ep);
-            mr = mr.max(er);
-        }
-        let n = d.len().max(1) as f64;
-        out.push(TrainingError {
-            arm: names[a].clone(),
-            position_rms_m: (sp / n).sqrt(),
-            position_max_m: mp,
-            rotation_rms_rad: (sr / n).sqrt(),
-            rotation_max_rad: mr,
-        });
-    }
-    Ok(out)
+    Ok(errs
+        .into_iter()
+        .zip(names)
+        .map(|(e, arm)| TrainingError {
+            arm: arm.clone(),
+            position_rms_m: e.position_rms_m,
+            position_max_m: e.position_max_m,
+            rotation_rms_rad: e.rotation_rms_rad,
+            rotation_max_rad: e.rotation_max_rad,
+        })
+        .collect())
 }
 
 impl Skills {
@@ -192,6 +180,14 @@ impl Skills {
             executions: Mutex::default(),
             leases: Arc::default(),
             recordings: Mutex::default(),
+            learns: Arc::new(Slots::new(
+                limits::MAX_CONCURRENT_LEARNS,
+                "max_concurrent_learns",
+            )),
+            execution_slots: Arc::new(Slots::new(
+                limits::MAX_CONCURRENT_EXECUTIONS,
+                "max_concurrent_executions",
+            )),
             counter: AtomicU64::new(0),
             exec_counter: AtomicU64::new(last_exec),
             // Recording ids (not stored) stay distinct across restarts on the same data
@@ -256,6 +252,7 @@ impl Skills {
         }
         for a in &demo.arms {
             check_name("arm", &a.arm)?;
+            limits::check_samples(&a.arm, &a.samples)?;
             DmpDemo::new(a.samples.iter().map(|s| (s.t, s.pose)))
                 .map_err(|e| invalid_demo(format!("arm {}: {e}", a.arm)))?;
         }
@@ -266,7 +263,19 @@ impl Skills {
 
     fn learn_blocking(&self, name: &str, req: &LearnRequest) -> Result<SkillSummary, ApiError> {
         check_name("skill name", name)?;
+        let basis = req.basis.unwrap_or(self.cfg.basis);
+        limits::check_basis(basis.into())?;
+        let k = req.k.unwrap_or(self.cfg.k);
+        limits::check_k(k)?;
+        if let Some(a) = req.alpha_s {
+            limits::check_alpha_s(a)?;
+        }
+        let _slot = self.learns.take("learns or plots")?;
         let demo = self.load_demo(&req.demonstration)?;
+        for (arm, s) in &demo.arms {
+            // Stored before these limits existed, perhaps.
+            limits::check_samples(arm, s)?;
+        }
         let names: Vec<String> = demo.arms.iter().map(|(a, _)| a.clone()).collect();
         let demos = demo
             .arms
@@ -276,10 +285,6 @@ impl Skills {
                     .map_err(|e| invalid_demo(format!("arm {arm}: {e}")))
             })
             .collect::<Result<Vec<_>, _>>()?;
-        let basis = req.basis.unwrap_or(self.cfg.basis);
-        if basis == 0 {
-            return Err(ApiError::invalid("basis must be at least 1"));
-        }
         let config = LearnConfig {
             method: match req.method {
                 LearnMethod::Coupled => Method::Coupled,
@@ -289,14 +294,13 @@ impl Skills {
             alpha_s: req.alpha_s,
             ..LearnConfig::default()
         }
-        .with_k(req.k.unwrap_or(self.cfg.k));
+        .with_k(k);
         let mut skill = Skill::learn(&demos, &config)
             .map_err(|e| invalid_demo(format!("learning failed: {e}")))?;
         for (arm, n) in skill.arms.iter_mut().zip(&names) {
             arm.name = n.clone();
         }
-        let samples: Vec<Vec<Sample>> = demo.arms.iter().map(|(_, s)| s.clone()).collect();
-        let training = training_errors(&skill, &names, &samples)?;
+        let training = training_errors(&skill, &names, &demos)?;
         let summary = SkillSummary {
             name: name.to_owned(),
             version: 0,
@@ -319,10 +323,15 @@ impl Skills {
 
     /// SVG of the demonstration against the learned rollout.
     fn plot_blocking(&self, name: &str, version: Option<u32>) -> Result<String, ApiError> {
+        let _slot = self.learns.take("learns or plots")?;
         let (summary, skill) = self.load_skill(name, version)?;
         let demo = self.load_demo(&summary.demonstration)?;
+        // A plot needs a few thousand points, not one per millisecond of a long skill.
         let traj = skill
-            .rollout(&RolloutOptions::default())
+            .rollout(&RolloutOptions {
+                dt: (skill.duration / PLOT_POINTS).max(1e-3),
+                ..RolloutOptions::default()
+            })
             .map_err(|e| ApiError::internal(format!("rollout: {e}")))?;
         let series: Vec<crate::plot::ArmSeries> = summary
             .arms
@@ -395,6 +404,7 @@ impl Skills {
         name: &str,
         req: &ExecuteRequest,
     ) -> Result<ExecutionStatus, ApiError> {
+        let slot = self.execution_slots.take("executions")?;
         let (summary, skill) = self.load_skill(name, req.version)?;
         let available = self.link.arm_names();
         for arm in &summary.arms {
@@ -412,6 +422,12 @@ impl Skills {
                     g.arm
                 )));
             }
+        }
+        for g in &req.goals {
+            limits::check_translation(&format!("the goal of arm {}", g.arm), &g.pose)?;
+        }
+        if let Start::Transform(t) = &req.start {
+            limits::check_translation("the start transform", t)?;
         }
         let seq = self.exec_counter.fetch_add(1, Ordering::SeqCst) + 1;
         let id = format!("exec-{seq}");
@@ -479,6 +495,12 @@ impl Skills {
             };
             input.plan(tau).map_err(|e| match &e {
                 PlanError::Invalid(m) => ApiError::invalid(m.clone()),
+                PlanError::Limit(m) => limits::exceeded(m.clone()),
+                PlanError::TooFast { min_tau, .. } => ApiError {
+                    code: ErrorCode::PlanRejected,
+                    message: e.to_string(),
+                    min_tau: *min_tau,
+                },
                 PlanError::Limits { min_tau, .. } => ApiError {
                     code: ErrorCode::PlanRejected,
                     message: e.to_string(),
@@ -549,6 +571,7 @@ impl Skills {
         let spawned = std::thread::Builder::new()
             .name(format!("run-{id}"))
             .spawn(move || {
+                let _slot = slot;
                 // Storing and publishing the status is I/O (an SQLite commit waits for fsync,
                 // which takes seconds while the disk is busy), so it runs on its own thread:
                 // the streaming thread only hands statuses over and never stalls on them. The
@@ -653,6 +676,12 @@ impl SkillsApi for LocalSkills {
     ) -> Result<DemonstrationInfo, ApiError> {
         let s = self.0.clone();
         blocking(move || {
+            if req.arms.is_empty() || req.arms.len() > 2 {
+                return Err(ApiError::invalid(format!(
+                    "a demonstration has one or two arms, not {}",
+                    req.arms.len()
+                )));
+            }
             let mut arms = Vec::new();
             for (arm, file) in &req.arms {
                 check_name("arm", arm)?;
@@ -690,15 +719,21 @@ impl SkillsApi for LocalSkills {
         .await
     }
 
+    // SQLite calls wait for the disk (a commit for fsync), so every one runs on a blocking
+    // thread, never on the async workers that serve HTTP and Zenoh.
     async fn list_demonstrations(&self) -> Result<Vec<DemonstrationInfo>, ApiError> {
-        Ok(self.0.store.list_demonstrations()?)
+        let s = self.0.clone();
+        blocking(move || Ok(s.store.list_demonstrations()?)).await
     }
 
     async fn demonstration(&self, id: &str) -> Result<DemonstrationInfo, ApiError> {
-        self.0
-            .store
-            .demonstration_info(id)?
-            .ok_or_else(|| ApiError::not_found(format!("no demonstration {id:?}")))
+        let (s, id) = (self.0.clone(), id.to_owned());
+        blocking(move || {
+            s.store
+                .demonstration_info(&id)?
+                .ok_or_else(|| ApiError::not_found(format!("no demonstration {id:?}")))
+        })
+        .await
     }
 
     async fn start_recording(&self, req: StartRecording) -> Result<RecordingInfo, ApiError> {
@@ -711,6 +746,12 @@ impl SkillsApi for LocalSkills {
         };
         if req.name.trim().is_empty() {
             return Err(ApiError::invalid("name must not be empty"));
+        }
+        if lock(&s.recordings).len() >= limits::MAX_RECORDINGS {
+            return Err(limits::exceeded(format!(
+                "max_recordings = {} recordings are already running; stop one first",
+                limits::MAX_RECORDINGS
+            )));
         }
         let decimate = req.decimate.unwrap_or(1).max(1) as u64;
         // Which key chunk (arm or body) records as which arm.
@@ -746,6 +787,7 @@ impl SkillsApi for LocalSkills {
         let k = keys.clone();
         let source = req.source;
         let counts = Arc::new(Mutex::new(BTreeMap::<String, u64>::new()));
+        let full_warned = std::sync::atomic::AtomicBool::new(false);
         let key = match source {
             RecordingSource::Setpoint => keys.teleop_setpoint_any(),
             RecordingSource::Mocap => keys.mocap_pose_any(),
@@ -783,6 +825,22 @@ impl SkillsApi for LocalSkills {
                 let mut g = lock(&sink);
                 let list = g.entry(arm.clone()).or_default();
                 if list.last().is_none_or(|l| t > l.t) {
+                    let full = list.len() >= limits::MAX_DEMO_SAMPLES
+                        || list
+                            .first()
+                            .is_some_and(|f| t - f.t > limits::MAX_RECORDING_S);
+                    if full {
+                        if !full_warned.swap(true, Ordering::Relaxed) {
+                            tracing::warn!(
+                                %arm,
+                                "recording reached max_recording_s = {} s or max_demo_samples = {}; \
+                                 later samples are not kept",
+                                limits::MAX_RECORDING_S,
+                                limits::MAX_DEMO_SAMPLES
+                            );
+                        }
+                        return;
+                    }
                     list.push(Sample { t, pose });
                 }
             })
@@ -809,24 +867,25 @@ impl SkillsApi for LocalSkills {
     }
 
     async fn stop_recording(&self, id: &str) -> Result<DemonstrationInfo, ApiError> {
-        let rec = lock(&self.0.recordings)
-            .remove(id)
-            .ok_or_else(|| ApiError::not_found(format!("no active recording {id:?}")))?;
-        let Recording {
-            info,
-            samples,
-            _sub,
-        } = rec;
-        drop(_sub);
-        let samples = std::mem::take(&mut *lock(&samples));
+        // The recording stays in the map (and keeps recording) until its demonstration is
+        // stored: a stop that fails validation (too few samples, too short) loses nothing,
+        // and a later stop stores everything recorded.
+        let (info, samples) = {
+            let recs = lock(&self.0.recordings);
+            let rec = recs
+                .get(id)
+                .ok_or_else(|| ApiError::not_found(format!("no active recording {id:?}")))?;
+            (rec.info.clone(), lock(&rec.samples).clone())
+        };
         let format = match info.source {
             RecordingSource::Setpoint => "setpoint",
             RecordingSource::Mocap => "mocap",
         };
         let s = self.0.clone();
-        blocking(move || {
+        let name = info.name.clone();
+        let stored = blocking(move || {
             s.store_demonstration(NewDemonstration {
-                name: info.name,
+                name,
                 source: DemoSource::Recording,
                 arms: samples
                     .into_iter()
@@ -838,7 +897,24 @@ impl SkillsApi for LocalSkills {
                     .collect(),
             })
         })
-        .await
+        .await;
+        match stored {
+            Ok(d) => {
+                // Dropping it drops the subscriber.
+                lock(&self.0.recordings).remove(id);
+                tracing::info!(%id, demonstration = %d.id, "recording stored");
+                Ok(d)
+            }
+            Err(mut e) => {
+                tracing::warn!(%id, error = %e.message, "recording not stored; it keeps recording");
+                e.message = format!(
+                    "{}; recording {id} is kept and still recording: stop it again once it holds a \
+                     valid demonstration",
+                    e.message
+                );
+                Err(e)
+            }
+        }
     }
 
     async fn learn(&self, name: &str, req: LearnRequest) -> Result<SkillSummary, ApiError> {
@@ -848,11 +924,13 @@ impl SkillsApi for LocalSkills {
     }
 
     async fn list_skills(&self) -> Result<Vec<SkillSummary>, ApiError> {
-        Ok(self.0.store.list_skills()?)
+        let s = self.0.clone();
+        blocking(move || Ok(s.store.list_skills()?)).await
     }
 
     async fn skill(&self, name: &str, version: Option<u32>) -> Result<SkillSummary, ApiError> {
-        Ok(self.0.load_skill(name, version)?.0)
+        let (s, name) = (self.0.clone(), name.to_owned());
+        blocking(move || Ok(s.load_skill(&name, version)?.0)).await
     }
 
     async fn delete_skill(&self, name: &str) -> Result<usize, ApiError> {
@@ -866,10 +944,12 @@ impl SkillsApi for LocalSkills {
                 format!("skill {name:?} is executing; cancel it first"),
             ));
         }
-        match self.0.store.delete_skill(name)? {
+        let (s, name) = (self.0.clone(), name.to_owned());
+        blocking(move || match s.store.delete_skill(&name)? {
             0 => Err(ApiError::not_found(format!("no skill {name:?}"))),
             n => Ok(n),
-        }
+        })
+        .await
     }
 
     async fn skill_plot(&self, name: &str, version: Option<u32>) -> Result<String, ApiError> {
@@ -889,7 +969,10 @@ impl SkillsApi for LocalSkills {
         match live {
             Some(st) => Ok(st),
             // One from before a restart: its last stored status.
-            None => self.0.stored_execution(id),
+            None => {
+                let (s, id) = (self.0.clone(), id.to_owned());
+                blocking(move || s.stored_execution(&id)).await
+            }
         }
     }
 
@@ -902,7 +985,10 @@ impl SkillsApi for LocalSkills {
             }
             // Not running in this process, so finished (or interrupted): nothing to cancel,
             // as for a live one that already ended.
-            None => self.0.stored_execution(id),
+            None => {
+                let (s, id) = (self.0.clone(), id.to_owned());
+                blocking(move || s.stored_execution(&id)).await
+            }
         }
     }
 

@@ -68,6 +68,17 @@ pub enum StoreError {
     /// Two arms of one demonstration share a name.
     #[error("duplicate arm {0:?} in one demonstration")]
     DuplicateArm(String),
+    /// Another process (or another store in this one) has the data directory open.
+    #[error(
+        "data directory {path} is in use by another dqdmp process (lock file {lock}); \
+         stop it first or give this one another --data-dir"
+    )]
+    Locked {
+        /// The directory.
+        path: PathBuf,
+        /// The lock file.
+        lock: PathBuf,
+    },
 }
 
 /// One arm of a demonstration to store.
@@ -132,6 +143,9 @@ pub struct StoredSkill {
 pub struct Store {
     conn: Mutex<Connection>,
     path: PathBuf,
+    /// Held (an advisory exclusive lock) for as long as the store is open: a second process
+    /// on the same directory would mark this one's running executions interrupted.
+    _lock: std::fs::File,
     #[cfg(test)]
     fail_skill_after_insert: std::sync::atomic::AtomicBool,
 }
@@ -193,13 +207,43 @@ fn decode_samples(blob: &[u8]) -> Result<Vec<Sample>, StoreError> {
         .collect()
 }
 
+/// Name of the lock file in the data directory.
+pub const LOCK_FILE: &str = "dqdmp.lock";
+
+/// Takes the data directory's lock, without waiting. The lock is the OS's (`flock`), so it
+/// goes away with the process however it ends; the file itself stays and is harmless.
+fn lock_dir(data_dir: &Path) -> Result<std::fs::File, StoreError> {
+    let lock = data_dir.join(LOCK_FILE);
+    let dir_err = |source| StoreError::Dir {
+        path: data_dir.to_owned(),
+        source,
+    };
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&lock)
+        .map_err(dir_err)?;
+    match file.try_lock() {
+        Ok(()) => Ok(file),
+        Err(std::fs::TryLockError::WouldBlock) => Err(StoreError::Locked {
+            path: data_dir.to_owned(),
+            lock,
+        }),
+        Err(std::fs::TryLockError::Error(e)) => Err(dir_err(e)),
+    }
+}
+
 impl Store {
-    /// Opens (creating if needed) the database under `data_dir`.
+    /// Opens (creating if needed) the database under `data_dir`, which it locks against
+    /// every other store (in this or another process) until dropped
+    /// ([`StoreError::Locked`]).
     pub fn open(data_dir: &Path) -> Result<Self, StoreError> {
         std::fs::create_dir_all(data_dir).map_err(|source| StoreError::Dir {
             path: data_dir.to_owned(),
             source,
         })?;
+        let _lock = lock_dir(data_dir)?;
         let path = data_dir.join(DB_FILE);
         let conn = Connection::open(&path)?;
         conn.pragma_update(None, "journal_mode", "WAL")?;
@@ -269,6 +313,7 @@ impl Store {
         Ok(Self {
             conn: Mutex::new(conn),
             path,
+            _lock,
             #[cfg(test)]
             fail_skill_after_insert: std::sync::atomic::AtomicBool::new(false),
         })
@@ -774,6 +819,17 @@ mod tests {
                 rotation_max_rad: 2e-3,
             }],
         }
+    }
+
+    #[test]
+    fn one_store_per_data_directory() {
+        let dir = tempfile::tempdir().unwrap();
+        let first = Store::open(dir.path()).unwrap();
+        let e = Store::open(dir.path()).unwrap_err();
+        assert!(matches!(e, StoreError::Locked { .. }), "{e}");
+        assert!(e.to_string().contains("in use by another dqdmp process"), "{e}");
+        drop(first);
+        Store::open(dir.path()).unwrap();
     }
 
     #[test]

@@ -141,6 +141,61 @@ fn unreachable() -> dqdmp_msgs::SkillSummary {
     panic!("an unknown id was found")
 }
 
+/// A set-point publisher for `arm` on the client side, once the skills session subscribes.
+async fn setpoint_publisher(s: &Setup, arm: &str) -> zenoh::pubsub::Publisher<'static> {
+    let publisher = within(
+        s.client
+            .session
+            .declare_publisher(s.client.keys.teleop_setpoint(arm).unwrap())
+            .congestion_control(zenoh::qos::CongestionControl::Block),
+    )
+    .await
+    .unwrap();
+    for _ in 0..200 {
+        if within(publisher.matching_status())
+            .await
+            .unwrap()
+            .matching()
+        {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    publisher
+}
+
+/// Publishes `smp` as a tracking set-point numbered `k`.
+async fn put_setpoint(publisher: &zenoh::pubsub::Publisher<'static>, k: usize, smp: &Sample) {
+    let sp = SetPoint {
+        sequence: k as u64,
+        time: smp.t,
+        publish_time_ns: dqdmp_msgs::unix_ns(),
+        frame: "world".into(),
+        pose: smp.pose,
+        velocity: [0.0; 6],
+        acceleration: [0.0; 6],
+        status: SetPointStatus::Tracking,
+        source: None,
+    };
+    within(
+        publisher
+            .put(encode(&sp).unwrap())
+            .encoding(encoding::<SetPoint>()),
+    )
+    .await
+    .unwrap();
+}
+
+/// Sample `k` of a slow screw motion at 100 Hz.
+fn moving(k: usize) -> Sample {
+    let t = k as f64 * 0.01;
+    let r = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.2 * t);
+    Sample {
+        t,
+        pose: Udq::from_rt(&r, &Vector3::new(0.4 + 0.1 * t, 0.0, 0.5)),
+    }
+}
+
 fn code<T: std::fmt::Debug>(r: Result<T, ApiError>) -> ErrorCode {
     r.unwrap_err().code
 }
@@ -323,53 +378,10 @@ async fn demonstrations_and_recordings_over_zenoh_match_in_process() {
         (rec.name.as_str(), rec.state.as_str()),
         ("live", "recording")
     );
-    let publisher = within(
-        s.client
-            .session
-            .declare_publisher(keys.teleop_setpoint("left").unwrap())
-            .congestion_control(zenoh::qos::CongestionControl::Block),
-    )
-    .await
-    .unwrap();
-    for _ in 0..200 {
-        if within(publisher.matching_status())
-            .await
-            .unwrap()
-            .matching()
-        {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    let sent: Vec<Sample> = (0..60)
-        .map(|k| {
-            let t = k as f64 * 0.01;
-            let r = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.2 * t);
-            Sample {
-                t,
-                pose: Udq::from_rt(&r, &Vector3::new(0.4 + 0.1 * t, 0.0, 0.5)),
-            }
-        })
-        .collect();
+    let publisher = setpoint_publisher(&s, "left").await;
+    let sent: Vec<Sample> = (0..60).map(moving).collect();
     for (k, smp) in sent.iter().enumerate() {
-        let sp = SetPoint {
-            sequence: k as u64,
-            time: smp.t,
-            publish_time_ns: dqdmp_msgs::unix_ns(),
-            frame: "world".into(),
-            pose: smp.pose,
-            velocity: [0.0; 6],
-            acceleration: [0.0; 6],
-            status: SetPointStatus::Tracking,
-            source: None,
-        };
-        within(
-            publisher
-                .put(encode(&sp).unwrap())
-                .encoding(encoding::<SetPoint>()),
-        )
-        .await
-        .unwrap();
+        put_setpoint(&publisher, k, smp).await;
     }
     // Delivery is asynchronous: give the subscriber a moment, then check what arrived is
     // exactly what was sent, in order (a prefix, at worst).
@@ -469,6 +481,38 @@ async fn skill_delete_plot_and_refusals_over_zenoh_match_in_process() {
         "{}",
         remote.message
     );
+    // Limits: over Zenoh the same refusal as in process, naming the limit, before any work.
+    for (what, req) in [
+        ("max_basis", learn(100_000)),
+        ("k_range", LearnRequest { k: Some(1e9), ..learn(20) }),
+        ("alpha_s_range", LearnRequest { alpha_s: Some(1e-9), ..learn(20) }),
+    ] {
+        let r = within(s.remote.learn("big", req.clone())).await.unwrap_err();
+        let l = within(s.local.learn("big", req)).await.unwrap_err();
+        assert_eq!(r.code, ErrorCode::LimitExceeded, "{r}");
+        assert!(r.message.contains(what), "{}", r.message);
+        assert_eq!(r, l);
+    }
+    for (tau, want, what) in [
+        (1e9, ErrorCode::LimitExceeded, "max_plan_s"),
+        (1e-300, ErrorCode::PlanRejected, "min_tau_floor"),
+    ] {
+        let req = ExecuteRequest {
+            version: None,
+            tau: Tau::Value(tau),
+            start: Start::Current,
+            goals: vec![],
+        };
+        let r = within(s.remote.execute("foam", req.clone())).await.unwrap_err();
+        let l = within(s.local.execute("foam", req)).await.unwrap_err();
+        assert_eq!(r.code, want, "{r}");
+        assert!(r.message.contains(what), "{}", r.message);
+        assert_eq!(r, l);
+        if want == ErrorCode::PlanRejected {
+            // The τ named passes: it is the one `auto` runs.
+            assert_eq!(r.min_tau, Some(m), "{r}");
+        }
+    }
     assert_eq!(
         code(
             within(s.remote.execute(
@@ -516,5 +560,44 @@ async fn skill_delete_plot_and_refusals_over_zenoh_match_in_process() {
             ErrorCode::NotFound
         );
     }
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_recording_whose_stop_fails_is_kept_and_stored_by_a_later_stop() {
+    let s = Setup::new("zapi_rec_keep").await;
+    let rec = within(s.remote.start_recording(StartRecording {
+        name: "early".into(),
+        arms: Some(vec!["left".into()]),
+        bodies: None,
+        source: RecordingSource::Setpoint,
+        decimate: None,
+    }))
+    .await
+    .unwrap();
+    let publisher = setpoint_publisher(&s, "left").await;
+    for k in 0..2 {
+        put_setpoint(&publisher, k, &moving(k)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    // Two samples are not a demonstration: refused, and nothing is lost.
+    let e = within(s.remote.stop_recording(&rec.id)).await.unwrap_err();
+    assert_eq!(e.code, ErrorCode::InvalidDemonstration, "{e}");
+    assert!(e.message.contains("still recording"), "{}", e.message);
+    assert!(within(s.remote.list_demonstrations()).await.unwrap().is_empty());
+    for k in 2..40 {
+        put_setpoint(&publisher, k, &moving(k)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let done = within(s.remote.stop_recording(&rec.id)).await.unwrap();
+    let got = s.skills.store().demonstration(&done.id).unwrap().unwrap();
+    let samples = &got.arms[0].1;
+    // Both samples from before the failed stop are in, first of all.
+    assert_eq!((samples[0].t, samples[1].t), (0.0, 0.01));
+    assert!(samples.len() >= 20 && samples.len() <= 40, "{}", samples.len());
+    assert_eq!(
+        code(within(s.remote.stop_recording(&rec.id)).await),
+        ErrorCode::NotFound
+    );
     s.stop().await;
 }

@@ -7,9 +7,22 @@
 //! off by more than [`QUAT_TOLERANCE`], a timestamp that does not increase) are errors with the
 //! line number. Quaternions within the tolerance are renormalised and counted.
 //!
+//! Real exports have quirks, and these are accepted, not refused:
+//! - A row whose timestamp does not advance (a duplicate, as in TUM RGB-D `fr2_desk` at
+//!   1311868229.5760, or one that goes back) is dropped and counted ([`Recording::dropped`]),
+//!   with a warning naming its line; only a file where more than half the rows are dropped
+//!   is an error ([`IoError::NonIncreasingTime`]).
+//! - `#` comments and blank lines anywhere; header lines anywhere (a TUM line of words only,
+//!   a CSV line repeating the header), skipped; CRLF line ends; whitespace around fields.
+//! - Columns beyond the ones used (TUM fields after `qw`, CSV columns after `qz`).
+//! - Timestamps in nanoseconds: TUM and CSV times are seconds unless the first row's
+//!   timestamp is above [`NS_THRESHOLD`] (10¹² s is 31 700 years, while UNIX nanoseconds
+//!   today are about 1.7·10¹⁸), then the whole file is read as nanoseconds.
+//!
 //! Formats:
 //! - TUM: `t tx ty tz qx qy qz qw` (scalar last), `#` comments; one track named [`DEFAULT_BODY`].
-//! - CSV: header `t,x,y,z,qw,qx,qy,qz` (scalar first); one track named [`DEFAULT_BODY`].
+//! - CSV: header `t,x,y,z,qw,qx,qy,qz` (scalar first, more columns may follow); one track named
+//!   [`DEFAULT_BODY`].
 //! - QTM 6D TSV: `KEY<TAB>value` header lines (unknown keys accepted), a `Frame<TAB>Time…` title
 //!   line, 16 columns per body (`X Y Z` mm, `Roll Pitch Yaw` degrees, `Residual` mm, `Rot[0..9]`
 //!   column-major). The rotation comes from `Rot[]` when present, else from
@@ -26,6 +39,12 @@ pub const QUAT_TOLERANCE: f64 = 1e-3;
 
 /// The track name of single-body formats (TUM, CSV).
 pub const DEFAULT_BODY: &str = "body";
+
+/// A TUM or CSV file whose first timestamp is above this is in nanoseconds.
+pub const NS_THRESHOLD: f64 = 1e12;
+
+/// How many dropped line numbers a [`Recording`] keeps (the count is exact).
+const DROPPED_LINES_KEPT: usize = 16;
 
 /// A trajectory file format.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -190,6 +209,12 @@ pub struct Recording {
     pub declared_rate_hz: Option<f64>,
     /// How many rotations were renormalised (within [`QUAT_TOLERANCE`]).
     pub renormalised: usize,
+    /// Rows dropped because their timestamp did not advance.
+    pub dropped: usize,
+    /// The first (up to 16) dropped rows' line numbers.
+    pub dropped_lines: Vec<usize>,
+    /// Whether the timestamps were read as nanoseconds.
+    pub nanoseconds: bool,
 }
 
 impl Recording {
@@ -282,6 +307,13 @@ pub fn parse(text: &str, format: Format) -> Result<Recording, IoError> {
             "renormalised rotations that were off unit by less than {QUAT_TOLERANCE}"
         );
     }
+    if rec.dropped > 0 {
+        tracing::warn!(
+            count = rec.dropped,
+            lines = ?rec.dropped_lines,
+            "dropped rows whose timestamp does not advance"
+        );
+    }
     Ok(rec)
 }
 
@@ -307,18 +339,63 @@ fn num(line: usize, s: &str, what: &str) -> Result<f64, IoError> {
     })
 }
 
-/// Checks the time order of a new frame against the previous one.
-fn check_time(line: usize, t: f64, prev: Option<f64>) -> Result<(), IoError> {
-    if !t.is_finite() {
-        return Err(IoError::Line {
+fn finite_time(line: usize, t: f64) -> Result<(), IoError> {
+    if t.is_finite() {
+        Ok(())
+    } else {
+        Err(IoError::Line {
             line,
             reason: format!("timestamp {t} is not finite"),
-        });
+        })
     }
-    match prev {
-        Some(p) if !(t > p) => Err(IoError::NonIncreasingTime { line, t, prev: p }),
-        _ => Ok(()),
+}
+
+/// Time order of a file's rows: a row that does not advance is dropped and counted; a file
+/// where more than half of the rows are is refused at the end.
+#[derive(Default)]
+struct Order {
+    prev: Option<f64>,
+    rows: usize,
+    dropped: usize,
+    lines: Vec<usize>,
+    first: Option<(usize, f64, f64)>,
+}
+
+impl Order {
+    /// Whether the row at `line` with time `t` is kept.
+    fn keep(&mut self, line: usize, t: f64) -> Result<bool, IoError> {
+        finite_time(line, t)?;
+        self.rows += 1;
+        match self.prev {
+            Some(p) if !(t > p) => {
+                self.dropped += 1;
+                if self.lines.len() < DROPPED_LINES_KEPT {
+                    self.lines.push(line);
+                }
+                self.first.get_or_insert((line, t, p));
+                Ok(false)
+            }
+            _ => {
+                self.prev = Some(t);
+                Ok(true)
+            }
+        }
     }
+
+    /// The dropped count and lines, or the error of a mostly unordered file.
+    fn finish(self) -> Result<(usize, Vec<usize>), IoError> {
+        if let Some((line, t, prev)) = self.first
+            && 2 * self.dropped > self.rows
+        {
+            return Err(IoError::NonIncreasingTime { line, t, prev });
+        }
+        Ok((self.dropped, self.lines))
+    }
+}
+
+/// Whether every field of a line is not a number: a header, not a broken row.
+fn is_header<'a>(mut fields: impl Iterator<Item = &'a str>) -> bool {
+    fields.all(|f| f.trim().parse::<f64>().is_err())
 }
 
 /// A pose from a quaternion (w, x, y, z) and translation in metres; NaN anywhere is a gap.
@@ -358,7 +435,10 @@ fn parse_tum(text: &str) -> Result<Recording, IoError> {
             continue;
         }
         let f: Vec<&str> = l.split_whitespace().collect();
-        if f.len() != 8 {
+        if f.len() < 8 {
+            if is_header(f.iter().copied()) {
+                continue;
+            }
             return Err(IoError::Line {
                 line,
                 reason: format!(
@@ -367,13 +447,16 @@ fn parse_tum(text: &str) -> Result<Recording, IoError> {
                 ),
             });
         }
+        if is_header(f.iter().copied()) {
+            continue;
+        }
         let mut v = [0.0; 8];
-        for (k, s) in f.iter().enumerate() {
+        for (k, s) in f.iter().take(8).enumerate() {
             v[k] = num(line, s, "field")?;
         }
         rows.push(line, v[0], [v[7], v[4], v[5], v[6]], [v[1], v[2], v[3]])?;
     }
-    Ok(rows.finish(Format::Tum))
+    rows.finish(Format::Tum)
 }
 
 /// The frames of a single-body file (TUM, CSV), checked row by row as they are read.
@@ -381,12 +464,20 @@ fn parse_tum(text: &str) -> Result<Recording, IoError> {
 struct SingleBody {
     frames: Vec<Frame>,
     renormalised: usize,
+    order: Order,
+    nanoseconds: Option<bool>,
 }
 
 impl SingleBody {
-    /// One row: time, quaternion (w, x, y, z) and translation in metres.
+    /// One row: time (s, or ns when the first row says so), quaternion (w, x, y, z) and
+    /// translation in metres.
     fn push(&mut self, line: usize, t: f64, q: [f64; 4], p: [f64; 3]) -> Result<(), IoError> {
-        check_time(line, t, self.frames.last().map(|f| f.t))?;
+        finite_time(line, t)?;
+        let ns = *self.nanoseconds.get_or_insert(t.abs() > NS_THRESHOLD);
+        let t = if ns { t * 1e-9 } else { t };
+        if !self.order.keep(line, t)? {
+            return Ok(());
+        }
         let pose = pose_from_quat(line, q, p, &mut self.renormalised)?;
         self.frames.push(Frame {
             t,
@@ -396,8 +487,9 @@ impl SingleBody {
         Ok(())
     }
 
-    fn finish(self, format: Format) -> Recording {
-        Recording {
+    fn finish(self, format: Format) -> Result<Recording, IoError> {
+        let (dropped, dropped_lines) = self.order.finish()?;
+        Ok(Recording {
             format,
             tracks: vec![Track {
                 body: DEFAULT_BODY.to_owned(),
@@ -405,7 +497,10 @@ impl SingleBody {
             }],
             declared_rate_hz: None,
             renormalised: self.renormalised,
-        }
+            dropped,
+            dropped_lines,
+            nanoseconds: self.nanoseconds.unwrap_or(false),
+        })
     }
 }
 
@@ -422,9 +517,9 @@ fn parse_csv(text: &str) -> Result<Recording, IoError> {
         .map(|c| c.trim().to_ascii_lowercase())
         .collect();
     const WANT: [&str; 8] = ["t", "x", "y", "z", "qw", "qx", "qy", "qz"];
-    if cols != WANT {
+    if cols.len() < WANT.len() || cols[..WANT.len()] != WANT {
         return Err(IoError::Header(format!(
-            "expected `t,x,y,z,qw,qx,qy,qz`, found `{}`",
+            "expected `t,x,y,z,qw,qx,qy,qz` (more columns may follow), found `{}`",
             header.trim()
         )));
     }
@@ -432,19 +527,22 @@ fn parse_csv(text: &str) -> Result<Recording, IoError> {
     for (i, raw) in lines {
         let line = i + 1;
         let f: Vec<&str> = raw.split(',').collect();
-        if f.len() != 8 {
+        if is_header(f.iter().copied()) {
+            continue;
+        }
+        if f.len() < 8 {
             return Err(IoError::Line {
                 line,
                 reason: format!("expected 8 comma-separated fields, found {}", f.len()),
             });
         }
         let mut v = [0.0; 8];
-        for (k, s) in f.iter().enumerate() {
+        for (k, s) in f.iter().take(8).enumerate() {
             v[k] = num(line, s, WANT[k])?;
         }
         rows.push(line, v[0], [v[4], v[5], v[6], v[7]], [v[1], v[2], v[3]])?;
     }
-    Ok(rows.finish(Format::Csv))
+    rows.finish(Format::Csv)
 }
 
 /// Column layout of one QTM body group (16 columns, offsets from the group's first column).
@@ -514,17 +612,21 @@ fn parse_qtm(text: &str) -> Result<Recording, IoError> {
         })
         .collect();
     let mut renormalised = 0;
-    let mut prev = None;
+    let mut order = Order::default();
     for (i, raw) in lines {
         let line = i + 1;
         let l = raw.trim_end_matches(['\r', '\n']);
-        if l.trim().is_empty() {
+        if l.trim().is_empty() || l.trim_start().starts_with('#') {
             continue;
         }
         let cells: Vec<&str> = l.split('\t').collect();
+        if is_header(cells.iter().copied().filter(|c| !c.trim().is_empty())) {
+            continue;
+        }
         let t = num(line, qtm_cell(&cells, 1).unwrap_or(""), "Time")?;
-        check_time(line, t, prev)?;
-        prev = Some(t);
+        if !order.keep(line, t)? {
+            continue;
+        }
         for (b, track) in tracks.iter_mut().enumerate() {
             let group = if has_rot { QTM_GROUP } else { QTM_GROUP_EULER };
             let base = 2 + b * group;
@@ -536,11 +638,15 @@ fn parse_qtm(text: &str) -> Result<Recording, IoError> {
             });
         }
     }
+    let (dropped, dropped_lines) = order.finish()?;
     Ok(Recording {
         format: Format::Qtm,
         tracks,
         declared_rate_hz: rate.filter(|r| *r > 0.0),
         renormalised,
+        dropped,
+        dropped_lines,
+        nanoseconds: false,
     })
 }
 
@@ -663,12 +769,18 @@ mod tests {
 
     #[test]
     fn bad_rows_are_errors_with_line_numbers() {
-        let e = parse("1 0 0 0 0 0 0 1\n0.5 0 0 0 0 0 0 1\n", Format::Tum).unwrap_err();
+        // Mostly out of order: refused, naming the first row that went back.
+        let e = parse(
+            "1 0 0 0 0 0 0 1\n0.5 0 0 0 0 0 0 1\n0.4 0 0 0 0 0 0 1\n",
+            Format::Tum,
+        )
+        .unwrap_err();
         assert!(
             matches!(e, IoError::NonIncreasingTime { line: 2, .. }),
             "{e}"
         );
-        let e = parse("1 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 1\n", Format::Tum).unwrap_err();
+        let e = parse("1 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 1\n", Format::Tum)
+            .unwrap_err();
         assert!(
             matches!(e, IoError::NonIncreasingTime { line: 2, .. }),
             "{e}"
@@ -691,6 +803,95 @@ mod tests {
         let rec = parse("1 nan 0 0 0 0 0 1\n2 0 0 0 0 0 0 1\n", Format::Tum).expect("ok");
         assert_eq!(rec.gaps(), 1);
         assert!(parse("nan 0 0 0 0 0 0 1\n", Format::Tum).is_err());
+    }
+
+    #[test]
+    fn a_duplicated_timestamp_is_dropped_and_counted() {
+        // TUM RGB-D fr2_desk's ground truth: two different poses at 1311868229.5760.
+        let text = "1311868229.5660 0.1 0 0 0 0 0 1\n\
+                    1311868229.5760 0.2 0 0 0 0 0 1\n\
+                    1311868229.5760 0.3 0 0 0 0 0 1\n\
+                    1311868229.5860 0.4 0 0 0 0 0 1\n\
+                    1311868229.5700 0.5 0 0 0 0 0 1\n\
+                    1311868229.5960 0.6 0 0 0 0 0 1\n";
+        let rec = parse(text, Format::Tum).expect("parse");
+        assert_eq!((rec.dropped, rec.dropped_lines.clone()), (2, vec![3, 5]));
+        let s = rec.tracks[0].contiguous().expect("contiguous");
+        let x: Vec<f64> = s.iter().map(|s| s.pose.translation().x).collect();
+        // The first pose at a time is kept.
+        assert_eq!(x.len(), 4);
+        for (got, want) in x.iter().zip([0.1, 0.2, 0.4, 0.6]) {
+            assert!((got - want).abs() < 1e-12, "{x:?}");
+        }
+        assert!(s.windows(2).all(|w| w[1].t > w[0].t));
+    }
+
+    #[test]
+    fn exports_with_headers_crlf_extra_columns_and_nanoseconds_are_read() {
+        // TUM: a header of words, comments in the middle, CRLF, trailing blanks, a ninth
+        // column, nanosecond stamps.
+        let tum = "timestamp tx ty tz qx qy qz qw\r\n\
+                   1700000000000000000 1 2 3 0 0 0 1 0.5 \t\r\n\
+                   # a comment in the middle\r\n\
+                   \r\n\
+                   1700000000010000000 1 2 3 0 0 0 1 0.5  \r\n\
+                   timestamp tx ty tz qx qy qz qw\r\n\
+                   1700000000020000000 1 2 3 0 0 0 1 0.5\r\n";
+        let rec = parse(tum, Format::Tum).expect("tum");
+        assert!(rec.nanoseconds);
+        let s = rec.tracks[0].samples();
+        assert_eq!(s.len(), 3);
+        assert!((s[0].t - 1.7e9).abs() < 1e-6, "{}", s[0].t);
+        assert!((s[2].t - s[0].t - 0.02).abs() < 1e-6, "{}", s[2].t - s[0].t);
+        assert_eq!(rec.dropped, 0);
+        // Seconds stay seconds (the RGB-D files are in seconds).
+        let rec = parse("1311868229.5660 0 0 0 0 0 0 1\n", Format::Tum).expect("s");
+        assert!(!rec.nanoseconds);
+        assert_eq!(rec.tracks[0].frames[0].t, 1311868229.566);
+        // CSV: extra columns, a repeated header, comments, CRLF, spaces.
+        let csv = "# exported\r\nt,x,y,z,qw,qx,qy,qz,marker\r\n\
+                   0.0, 1,2,3, 1,0,0,0, 7 \r\n\
+                   # again\r\nt,x,y,z,qw,qx,qy,qz,marker\r\n\
+                   0.01,1,2,3,1,0,0,0,7\r\n\
+                   0.01,1,2,4,1,0,0,0,7\r\n\
+                   0.02,1,2,3,1,0,0,0,7\r\n";
+        let rec = parse(csv, Format::Csv).expect("csv");
+        assert_eq!(rec.tracks[0].samples().len(), 3);
+        assert_eq!((rec.dropped, rec.dropped_lines.clone()), (1, vec![7]));
+        // QTM: a duplicated frame time and a trailing comment.
+        let qtm = "BODY_NAMES\tb\nFrame\tTime\tb X\tY\tZ\tRoll\tPitch\tYaw\tResidual\n\
+                   1\t0.00\t0\t0\t0\t0\t0\t0\t0\n\
+                   2\t0.00\t1\t0\t0\t0\t0\t0\t0\n\
+                   3\t0.01\t2\t0\t0\t0\t0\t0\t0\n\
+                   # end\n";
+        let rec = parse(qtm, Format::Qtm).expect("qtm");
+        assert_eq!(rec.frames(), 2);
+        assert_eq!(rec.dropped_lines, vec![4]);
+    }
+
+    #[test]
+    fn malformed_files_are_errors_not_panics() {
+        let cases: &[(&str, Format)] = &[
+            ("", Format::Tum),
+            ("1 2 3\n", Format::Tum),
+            ("1 0 0 0 0 0 0 inf\n", Format::Tum),
+            ("1e400 0 0 0 0 0 0 1\n", Format::Tum),
+            ("1 0 0 0 0 0 0 1e308\n", Format::Tum),
+            ("\u{0}\u{1}\u{2}", Format::Tum),
+            ("t,x,y,z,qw,qx,qy,qz\n1,2\n", Format::Csv),
+            ("t,x,y\n", Format::Csv),
+            ("t,x,y,z,qw,qx,qy,qz\n", Format::Csv),
+            ("NO_OF_FRAMES\t1\n", Format::Qtm),
+            ("Frame\tTime\n1\t0\n", Format::Qtm),
+            ("BODY_NAMES\tb\nFrame\tTime\tb X\n1\tx\n", Format::Qtm),
+            ("FREQUENCY\tfast\nFrame\tTime\tb X\n", Format::Qtm),
+        ];
+        for (text, format) in cases {
+            assert!(parse(text, *format).is_err(), "{text:?} as {format}");
+        }
+        // A long line of one number is one bad row, not a long parse.
+        let long = format!("{}\n", "9".repeat(100_000));
+        assert!(parse(&long, Format::Tum).is_err());
     }
 
     #[test]

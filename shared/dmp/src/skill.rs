@@ -75,6 +75,10 @@ use std::str::FromStr;
 /// Current version of the [`Skill`] format.
 pub const SKILL_FORMAT_VERSION: u32 = 1;
 
+/// Most steps of one [`Skill::rollout`]: beyond this the sample count is not even a sane
+/// integer, let alone an allocation (callers bound their durations far below it).
+pub const MAX_ROLLOUT_STEPS: f64 = 1e10;
+
 /// Default ridge factor of [`Fit::LeastSquares`].
 pub const DEFAULT_LAMBDA: f64 = 1e-8;
 
@@ -853,16 +857,31 @@ impl Skill {
         )?;
         let duration = opts.duration.unwrap_or(self.duration * opts.tau);
         check_positive("duration", duration)?;
-        let full = (duration / opts.dt * (1.0 + 1e-12)).floor() as usize;
+        let steps = duration / opts.dt * (1.0 + 1e-12);
+        if !(steps < MAX_ROLLOUT_STEPS) {
+            return Err(DmpError::InvalidParameter {
+                name: "duration",
+                value: duration,
+                reason: "is more than 1e10 steps of dt",
+            });
+        }
+        let full = steps.floor() as usize;
         let n = if (full as f64 * opts.dt - duration).abs() < 1e-9 * opts.dt.max(duration) {
             full + 1
         } else {
             full + 2
         };
-        let mut t = Vec::with_capacity(n);
-        let mut arms: Vec<Vec<Udq>> = (0..self.arms.len())
-            .map(|_| Vec::with_capacity(n))
-            .collect();
+        // A failed allocation aborts the process; a rollout too long for memory is an error.
+        let reserve = |v: &mut Vec<Udq>| v.try_reserve_exact(n);
+        let mut t: Vec<f64> = Vec::new();
+        let mut arms: Vec<Vec<Udq>> = (0..self.arms.len()).map(|_| Vec::new()).collect();
+        if t.try_reserve_exact(n).is_err() || arms.iter_mut().any(|a| reserve(a).is_err()) {
+            return Err(DmpError::InvalidParameter {
+                name: "duration",
+                value: duration,
+                reason: "the rollout does not fit in memory at this dt",
+            });
+        }
         t.push(0.0);
         for (a, p) in arms.iter_mut().zip(runner.poses()) {
             a.push(*p);
@@ -889,6 +908,20 @@ impl Skill {
     /// at τ = 1 against `demos`, compared at each demonstration's own sample times (relative
     /// to its first), integrating with steps of at most 1 ms in between.
     pub fn reproduction_error(&self, demos: &[Demonstration]) -> Result<Vec<(f64, f64)>, DmpError> {
+        Ok(self
+            .reproduction_errors(demos)?
+            .into_iter()
+            .map(|e| (e.position_max_m, e.rotation_max_rad))
+            .collect())
+    }
+
+    /// As [`Skill::reproduction_error`], with the RMS errors too. Memory is O(samples): the
+    /// runner is stepped from sample time to sample time, no trajectory is stored, so a
+    /// demonstration with few samples over a long span costs its span in steps only.
+    pub fn reproduction_errors(
+        &self,
+        demos: &[Demonstration],
+    ) -> Result<Vec<ReproductionError>, DmpError> {
         if demos.len() != self.arms.len() {
             return Err(DmpError::ArmCount {
                 what: "demonstrations",
@@ -913,7 +946,8 @@ impl Skill {
             // Stable: arms with equal times keep their order, already sorted ones stay put.
             events.sort_by(|x, y| x.0.total_cmp(&y.0));
         }
-        let mut err = vec![(0.0f64, 0.0f64); demos.len()];
+        let mut sums = vec![(0.0f64, 0.0f64); demos.len()];
+        let mut err = vec![ReproductionError::default(); demos.len()];
         for (t, a, i) in events {
             let gap = t - runner.time();
             if gap > 0.0 {
@@ -924,11 +958,32 @@ impl Skill {
                 }
             }
             let (pos, rot) = pose_error(&runner.poses()[a], &demos[a].poses()[i]);
-            err[a].0 = err[a].0.max(pos);
-            err[a].1 = err[a].1.max(rot);
+            let e = &mut err[a];
+            e.position_max_m = e.position_max_m.max(pos);
+            e.rotation_max_rad = e.rotation_max_rad.max(rot);
+            sums[a].0 += pos * pos;
+            sums[a].1 += rot * rot;
+        }
+        for ((e, (sp, sr)), d) in err.iter_mut().zip(sums).zip(demos) {
+            let n = d.len().max(1) as f64;
+            e.position_rms_m = (sp / n).sqrt();
+            e.rotation_rms_rad = (sr / n).sqrt();
         }
         Ok(err)
     }
+}
+
+/// How far an open-loop rollout at τ = 1 is from one arm's demonstration, at its samples.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ReproductionError {
+    /// RMS position error, m.
+    pub position_rms_m: f64,
+    /// Largest position error, m.
+    pub position_max_m: f64,
+    /// RMS rotation error, rad.
+    pub rotation_rms_rad: f64,
+    /// Largest rotation error, rad.
+    pub rotation_max_rad: f64,
 }
 
 /// Position distance (m) and rotation angle (rad) between two poses.

@@ -163,3 +163,36 @@ fn per_component_limits_hold_on_the_recording() {
         assert!(r.final_speed.0 < 1e-6);
     }
 }
+
+#[test]
+fn a_recording_with_a_duplicated_timestamp_runs_with_the_duplicate_dropped() {
+    // As TUM RGB-D fr2_desk: a second, different pose at an existing timestamp, in a CRLF
+    // copy with a header line.
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/freiburg1_xyz-groundtruth.txt"
+    );
+    let text = std::fs::read_to_string(path).expect("recording");
+    let mut out = String::from("timestamp tx ty tz qx qy qz qw\r\n");
+    let mut rows = 0;
+    let mut dup_line = 0;
+    for (i, l) in text.lines().enumerate() {
+        out.push_str(l);
+        out.push_str("\r\n");
+        if !l.starts_with('#') {
+            rows += 1;
+            if rows == 100 {
+                let f: Vec<&str> = l.split_whitespace().collect();
+                out.push_str(&format!("{} 9 9 9 0 0 0 1\r\n", f[0]));
+                dup_line = i + 3;
+            }
+        }
+    }
+    let rec = io::parse(&out, io::Format::Tum).expect("parse");
+    assert_eq!((rec.dropped, rec.dropped_lines.clone()), (1, vec![dup_line]));
+    let samples = rec.first_track().expect("track").samples();
+    assert_eq!(samples.len(), recording().len());
+    assert!(samples.iter().all(|s| s.pose.translation().x < 5.0));
+    // The same report as the clean file.
+    assert_eq!(run(&samples, 2.0).report, run(&recording(), 2.0).report);
+}
