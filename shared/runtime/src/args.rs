@@ -16,7 +16,9 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 /// Sections a configuration file may hold.
-pub const SECTIONS: &[&str] = &["session", "mocap", "filter", "arm", "skills", "gateway"];
+pub const SECTIONS: &[&str] = &[
+    "session", "mocap", "filter", "arm", "skills", "gateway", "ros2",
+];
 
 /// Default router endpoint (`dqdmp router` listens here unless told otherwise).
 pub const DEFAULT_ROUTER_LISTEN: &str = "tcp/127.0.0.1:7447";

@@ -3,6 +3,7 @@
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use dqdmp_arm::vectors;
+use dqdmp_ros2::Source;
 use dqdmp_runtime::CommonArgs;
 use std::{path::PathBuf, process::ExitCode};
 
@@ -14,6 +15,10 @@ pub struct ArmArgs {
     cmd: Option<ArmCmd>,
     #[command(flatten)]
     common: CommonArgs,
+    /// Also publish the TCP poses and joint states as ROS 2 topics for rmw_zenoh (`[ros2]` in
+    /// the config).
+    #[arg(long)]
+    ros2: bool,
 }
 
 #[derive(Debug, Subcommand)]
@@ -31,7 +36,7 @@ enum ArmCmd {
 pub fn run(args: ArmArgs) -> anyhow::Result<ExitCode> {
     match args.cmd {
         Some(ArmCmd::CheckFk { file, json }) => check_fk(&file, json),
-        None => serve(&args.common),
+        None => serve(&args.common, args.ros2),
     }
 }
 
@@ -63,13 +68,16 @@ fn check_fk(file: &std::path::Path, json: bool) -> anyhow::Result<ExitCode> {
     })
 }
 
-fn serve(common: &CommonArgs) -> anyhow::Result<ExitCode> {
+fn serve(common: &CommonArgs, ros2: bool) -> anyhow::Result<ExitCode> {
     super::with_node(common, async |node| {
         let cfg: dqdmp_arm::ArmServiceConfig = node
             .file
             .section("arm")
             .context("reading the [arm] section")?;
         let ctx = node.service("arm").await.context("declaring the service")?;
-        dqdmp_arm::run(cfg, ctx).await.context("arm service")
+        let mirror = super::ros2_mirror(node, ros2, "arm", &[Source::ArmStates]).await?;
+        let served = dqdmp_arm::run(cfg, ctx).await;
+        super::stop_ros2(mirror).await;
+        served.context("arm service")
     })
 }

@@ -3,6 +3,7 @@
 use clap::Args;
 use dqdmp_filter::FilterServiceConfig;
 use dqdmp_mocap::MocapConfig;
+use dqdmp_ros2::Source;
 use dqdmp_runtime::{CommonArgs, Node, run_with_shutdown};
 use std::process::ExitCode;
 
@@ -14,6 +15,9 @@ pub struct FilterArgs {
     /// Publish arm commands (teleoperation) as well as set-points.
     #[arg(long)]
     teleop: bool,
+    /// Also publish the set-points as ROS 2 topics for rmw_zenoh (`[ros2]` in the config).
+    #[arg(long)]
+    ros2: bool,
 }
 
 /// The `[filter]` section, arms defaulting to the `[mocap]` body-to-arm map.
@@ -31,12 +35,15 @@ pub fn run(args: FilterArgs) -> anyhow::Result<ExitCode> {
         let mut cfg = filter_config(node)?;
         cfg.teleop.enabled |= args.teleop;
         let ctx = node.service("filter").await?;
-        run_with_shutdown(
+        let mirror = super::ros2_mirror(node, args.ros2, "filter", &[Source::SetPoints]).await?;
+        let served = run_with_shutdown(
             dqdmp_filter::run(cfg, ctx),
             &node.shutdown,
             node.shutdown_timeout(),
         )
-        .await??;
+        .await;
+        super::stop_ros2(mirror).await;
+        served??;
         Ok(())
     })
 }

@@ -5,6 +5,7 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use dqdmp_dmp::io::Format;
 use dqdmp_mocap::MocapConfig;
+use dqdmp_ros2::Source;
 use dqdmp_runtime::{CommonArgs, Node, run_with_shutdown};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -29,6 +30,9 @@ pub struct MocapArgs {
     /// Body name for the single track of a TUM/CSV `--file`.
     #[arg(long)]
     body: Option<String>,
+    /// Also publish the poses as ROS 2 topics for rmw_zenoh (`[ros2]` in the config).
+    #[arg(long)]
+    ros2: bool,
 }
 
 #[derive(Debug, Subcommand)]
@@ -100,12 +104,15 @@ fn serve(args: MocapArgs) -> anyhow::Result<ExitCode> {
     super::with_node(&args.common, async |node| {
         let cfg = mocap_config(node, &args)?;
         let ctx = node.service("mocap").await?;
-        run_with_shutdown(
+        let mirror = super::ros2_mirror(node, args.ros2, "mocap", &[Source::MocapPoses]).await?;
+        let served = run_with_shutdown(
             dqdmp_mocap::run(cfg, ctx),
             &node.shutdown,
             node.shutdown_timeout(),
         )
-        .await??;
+        .await;
+        super::stop_ros2(mirror).await;
+        served??;
         Ok(())
     })
 }

@@ -4,6 +4,7 @@
 use anyhow::Context;
 use clap::Args;
 use dqdmp_gateway::GatewayConfig;
+use dqdmp_ros2::Source;
 use dqdmp_runtime::{CommonArgs, Node};
 use dqdmp_skills::arms::{SimArms, ZenohArms};
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
@@ -28,6 +29,10 @@ pub struct UpArgs {
     /// wall clock), instead of running the arm service and streaming to it over Zenoh.
     #[arg(long)]
     pub sim_arms: bool,
+    /// Also publish poses, set-points, TCP poses and joint states as ROS 2 topics for
+    /// rmw_zenoh (`[ros2]` in the config).
+    #[arg(long)]
+    pub ros2: bool,
     /// Zenoh and config flags.
     #[command(flatten)]
     pub common: CommonArgs,
@@ -224,6 +229,13 @@ pub fn run(args: UpArgs) -> anyhow::Result<ExitCode> {
             args.sim_arms.then_some(true),
         )
         .await?;
+        let mirror = super::ros2_mirror(
+            &sys.node,
+            args.ros2,
+            "dqdmp",
+            &[Source::MocapPoses, Source::SetPoints, Source::ArmStates],
+        )
+        .await?;
         let mut gw: GatewayConfig = sys
             .node
             .file
@@ -247,6 +259,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<ExitCode> {
         .await;
         drop(ctx);
         shutdown.cancel();
+        super::stop_ros2(mirror).await;
         sys.stop().await?;
         served.context("gateway")?;
         Ok(ExitCode::SUCCESS)
