@@ -286,13 +286,10 @@ fn services_publish_ros2_topics_that_rmw_zenoh_would_accept() {
             } else {
                 ("geometry_msgs::msg::dds_::PoseStamped_", &pose_hash)
             };
-            let tail = format!(
-                "/MP/%/{}/{dds}/{hash}/::,10:,:,:,,",
-                topic.replace('/', "%")
-            );
+            let tail = format!("/{}/{dds}/{hash}/::,10:,:,:,,", topic.replace('/', "%"));
             assert!(
                 keys.iter()
-                    .any(|k| k.contains("/%dqdmp/") && k.ends_with(&tail)),
+                    .any(|k| k.contains("/MP/%/%dqdmp/") && k.ends_with(&tail)),
                 "no publisher token ending {tail}: {keys:?}"
             );
         }
