@@ -10,54 +10,12 @@
 use dqdmp_msgs::{Keys, PoseSample, SetPoint, decode_sample};
 use dqdmp_runtime::CancellationToken;
 use dqdmp_runtime::{ConfigFile, Node, free_local_port, loopback_settings};
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-const BIN: &str = env!("CARGO_BIN_EXE_dqdmp");
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-struct Proc(Option<Child>);
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if let Some(c) = &mut self.0 {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
-fn spawn(args: &[&str]) -> Proc {
-    let c = Command::new(BIN)
-        .args(args)
-        .env("RUST_LOG", "warn")
-        .stdin(Stdio::null())
-        .spawn()
-        .expect("spawn dqdmp");
-    Proc(Some(c))
-}
-
-/// SIGTERM, then wait up to `limit` for a clean exit.
-fn terminate(mut p: Proc, limit: Duration) -> bool {
-    let mut c = p.0.take().unwrap();
-    let _ = Command::new("kill")
-        .args(["-TERM", &c.id().to_string()])
-        .status();
-    let t0 = Instant::now();
-    while t0.elapsed() < limit {
-        if let Ok(Some(st)) = c.try_wait() {
-            return st.success();
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let _ = c.kill();
-    let _ = c.wait();
-    false
-}
+mod common;
+use common::{root, spawn, terminate};
 
 #[test]
 fn mocap_and_filter_processes_stream_to_rust_and_python_clients() {

@@ -12,53 +12,11 @@ use dqdmp_ros2::cdr::{Header, JointState, Pose, PoseStamped, RosMessage, Time};
 use dqdmp_ros2::graph::Attachment;
 use dqdmp_ros2::hash::{JOINT_STATE, POSE_STAMPED, rihs01};
 use dqdmp_runtime::{CancellationToken, ConfigFile, Node, free_local_port, loopback_settings};
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
-const BIN: &str = env!("CARGO_BIN_EXE_dqdmp");
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-struct Proc(Option<Child>);
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if let Some(c) = &mut self.0 {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
-fn spawn(args: &[&str]) -> Proc {
-    let c = Command::new(BIN)
-        .args(args)
-        .env("RUST_LOG", "warn")
-        .stdin(Stdio::null())
-        .spawn()
-        .expect("spawn dqdmp");
-    Proc(Some(c))
-}
-
-/// SIGTERM, then wait up to `limit` for a clean exit.
-fn terminate(mut p: Proc, limit: Duration) -> bool {
-    let mut c = p.0.take().unwrap();
-    let _ = Command::new("kill")
-        .args(["-TERM", &c.id().to_string()])
-        .status();
-    let t0 = Instant::now();
-    while t0.elapsed() < limit {
-        if let Ok(Some(st)) = c.try_wait() {
-            return st.success();
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let _ = c.kill();
-    let _ = c.wait();
-    false
-}
+mod common;
+use common::{Proc, root, spawn, terminate};
 
 /// `Some(python)` when the Python checks can run; `None` (after saying so) when they cannot.
 fn python() -> Option<String> {
