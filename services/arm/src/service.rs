@@ -803,18 +803,17 @@ fn control_loop(
                 }
                 starved_since = None;
                 c.step();
-                if c.tick % publish_every == 0 {
+                if c.tick.is_multiple_of(publish_every) {
                     Some([c.state(ArmSide::Right), c.state(ArmSide::Left)])
                 } else {
                     None
                 }
             };
             done += 1;
-            if let Some(states) = states {
-                if tx.try_send(states).is_err() {
+            if let Some(states) = states
+                && tx.try_send(states).is_err() {
                     dropped.inc();
                 }
-            }
         }
     }
 }

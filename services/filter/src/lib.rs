@@ -616,7 +616,7 @@ impl Loop {
                 // is visible without flooding the log at 100 Hz.
                 self.rejections += 1;
                 let n = self.rejections;
-                if n <= 10 || n % 1000 == 0 {
+                if n <= 10 || n.is_multiple_of(1000) {
                     tracing::warn!(arm = arm.name, error = %e, rejections = n, "sample rejected");
                 } else {
                     tracing::debug!(arm = arm.name, error = %e, "sample rejected");

@@ -819,7 +819,7 @@ impl SkillsApi for LocalSkills {
                 let mut c = lock(&counts);
                 let n = c.entry(arm.clone()).or_insert(0);
                 *n += 1;
-                if (*n - 1) % decimate != 0 {
+                if !(*n - 1).is_multiple_of(decimate) {
                     return;
                 }
                 let mut g = lock(&sink);

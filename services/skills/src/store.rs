@@ -188,7 +188,7 @@ fn decode_samples(blob: &[u8]) -> Result<Vec<Sample>, StoreError> {
         table: "demonstration_arms",
         reason,
     };
-    if blob.len() % 72 != 0 {
+    if !blob.len().is_multiple_of(72) {
         return Err(corrupt(format!("sample blob of {} bytes", blob.len())));
     }
     blob.chunks_exact(72)

@@ -282,7 +282,7 @@ fn run_method(
             continue;
         };
         steps += 1;
-        if steps % 10_000 == 0 {
+        if steps.is_multiple_of(10_000) {
             tracing::debug!(method = method.as_str(), steps, total, "filter experiment");
         }
         let o = original_at(original, out.t);
@@ -303,7 +303,7 @@ fn run_method(
             let d = fd - mean;
             mismatch = mismatch.max(d.w.norm()).max(d.v.norm());
         }
-        if cfg.trace_every > 0 && steps % cfg.trace_every as u64 == 0 {
+        if cfg.trace_every > 0 && steps.is_multiple_of(cfg.trace_every as u64) {
             trace.push(TracePoint {
                 t: out.t - t_first,
                 pose: out.pose,
