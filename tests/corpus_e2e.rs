@@ -32,7 +32,14 @@ fn get(addr: SocketAddr, path: &str) -> (u16, Value) {
 }
 
 fn post(addr: SocketAddr, path: &str, body: &Value) -> (u16, Value) {
-    raw(addr, "POST", path, Some(&bearer()), body.to_string().as_bytes()).unwrap()
+    raw(
+        addr,
+        "POST",
+        path,
+        Some(&bearer()),
+        body.to_string().as_bytes(),
+    )
+    .unwrap()
 }
 
 struct Up(Child);
@@ -64,7 +71,7 @@ impl Up {
 
 fn up_command(data: &std::path::Path, addr: SocketAddr) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_dqdmp"));
-    c.args(["up", "--sim-arms", "--data-dir"])
+    c.args(["up", "--data-dir"])
         .arg(data)
         .args(["--http-addr", &addr.to_string()])
         // The token from the environment: a flag would show in the process list.
@@ -188,7 +195,13 @@ fn corpus(demo: &str) -> Vec<Case> {
     ] {
         for a in &bad_auth {
             let mut c = coded(
-                case(&format!("{} {} auth {a:?}", route.0, route.1), route.0, route.1, b"{}", &[401]),
+                case(
+                    &format!("{} {} auth {a:?}", route.0, route.1),
+                    route.0,
+                    route.1,
+                    b"{}",
+                    &[401],
+                ),
                 "unauthorized",
             );
             c.auth = a.clone();
@@ -204,50 +217,166 @@ fn corpus(demo: &str) -> Vec<Case> {
         b.to_string().into_bytes()
     };
     for (what, extra, want, code) in [
-        ("basis 100000", json!({"basis": 100000}), &[422][..], Some("limit_exceeded")),
-        ("basis 1e9", json!({"basis": 1e9}), &[422], Some("limit_exceeded")),
-        ("basis 1e300", json!({"basis": 1e300}), &[422], Some("limit_exceeded")),
-        ("basis 4294967296", json!({"basis": 4294967296u64}), &[422], Some("limit_exceeded")),
+        (
+            "basis 100000",
+            json!({"basis": 100000}),
+            &[422][..],
+            Some("limit_exceeded"),
+        ),
+        (
+            "basis 1e9",
+            json!({"basis": 1e9}),
+            &[422],
+            Some("limit_exceeded"),
+        ),
+        (
+            "basis 1e300",
+            json!({"basis": 1e300}),
+            &[422],
+            Some("limit_exceeded"),
+        ),
+        (
+            "basis 4294967296",
+            json!({"basis": 4294967296u64}),
+            &[422],
+            Some("limit_exceeded"),
+        ),
         ("basis 1.5", json!({"basis": 1.5}), &[400], None),
         ("basis 0", json!({"basis": 0}), &[400], None),
         ("basis -3", json!({"basis": -3}), &[400], None),
         ("basis string", json!({"basis": "50"}), &[400], None),
-        ("k 1e300", json!({"k": 1e300}), &[422], Some("limit_exceeded")),
-        ("k 1e-300", json!({"k": 1e-300}), &[422], Some("limit_exceeded")),
+        (
+            "k 1e300",
+            json!({"k": 1e300}),
+            &[422],
+            Some("limit_exceeded"),
+        ),
+        (
+            "k 1e-300",
+            json!({"k": 1e-300}),
+            &[422],
+            Some("limit_exceeded"),
+        ),
         ("k -1", json!({"k": -1.0}), &[400], None),
-        ("alpha_s 1e9", json!({"alpha_s": 1e9}), &[422], Some("limit_exceeded")),
+        (
+            "alpha_s 1e9",
+            json!({"alpha_s": 1e9}),
+            &[422],
+            Some("limit_exceeded"),
+        ),
         ("alpha_s 0", json!({"alpha_s": 0.0}), &[400], None),
         ("method", json!({"method": "quantum"}), &[400], None),
-        ("no demonstration", json!({"demonstration": "demo-999999"}), &[404], None),
-        ("long name", json!({"name": "n".repeat(10_000)}), &[400], None),
-        ("odd name", json!({"name": "../../etc/passwd"}), &[400], None),
+        (
+            "no demonstration",
+            json!({"demonstration": "demo-999999"}),
+            &[404],
+            None,
+        ),
+        (
+            "long name",
+            json!({"name": "n".repeat(10_000)}),
+            &[400],
+            None,
+        ),
+        (
+            "odd name",
+            json!({"name": "../../etc/passwd"}),
+            &[400],
+            None,
+        ),
         ("wildcard name", json!({"name": "a/**"}), &[400], None),
-        ("unicode name", json!({"name": "ñame\u{202e}"}), &[400], None),
+        (
+            "unicode name",
+            json!({"name": "ñame\u{202e}"}),
+            &[400],
+            None,
+        ),
         ("empty name", json!({"name": ""}), &[400], None),
     ] {
-        let mut c = case(&format!("learn {what}"), "POST", "/v1/skills", &learn(extra), want);
+        let mut c = case(
+            &format!("learn {what}"),
+            "POST",
+            "/v1/skills",
+            &learn(extra),
+            want,
+        );
         c.code = code;
         v.push(c);
     }
     // Executions: huge, tiny, negative, mistyped τ; far starts and goals; bad versions.
     let pose = |x: f64| json!({"translation": [x, 0.0, 0.0], "rotation": [1.0, 0.0, 0.0, 0.0]});
     for (what, body, want, code) in [
-        ("tau 1e9", json!({"tau": 1e9}), &[422][..], Some("limit_exceeded")),
-        ("tau 1e308", json!({"tau": 1e308}), &[422], Some("limit_exceeded")),
-        ("tau 1e-300", json!({"tau": 1e-300}), &[422], Some("plan_rejected")),
-        ("tau 5e-324", json!({"tau": 5e-324}), &[422], Some("plan_rejected")),
+        (
+            "tau 1e9",
+            json!({"tau": 1e9}),
+            &[422][..],
+            Some("limit_exceeded"),
+        ),
+        (
+            "tau 1e308",
+            json!({"tau": 1e308}),
+            &[422],
+            Some("limit_exceeded"),
+        ),
+        (
+            "tau 1e-300",
+            json!({"tau": 1e-300}),
+            &[422],
+            Some("plan_rejected"),
+        ),
+        (
+            "tau 5e-324",
+            json!({"tau": 5e-324}),
+            &[422],
+            Some("plan_rejected"),
+        ),
         ("tau 0", json!({"tau": 0.0}), &[400], None),
         ("tau -1", json!({"tau": -1.0}), &[400], None),
         ("tau word", json!({"tau": "fast"}), &[400], None),
         ("tau array", json!({"tau": [1]}), &[400], None),
         ("start word", json!({"start": "elsewhere"}), &[400], None),
-        ("start far", json!({"start": {"transform": pose(1e9)}}), &[422], Some("limit_exceeded")),
-        ("start 100 m", json!({"start": {"transform": pose(100.0)}}), &[422], Some("limit_exceeded")),
-        ("goal far", json!({"goal": pose(1e6)}), &[422], Some("limit_exceeded")),
-        ("goal huge", json!({"goal": pose(1e300)}), &[422], Some("limit_exceeded")),
-        ("goal 5 m", json!({"goal": pose(5.0)}), &[422], Some("plan_rejected")),
-        ("goal non-unit", json!({"goal": {"translation": [0, 0, 0], "rotation": [2, 0, 0, 0]}}), &[400], None),
-        ("goal unknown arm", json!({"goal": {"elbow": pose(0.0)}}), &[400], None),
+        (
+            "start far",
+            json!({"start": {"transform": pose(1e9)}}),
+            &[422],
+            Some("limit_exceeded"),
+        ),
+        (
+            "start 100 m",
+            json!({"start": {"transform": pose(100.0)}}),
+            &[422],
+            Some("limit_exceeded"),
+        ),
+        (
+            "goal far",
+            json!({"goal": pose(1e6)}),
+            &[422],
+            Some("limit_exceeded"),
+        ),
+        (
+            "goal huge",
+            json!({"goal": pose(1e300)}),
+            &[422],
+            Some("limit_exceeded"),
+        ),
+        (
+            "goal 5 m",
+            json!({"goal": pose(5.0)}),
+            &[422],
+            Some("plan_rejected"),
+        ),
+        (
+            "goal non-unit",
+            json!({"goal": {"translation": [0, 0, 0], "rotation": [2, 0, 0, 0]}}),
+            &[400],
+            None,
+        ),
+        (
+            "goal unknown arm",
+            json!({"goal": {"elbow": pose(0.0)}}),
+            &[400],
+            None,
+        ),
         ("version 999", json!({"version": 999}), &[404], None),
         ("version -1", json!({"version": -1}), &[400], None),
     ] {
@@ -316,29 +445,59 @@ fn corpus(demo: &str) -> Vec<Case> {
     }
     // Recordings.
     for (what, body, want) in [
-        ("mocap without bodies", json!({"name": "r", "source": "mocap"}), &[400][..]),
-        ("three arms", json!({"name": "r", "arms": ["a", "b", "c"]}), &[400]),
+        (
+            "mocap without bodies",
+            json!({"name": "r", "source": "mocap"}),
+            &[400][..],
+        ),
+        (
+            "three arms",
+            json!({"name": "r", "arms": ["a", "b", "c"]}),
+            &[400],
+        ),
         ("odd arm", json!({"name": "r", "arms": ["a/b"]}), &[400]),
         ("empty name", json!({"name": " "}), &[400]),
         ("decimate -1", json!({"name": "r", "decimate": -1}), &[400]),
         ("source word", json!({"name": "r", "source": "tv"}), &[400]),
     ] {
-        v.push(case(&format!("recording {what}"), "POST", "/v1/recordings", body.to_string().as_bytes(), want));
+        v.push(case(
+            &format!("recording {what}"),
+            "POST",
+            "/v1/recordings",
+            body.to_string().as_bytes(),
+            want,
+        ));
     }
     // Unknown ids, odd and long path segments, bad queries, unknown routes and methods.
     let long = "x".repeat(8000);
     for (method, path, want) in [
-        ("POST", "/v1/recordings/rec-nope/stop".to_owned(), &[404][..]),
+        (
+            "POST",
+            "/v1/recordings/rec-nope/stop".to_owned(),
+            &[404][..],
+        ),
         ("GET", "/v1/executions/exec-999999".to_owned(), &[404]),
-        ("GET", "/v1/executions/exec-999999/events".to_owned(), &[404]),
-        ("POST", "/v1/executions/exec-999999/cancel".to_owned(), &[404]),
+        (
+            "GET",
+            "/v1/executions/exec-999999/events".to_owned(),
+            &[404],
+        ),
+        (
+            "POST",
+            "/v1/executions/exec-999999/cancel".to_owned(),
+            &[404],
+        ),
         ("GET", "/v1/demonstrations/demo-999999".to_owned(), &[404]),
         ("GET", "/v1/skills/nope".to_owned(), &[404]),
         ("DELETE", "/v1/skills/nope".to_owned(), &[404]),
         ("GET", "/v1/skills/nope/plot.svg".to_owned(), &[404]),
         ("GET", "/v1/skills/xyz?version=abc".to_owned(), &[400]),
         ("GET", "/v1/skills/xyz?version=-1".to_owned(), &[400]),
-        ("GET", "/v1/skills/xyz?version=99999999999".to_owned(), &[400]),
+        (
+            "GET",
+            "/v1/skills/xyz?version=99999999999".to_owned(),
+            &[400],
+        ),
         ("GET", "/v1/skills/xyz?version=999".to_owned(), &[404]),
         ("GET", "/v1/skills/xyz?what=1".to_owned(), &[400]),
         ("GET", "/v1/skills/%2e%2e".to_owned(), &[400, 404]),
@@ -351,7 +510,13 @@ fn corpus(demo: &str) -> Vec<Case> {
         ("PUT", "/v1/skills".to_owned(), &[405]),
         ("PATCH", "/v1/skills/xyz".to_owned(), &[405]),
     ] {
-        v.push(case(&format!("{method} {}", &path[..path.len().min(60)]), method, &path, b"", want));
+        v.push(case(
+            &format!("{method} {}", &path[..path.len().min(60)]),
+            method,
+            &path,
+            b"",
+            want,
+        ));
     }
     v
 }
@@ -367,18 +532,25 @@ fn the_bad_input_corpus_gets_4xx_and_changes_nothing() {
     let (s, d) = post(
         addr,
         "/v1/demonstrations",
-        &json!({"name": "xyz", "arms": {"right": {"format": "tum", "data": tum(300)}}}),
+        &json!({"name": "xyz", "arms": {"right": {"format": "tum", "data": tum(400)}}}),
     );
     assert_eq!(s, 201, "{d}");
     let demo = d["id"].as_str().unwrap().to_owned();
     let (s, k) = post(
         addr,
         "/v1/skills",
-        &json!({"name": "xyz", "demonstration": demo, "basis": 30, "k": 100.0, "alpha_s": 2.0}),
+        &json!({"name": "xyz", "demonstration": demo, "basis": 50, "k": 100.0, "alpha_s": 2.0}),
     );
     assert_eq!(s, 201, "{k}");
     // The scheme is case-insensitive.
-    let (s, _) = raw(addr, "GET", "/v1/skills", Some(&format!("bEaReR  {TOKEN}")), b"").unwrap();
+    let (s, _) = raw(
+        addr,
+        "GET",
+        "/v1/skills",
+        Some(&format!("bEaReR  {TOKEN}")),
+        b"",
+    )
+    .unwrap();
     assert_eq!(s, 200);
     let before = (get(addr, "/v1/skills"), get(addr, "/v1/demonstrations"));
     assert_eq!(before.0.0, 200);
@@ -389,7 +561,12 @@ fn the_bad_input_corpus_gets_4xx_and_changes_nothing() {
     for c in cases {
         let (s, v) = raw(addr, c.method, &c.path, c.auth.as_deref(), &c.body)
             .unwrap_or_else(|e| panic!("{}: no answer: {e}", c.what));
-        assert!(c.want.contains(&s), "{}: got {s}, want {:?}: {v}", c.what, c.want);
+        assert!(
+            c.want.contains(&s),
+            "{}: got {s}, want {:?}: {v}",
+            c.what,
+            c.want
+        );
         if s != 405 {
             assert!(
                 v["error"]["code"].is_string() && v["error"]["message"].is_string(),
@@ -401,20 +578,40 @@ fn the_bad_input_corpus_gets_4xx_and_changes_nothing() {
             assert_eq!(v["error"]["code"], code, "{}: {v}", c.what);
         }
         if c.what.starts_with("execute tau 1e-") {
-            assert!(v["error"]["min_tau"].as_f64().is_some_and(|t| t > 0.0), "{}: {v}", c.what);
-            assert!(v["error"]["message"].as_str().unwrap().contains("min_tau_floor"), "{v}");
+            assert!(
+                v["error"]["min_tau"].as_f64().is_some_and(|t| t > 0.0),
+                "{}: {v}",
+                c.what
+            );
+            assert!(
+                v["error"]["message"]
+                    .as_str()
+                    .unwrap()
+                    .contains("min_tau_floor"),
+                "{v}"
+            );
         }
         if c.what == "execute tau 1e9" || c.what == "learn basis 100000" {
             let m = v["error"]["message"].as_str().unwrap();
             assert!(m.contains("max_plan_s") || m.contains("max_basis"), "{m}");
         }
         if c.what == "demonstration 3 samples over 2e5 s" {
-            assert!(v["error"]["message"].as_str().unwrap().contains("max_demo_span_s"), "{v}");
+            assert!(
+                v["error"]["message"]
+                    .as_str()
+                    .unwrap()
+                    .contains("max_demo_span_s"),
+                "{v}"
+            );
         }
         assert!(up.alive(), "{}: the process died", c.what);
         let (rss, hwm) = up.rss_kb();
         peak = peak.max(hwm);
-        assert!(hwm < RSS_BOUND_KB, "{}: RSS {rss} kB, peak {hwm} kB", c.what);
+        assert!(
+            hwm < RSS_BOUND_KB,
+            "{}: RSS {rss} kB, peak {hwm} kB",
+            c.what
+        );
     }
     let after = (get(addr, "/v1/skills"), get(addr, "/v1/demonstrations"));
     assert_eq!(before, after, "the corpus changed stored state");
@@ -424,14 +621,14 @@ fn the_bad_input_corpus_gets_4xx_and_changes_nothing() {
 
     // Within the limits, a sparse demonstration over a long span learns at a cost set by its
     // samples: 3 samples over 3000 s with the most basis functions.
-    let sparse = "0 0.3 0 0.5 0 0 0 1\n1500 0.35 0.02 0.5 0 0 0.0998 0.995\n3000 0.4 0 0.5 0 0 0 1\n";
+    let sparse =
+        "0 0.3 0 0.5 0 0 0 1\n1500 0.35 0.02 0.5 0 0 0.0998 0.995\n3000 0.4 0 0.5 0 0 0 1\n";
     let (s, d) = post(
         addr,
         "/v1/demonstrations",
         &json!({"name": "sparse", "arms": {"right": {"format": "tum", "data": sparse}}}),
     );
     assert_eq!(s, 201, "{d}");
-    let t0 = Instant::now();
     let (s, k) = post(
         addr,
         "/v1/skills",
@@ -441,8 +638,7 @@ fn the_bad_input_corpus_gets_4xx_and_changes_nothing() {
     let (_, hwm) = up.rss_kb();
     assert!(hwm < RSS_BOUND_KB, "sparse learn: peak {hwm} kB");
     println!(
-        "3 samples over 3000 s, 1000 basis functions: learned in {:.2} s, peak RSS {} MB",
-        t0.elapsed().as_secs_f64(),
+        "3 samples over 3000 s, 1000 basis functions: learned, peak RSS {} MB",
         hwm / 1024
     );
 

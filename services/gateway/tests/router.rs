@@ -149,7 +149,14 @@ async fn health_version_and_auth() {
         let (s, _) = raw(&f, "GET", "/v1/skills", None, Some(ok)).await;
         assert_eq!(s, StatusCode::OK, "{ok:?}");
     }
-    for bad in ["Bearer s3cre", "Bearer s3crett", "Bearer", "Bearers3cret", "s3cret", ""] {
+    for bad in [
+        "Bearer s3cre",
+        "Bearer s3crett",
+        "Bearer",
+        "Bearers3cret",
+        "s3cret",
+        "",
+    ] {
         let (s, _) = raw(&f, "GET", "/v1/skills", None, Some(bad)).await;
         assert_eq!(s, StatusCode::UNAUTHORIZED, "{bad:?}");
     }
@@ -176,7 +183,11 @@ async fn a_request_over_the_timeout_is_408_and_the_service_stays_up() {
     let (left, right, _) = foam_at_arms(&f.link, 2.0);
     let body = json!({"name": "foam", "arms": {"left": {"format": "csv", "data": left}, "right": {"format": "csv", "data": right}}});
     let (s, v) = call(&f, "POST", "/v1/demonstrations", Some(body)).await;
-    assert_eq!((s, code(&v)), (StatusCode::REQUEST_TIMEOUT, "timeout"), "{v}");
+    assert_eq!(
+        (s, code(&v)),
+        (StatusCode::REQUEST_TIMEOUT, "timeout"),
+        "{v}"
+    );
     // Whatever is quick still answers.
     let (s, _) = call(&f, "GET", "/v1/health", None).await;
     assert_eq!(s, StatusCode::OK);
@@ -197,7 +208,13 @@ async fn event_streams_are_bounded_in_number_and_life() {
     let (_, d) = call(&f, "POST", "/v1/demonstrations", Some(json!({"name": "foam", "arms": {"left": {"format": "csv", "data": left}, "right": {"format": "csv", "data": right}}}))).await;
     let (s, sk) = call(&f, "POST", "/v1/skills", Some(json!({"name": "foam", "demonstration": d["id"], "basis": 30, "k": 25.0, "alpha_s": 0.1}))).await;
     assert_eq!(s, StatusCode::CREATED, "{sk}");
-    let (s, e) = call(&f, "POST", "/v1/skills/foam/executions", Some(json!({"tau": "auto"}))).await;
+    let (s, e) = call(
+        &f,
+        "POST",
+        "/v1/skills/foam/executions",
+        Some(json!({"tau": "auto"})),
+    )
+    .await;
     assert_eq!(s, StatusCode::ACCEPTED, "{e}");
     let id = e["id"].as_str().unwrap().to_owned();
     let req = || {
@@ -221,7 +238,10 @@ async fn event_streams_are_bounded_in_number_and_life() {
     .unwrap()
     .unwrap();
     let events = String::from_utf8(body.to_vec()).unwrap();
-    assert!(events.contains("event: progress") && !events.contains("event: done"), "{events}");
+    assert!(
+        events.contains("event: progress") && !events.contains("event: done"),
+        "{events}"
+    );
     let third = app(f.state.clone()).oneshot(req()).await.unwrap();
     assert_eq!(third.status(), StatusCode::OK);
     drop(third);

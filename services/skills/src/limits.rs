@@ -71,7 +71,9 @@ pub fn check_basis(n: u64) -> Result<(), ApiError> {
 
 fn check_range(name: &str, v: f64, (lo, hi): (f64, f64)) -> Result<(), ApiError> {
     if !(v.is_finite() && v > 0.0) {
-        return Err(ApiError::invalid(format!("{name} must be a positive number")));
+        return Err(ApiError::invalid(format!(
+            "{name} must be a positive number"
+        )));
     }
     if !(lo..=hi).contains(&v) {
         return Err(exceeded(format!(
@@ -187,10 +189,22 @@ mod tests {
         assert!(e.message.contains("max_basis = 1000"), "{}", e.message);
         assert!(check_k(100.0).is_ok());
         assert!(check_k(1e9).unwrap_err().message.contains("k_range"));
-        assert_eq!(check_k(f64::NAN).unwrap_err().code, ErrorCode::InvalidRequest);
-        assert!(check_alpha_s(1e-9).unwrap_err().message.contains("alpha_s_range"));
+        assert_eq!(
+            check_k(f64::NAN).unwrap_err().code,
+            ErrorCode::InvalidRequest
+        );
+        assert!(
+            check_alpha_s(1e-9)
+                .unwrap_err()
+                .message
+                .contains("alpha_s_range")
+        );
         let e = check_demo("right", 3, 2e5).unwrap_err();
-        assert!(e.message.contains("max_demo_span_s = 3600"), "{}", e.message);
+        assert!(
+            e.message.contains("max_demo_span_s = 3600"),
+            "{}",
+            e.message
+        );
         let e = check_demo("right", 3, 2e-4).unwrap_err();
         assert!(e.message.contains("min_demo_span_s"), "{}", e.message);
         assert!(check_demo("right", 3, 2.0).is_ok());
@@ -204,7 +218,11 @@ mod tests {
         let a = s.take("learns").unwrap();
         let _b = s.take("learns").unwrap();
         let e = s.take("learns").unwrap_err();
-        assert!(e.message.contains("max_concurrent_learns = 2"), "{}", e.message);
+        assert!(
+            e.message.contains("max_concurrent_learns = 2"),
+            "{}",
+            e.message
+        );
         drop(a);
         assert_eq!(s.used(), 1);
         assert!(s.take("learns").is_ok());

@@ -200,7 +200,7 @@ impl std::fmt::Display for PlanError {
             } => {
                 write!(
                     f,
-                    "tau = {tau} is below min_tau_floor = {floor}: the planned motion must last at \
+                    "tau = {tau:e} is below min_tau_floor = {floor:.4}: the planned motion must last at \
                      least one {} ms control step per basis function",
                     DT * 1e3
                 )?;
@@ -280,7 +280,7 @@ impl PlanInput {
         // Before anything is allocated from τ: the rollout below holds `duration / DT` poses.
         if !(duration <= limits::MAX_PLAN_S) {
             return Err(PlanError::Limit(format!(
-                "tau = {tau} makes a planned motion of {duration:.1} s, longer than max_plan_s = {} s \
+                "tau = {tau:e} makes a planned motion of {duration:e} s, longer than max_plan_s = {} s \
                  (the largest tau for this skill is {})",
                 limits::MAX_PLAN_S,
                 self.tau_ceiling()
@@ -484,10 +484,11 @@ impl PlanInput {
         }
         let k_from = ((from * TAU_GRID - 1e-9).ceil() as u64).max(1);
         let reason = |v: Option<(usize, usize, Violation)>| v.map(|(_, _, v)| v.to_string());
-        let cheap = match Self::smallest_passing(k_from, tau_max, |t| self.check(t, false).map(reason))? {
-            Ok(k) => k,
-            Err(r) => return Ok(Err(r)),
-        };
+        let cheap =
+            match Self::smallest_passing(k_from, tau_max, |t| self.check(t, false).map(reason))? {
+                Ok(k) => k,
+                Err(r) => return Ok(Err(r)),
+            };
         Ok(
             Self::smallest_passing(cheap, tau_max, |t| self.check(t, true).map(reason))?
                 .map(|k| k as f64 / TAU_GRID),

@@ -827,7 +827,10 @@ mod tests {
         let first = Store::open(dir.path()).unwrap();
         let e = Store::open(dir.path()).unwrap_err();
         assert!(matches!(e, StoreError::Locked { .. }), "{e}");
-        assert!(e.to_string().contains("in use by another dqdmp process"), "{e}");
+        assert!(
+            e.to_string().contains("in use by another dqdmp process"),
+            "{e}"
+        );
         drop(first);
         Store::open(dir.path()).unwrap();
     }

@@ -484,10 +484,24 @@ async fn skill_delete_plot_and_refusals_over_zenoh_match_in_process() {
     // Limits: over Zenoh the same refusal as in process, naming the limit, before any work.
     for (what, req) in [
         ("max_basis", learn(100_000)),
-        ("k_range", LearnRequest { k: Some(1e9), ..learn(20) }),
-        ("alpha_s_range", LearnRequest { alpha_s: Some(1e-9), ..learn(20) }),
+        (
+            "k_range",
+            LearnRequest {
+                k: Some(1e9),
+                ..learn(20)
+            },
+        ),
+        (
+            "alpha_s_range",
+            LearnRequest {
+                alpha_s: Some(1e-9),
+                ..learn(20)
+            },
+        ),
     ] {
-        let r = within(s.remote.learn("big", req.clone())).await.unwrap_err();
+        let r = within(s.remote.learn("big", req.clone()))
+            .await
+            .unwrap_err();
         let l = within(s.local.learn("big", req)).await.unwrap_err();
         assert_eq!(r.code, ErrorCode::LimitExceeded, "{r}");
         assert!(r.message.contains(what), "{}", r.message);
@@ -503,7 +517,9 @@ async fn skill_delete_plot_and_refusals_over_zenoh_match_in_process() {
             start: Start::Current,
             goals: vec![],
         };
-        let r = within(s.remote.execute("foam", req.clone())).await.unwrap_err();
+        let r = within(s.remote.execute("foam", req.clone()))
+            .await
+            .unwrap_err();
         let l = within(s.local.execute("foam", req)).await.unwrap_err();
         assert_eq!(r.code, want, "{r}");
         assert!(r.message.contains(what), "{}", r.message);
@@ -584,7 +600,12 @@ async fn a_recording_whose_stop_fails_is_kept_and_stored_by_a_later_stop() {
     let e = within(s.remote.stop_recording(&rec.id)).await.unwrap_err();
     assert_eq!(e.code, ErrorCode::InvalidDemonstration, "{e}");
     assert!(e.message.contains("still recording"), "{}", e.message);
-    assert!(within(s.remote.list_demonstrations()).await.unwrap().is_empty());
+    assert!(
+        within(s.remote.list_demonstrations())
+            .await
+            .unwrap()
+            .is_empty()
+    );
     for k in 2..40 {
         put_setpoint(&publisher, k, &moving(k)).await;
     }
@@ -594,7 +615,11 @@ async fn a_recording_whose_stop_fails_is_kept_and_stored_by_a_later_stop() {
     let samples = &got.arms[0].1;
     // Both samples from before the failed stop are in, first of all.
     assert_eq!((samples[0].t, samples[1].t), (0.0, 0.01));
-    assert!(samples.len() >= 20 && samples.len() <= 40, "{}", samples.len());
+    assert!(
+        samples.len() >= 20 && samples.len() <= 40,
+        "{}",
+        samples.len()
+    );
     assert_eq!(
         code(within(s.remote.stop_recording(&rec.id)).await),
         ErrorCode::NotFound

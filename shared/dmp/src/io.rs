@@ -779,8 +779,11 @@ mod tests {
             matches!(e, IoError::NonIncreasingTime { line: 2, .. }),
             "{e}"
         );
-        let e = parse("1 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 1\n", Format::Tum)
-            .unwrap_err();
+        let e = parse(
+            "1 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 1\n",
+            Format::Tum,
+        )
+        .unwrap_err();
         assert!(
             matches!(e, IoError::NonIncreasingTime { line: 2, .. }),
             "{e}"

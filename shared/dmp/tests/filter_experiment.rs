@@ -189,7 +189,10 @@ fn a_recording_with_a_duplicated_timestamp_runs_with_the_duplicate_dropped() {
         }
     }
     let rec = io::parse(&out, io::Format::Tum).expect("parse");
-    assert_eq!((rec.dropped, rec.dropped_lines.clone()), (1, vec![dup_line]));
+    assert_eq!(
+        (rec.dropped, rec.dropped_lines.clone()),
+        (1, vec![dup_line])
+    );
     let samples = rec.first_track().expect("track").samples();
     assert_eq!(samples.len(), recording().len());
     assert!(samples.iter().all(|s| s.pose.translation().x < 5.0));
