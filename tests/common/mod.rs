@@ -1,12 +1,15 @@
-//! What the end-to-end tests share: a free port and a minimal HTTP/1.1 client (one request
-//! per connection, the body sent as given), so the tests need no HTTP crate.
+//! What the end-to-end tests share: the real `dqdmp` binary as a child process, a free port
+//! and a minimal HTTP/1.1 client (one request per connection, the body sent as given, so a
+//! test can send bytes no HTTP crate would).
 
 #![allow(dead_code, clippy::unwrap_used)]
 
 use serde_json::Value;
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
-use std::time::Duration;
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
 
 /// A port free on loopback now.
 pub fn free_port() -> u16 {
@@ -92,4 +95,48 @@ pub fn tum(lines: usize) -> String {
         out.push('\n');
     }
     out
+}
+
+pub const BIN: &str = env!("CARGO_BIN_EXE_dqdmp");
+
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+pub struct Proc(pub Option<Child>);
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(c) = &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+pub fn spawn(args: &[&str]) -> Proc {
+    let c = Command::new(BIN)
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .stdin(Stdio::null())
+        .spawn()
+        .expect("spawn dqdmp");
+    Proc(Some(c))
+}
+
+/// SIGTERM, then wait up to `limit` for a clean exit.
+pub fn terminate(mut p: Proc, limit: Duration) -> bool {
+    let mut c = p.0.take().unwrap();
+    let _ = Command::new("kill")
+        .args(["-TERM", &c.id().to_string()])
+        .status();
+    let t0 = Instant::now();
+    while t0.elapsed() < limit {
+        if let Ok(Some(st)) = c.try_wait() {
+            return st.success();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = c.kill();
+    let _ = c.wait();
+    false
 }

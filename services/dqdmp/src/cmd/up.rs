@@ -4,6 +4,7 @@
 use anyhow::Context;
 use clap::Args;
 use dqdmp_gateway::GatewayConfig;
+use dqdmp_ros2::Source;
 use dqdmp_runtime::{CommonArgs, Node};
 use dqdmp_skills::arms::{SimArms, ZenohArms};
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
@@ -28,6 +29,10 @@ pub struct UpArgs {
     /// wall clock), instead of running the arm service and streaming to it over Zenoh.
     #[arg(long)]
     pub sim_arms: bool,
+    /// Also publish poses, set-points, TCP poses and joint states as ROS 2 topics for
+    /// rmw_zenoh (`[ros2]` in the config).
+    #[arg(long)]
+    pub ros2: bool,
     /// Zenoh and config flags.
     #[command(flatten)]
     pub common: CommonArgs,
@@ -126,15 +131,18 @@ impl Embedded {
             .section("skills")
             .context("reading the [skills] section")?;
         scfg.data_dir = data_dir;
+        let mut zenoh_arms = None;
         let link: Arc<dyn dqdmp_skills::arms::ArmLink> = if let Some(realtime) = direct_arms {
             Arc::new(SimArms::new(arms, realtime).map_err(anyhow::Error::msg)?)
         } else {
-            Arc::new(
+            let z = Arc::new(
                 ZenohArms::new(&node.session, &node.keys, arms)
                     .await
                     .map_err(anyhow::Error::msg)
                     .context("connecting to the arms")?,
-            )
+            );
+            zenoh_arms = Some(z.clone());
+            z
         };
         let skills = Skills::open(scfg, link, Some((node.session.clone(), node.keys.clone())))
             .map_err(|e| anyhow::anyhow!("{e}"))
@@ -143,16 +151,25 @@ impl Embedded {
             .service("skills")
             .await
             .context("declaring the skills service")?;
+        if let Some(z) = &zenoh_arms {
+            z.count_in(&ctx.health);
+        }
         let api: Arc<dyn dqdmp_skills::api::SkillsApi> = Arc::new(LocalSkills(skills.clone()));
         let (session, keys) = (node.session.clone(), node.keys.clone());
         tasks.push((
             "skills",
             tokio::spawn(async move {
                 let _ctx = &ctx;
-                dqdmp_skills::queryable::serve(api, session, keys, ctx.shutdown.clone())
-                    .await
-                    .map_err(anyhow::Error::msg)
-                    .context("skills queryables")
+                dqdmp_skills::queryable::serve_counted(
+                    api,
+                    session,
+                    keys,
+                    ctx.shutdown.clone(),
+                    &ctx.health,
+                )
+                .await
+                .map_err(anyhow::Error::msg)
+                .context("skills queryables")
             }),
         ));
         Ok(Self {
@@ -207,7 +224,9 @@ impl Embedded {
 }
 
 /// Runs `dqdmp up` until Ctrl-C or SIGTERM.
-pub fn run(args: UpArgs) -> anyhow::Result<ExitCode> {
+pub fn run(mut args: UpArgs) -> anyhow::Result<ExitCode> {
+    // Everything runs in this process: no Zenoh endpoint unless asked for.
+    args.common.isolated_by_default = true;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -222,6 +241,13 @@ pub fn run(args: UpArgs) -> anyhow::Result<ExitCode> {
             args.data_dir.clone(),
             None,
             args.sim_arms.then_some(true),
+        )
+        .await?;
+        let mirror = super::ros2_mirror(
+            &sys.node,
+            args.ros2,
+            "dqdmp",
+            &[Source::MocapPoses, Source::SetPoints, Source::ArmStates],
         )
         .await?;
         let mut gw: GatewayConfig = sys
@@ -247,6 +273,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<ExitCode> {
         .await;
         drop(ctx);
         shutdown.cancel();
+        super::stop_ros2(mirror).await;
         sys.stop().await?;
         served.context("gateway")?;
         Ok(ExitCode::SUCCESS)
