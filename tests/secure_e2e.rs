@@ -197,7 +197,8 @@ fn tum(lines: usize) -> String {
 
 fn forged_command() -> ArmCommand {
     ArmCommand {
-        owner: "viewer".into(),
+        // A token it never got: a forged lease.
+        token: dqdmp_msgs::LeaseToken::from_bytes([7; 16]),
         // The largest sequence: accepted, it would lock every real owner out.
         sequence: u64::MAX,
         time_ns: dqdmp_msgs::unix_ns(),
@@ -432,7 +433,13 @@ async fn secure_layout_roles_do_their_jobs_and_nothing_else() {
         );
     }
     // The server's list holds the real demonstration only, nothing the viewer forged.
-    let listed = get(&server, None, Duration::from_secs(5)).await;
+    let listed = get(
+        &server,
+        "dqdmp/demonstrations/*",
+        None,
+        Duration::from_secs(5),
+    )
+    .await;
     assert!(!listed.is_empty());
     for r in &listed {
         let b = r.as_ref().unwrap();

@@ -811,9 +811,10 @@ fn control_loop(
             };
             done += 1;
             if let Some(states) = states
-                && tx.try_send(states).is_err() {
-                    dropped.inc();
-                }
+                && tx.try_send(states).is_err()
+            {
+                dropped.inc();
+            }
         }
     }
 }

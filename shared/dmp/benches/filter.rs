@@ -58,7 +58,7 @@ impl Driver {
     #[inline]
     fn step(&mut self) {
         self.k += 1;
-        if self.k % 10 == 0 {
+        if self.k.is_multiple_of(10) {
             let i = (self.k / 10) % self.track.len();
             // Stamped with the filter clock, so the loop can run for ever.
             let now = self.f.now().unwrap_or(0.0);

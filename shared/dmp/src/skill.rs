@@ -304,13 +304,14 @@ struct ArmTargets {
 
 fn check_fit(fit: &Fit) -> Result<(), DmpError> {
     if let Fit::LeastSquares { lambda } = *fit
-        && !(lambda.is_finite() && lambda >= 0.0) {
-            return Err(DmpError::InvalidParameter {
-                name: "lambda",
-                value: lambda,
-                reason: "must be finite and >= 0",
-            });
-        }
+        && !(lambda.is_finite() && lambda >= 0.0)
+    {
+        return Err(DmpError::InvalidParameter {
+            name: "lambda",
+            value: lambda,
+            reason: "must be finite and >= 0",
+        });
+    }
     Ok(())
 }
 
