@@ -205,8 +205,29 @@ async fn auto_runs_at_exactly_the_tau_a_refusal_names() {
     assert_eq!(done.state, ExecutionState::Succeeded, "{}", done.message);
     assert_eq!(report(&done)["tau"].as_f64().unwrap(), m);
 
-    // The explicit value passes the check too, from the same (ready) start.
-    let (api, _link) = open(dir.path());
+    // The explicit value passes the check too, from the same (ready) start: a new service on
+    // the same data directory, once the first has let it go (its execution threads may hold
+    // it a moment longer than the final status takes to appear).
+    drop((api, link));
+    let mut reopened = None;
+    for _ in 0..100 {
+        let link = Arc::new(SimArms::new(DualArmConfig::default(), false).unwrap());
+        let cfg = SkillsConfig {
+            data_dir: dir.path().to_owned(),
+            ..SkillsConfig::default()
+        };
+        match Skills::open(cfg, link.clone(), None) {
+            Ok(s) => {
+                reopened = Some((LocalSkills(s), link));
+                break;
+            }
+            Err(e) => {
+                assert!(e.message.contains("in use"), "{e}");
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+        }
+    }
+    let (api, _link) = reopened.expect("the first service released the data directory");
     let explicit = within(api.execute("foam", request(Tau::Value(m))))
         .await
         .unwrap();
