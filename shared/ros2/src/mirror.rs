@@ -1,7 +1,7 @@
 //! The mirror: dqdmp samples a service publishes, republished as ROS 2 topics on the same Zenoh
 //! session, with the node and publisher liveliness tokens rmw_zenoh's graph discovery reads.
 //!
-//! Only samples published by this session are mirrored (`Locality::SessionLocal`), so two
+//! Only samples published by this process's own Zenoh connection are mirrored (`Locality::SessionLocal`), so two
 //! mirrors on one network never republish each other's data. Publishers are declared when the
 //! first sample of a body or arm arrives; `joint_states` is declared at start.
 

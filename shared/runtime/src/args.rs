@@ -62,7 +62,7 @@ pub struct CommonArgs {
     /// Zenoh mode.
     #[arg(long, value_enum, env = "DQDMP_MODE")]
     pub mode: Option<Mode>,
-    /// Endpoint(s) to connect to, e.g. `tcp/10.0.0.1:7447` (repeat or comma-separate).
+    /// Endpoint(s) to connect to, e.g. `tcp/198.51.100.1:7447` (repeat or comma-separate).
     #[arg(long, env = "DQDMP_CONNECT", value_delimiter = ',')]
     pub connect: Vec<String>,
     /// Endpoint(s) to listen on (default loopback only: `tcp/127.0.0.1:0`, router `:7447`;
@@ -418,14 +418,14 @@ mod tests {
     #[test]
     fn flags_override_the_file() {
         let file = ConfigFile::parse(
-            "[session]\nmode = \"client\"\nconnect = [\"tcp/10.0.0.1:7447\"]\nnamespace = \"lab\"\n\
+            "[session]\nmode = \"client\"\nconnect = [\"tcp/198.51.100.1:7447\"]\nnamespace = \"lab\"\n\
              shutdown_timeout_ms = 500\n[mocap]\nanything = 1\n",
             None,
         )
         .unwrap();
         let from_file = CommonArgs::default().resolve(&file).unwrap();
         assert_eq!(from_file.mode, Mode::Client);
-        assert_eq!(from_file.connect, vec!["tcp/10.0.0.1:7447"]);
+        assert_eq!(from_file.connect, vec!["tcp/198.51.100.1:7447"]);
         assert_eq!(from_file.namespace, "lab");
         assert_eq!(from_file.shutdown_timeout, Duration::from_millis(500));
         let cli = Cli::try_parse_from([
