@@ -83,7 +83,10 @@ fn spawn(dir: &Path, name: &str, args: &[&str]) -> Proc {
     let log = dir.join(format!("{name}.log"));
     let child = Command::new(env!("CARGO_BIN_EXE_dqdmp"))
         .args(args)
-        .env("RUST_LOG", "warn")
+        .env(
+            "RUST_LOG",
+            std::env::var("DQDMP_SECURE_LOG").unwrap_or_else(|_| "warn".into()),
+        )
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(&log).unwrap())
         .spawn()
@@ -108,6 +111,20 @@ async fn open(config: zenoh::Config) -> zenoh::Result<zenoh::Session> {
     tokio::time::timeout(Duration::from_secs(20), zenoh::open(config))
         .await
         .map_err(|_| zenoh::Error::from("timed out opening the session"))?
+}
+
+/// A subscriber that keeps only the newest samples. A test that stops reading a default
+/// (FIFO) subscriber fills its channel, which blocks the session's receive path: its later
+/// query replies never arrive and the router drops the link, so a denial would be
+/// indistinguishable from a stalled client.
+async fn ring(
+    s: &zenoh::Session,
+    key: &str,
+) -> zenoh::pubsub::Subscriber<zenoh::handlers::RingChannelHandler<zenoh::sample::Sample>> {
+    s.declare_subscriber(key)
+        .with(zenoh::handlers::RingChannel::new(64))
+        .await
+        .unwrap()
 }
 
 /// Every reply of a `get` as `Ok(payload)` / `Err(payload)`.
@@ -148,13 +165,22 @@ async fn arm_command_counters(server: &zenoh::Session) -> u64 {
 
 async fn arm_state(server: &zenoh::Session, arm: &str) -> ArmState {
     let key = format!("dqdmp/arm/{arm}/control/state");
-    let replies = get(server, &key, None, Duration::from_secs(5)).await;
-    match replies.first() {
-        Some(Ok(b)) => match decode::<ArmControlReply>(b).unwrap() {
-            ArmControlReply::State(s) => *s,
-            other => panic!("not a state: {other:?}"),
-        },
-        other => panic!("no control/state reply for {arm}: {other:?}"),
+    // An empty answer means the router knew no arm queryable at that instant (a client link
+    // re-established under load): ask again within the deadline, and say so.
+    let t0 = Instant::now();
+    loop {
+        let replies = get(server, &key, None, Duration::from_secs(5)).await;
+        match replies.first() {
+            Some(Ok(b)) => match decode::<ArmControlReply>(b).unwrap() {
+                ArmControlReply::State(s) => return *s,
+                other => panic!("not a state: {other:?}"),
+            },
+            None if t0.elapsed() < LONG => {
+                println!("control/state for {arm}: no queryable answered yet, asking again");
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+            other => panic!("no control/state reply for {arm}: {other:?}"),
+        }
     }
 }
 
@@ -209,17 +235,8 @@ async fn secure_layout_roles_do_their_jobs_and_nothing_else() {
         println!("skipped secure_layout_roles_do_their_jobs_and_nothing_else: openssl not found");
         return;
     }
-    // Known open fault: through the access-controlled router the server role's queries to the
-    // robot role's queryables can go unanswered (seen as a local `Timeout`), and the run then
-    // waits out its positive control. Opt in until that is found.
-    if std::env::var_os("DQDMP_SECURE_FULL").is_none() {
-        println!(
-            "skipped secure_layout_roles_do_their_jobs_and_nothing_else: server-to-robot queries \
-             through the secure router can time out (open fault); set DQDMP_SECURE_FULL=1 to run it"
-        );
-        return;
-    }
-    let tmp = tempfile::tempdir().unwrap();
+    let mut tmp = tempfile::tempdir().unwrap();
+    tmp.disable_cleanup(std::env::var_os("DQDMP_SECURE_KEEP").is_some());
     let dir = tmp.path().join("certs");
     let port = free_port();
     let listen = format!("tls/127.0.0.1:{port}");
@@ -305,12 +322,35 @@ async fn secure_layout_roles_do_their_jobs_and_nothing_else() {
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
 
+    // ... and one health probe on every health key is answered by every service of every
+    // role (the router forwards a wildcard query only where a rule includes it).
+    let t0 = Instant::now();
+    loop {
+        let replies = server
+            .get("dqdmp/@health/**")
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .timeout(Duration::from_secs(5))
+            .await
+            .unwrap();
+        let mut answered = BTreeSet::new();
+        while let Ok(r) = replies.recv_async().await {
+            if let Ok(s) = r.result() {
+                answered.insert(s.key_expr().as_str().split('/').nth(2).unwrap().to_owned());
+            }
+        }
+        if ["arm", "mocap", "skills", "gateway"]
+            .iter()
+            .all(|s| answered.contains(*s))
+        {
+            break;
+        }
+        assert!(t0.elapsed() < LONG, "health answered by: {answered:?}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+
     // mocap → viewer: poses; robot → viewer: arm states.
-    let poses = viewer.declare_subscriber("dqdmp/mocap/**").await.unwrap();
-    let states = viewer
-        .declare_subscriber("dqdmp/arm/*/state")
-        .await
-        .unwrap();
+    let poses = ring(&viewer, "dqdmp/mocap/**").await;
+    let states = ring(&viewer, "dqdmp/arm/*/state").await;
     let pose = tokio::time::timeout(LONG, poses.recv_async())
         .await
         .unwrap()
@@ -388,8 +428,11 @@ async fn secure_layout_roles_do_their_jobs_and_nothing_else() {
         arm_state(&server, "left").await.refused_commands,
         arm_state(&server, "right").await.refused_commands,
     );
+    // Remote samples only: the viewer's own puts below reach its local subscriber.
     let snoop = viewer
         .declare_subscriber("dqdmp/arm/*/command")
+        .allowed_origin(zenoh::sample::Locality::Remote)
+        .with(zenoh::handlers::RingChannel::new(64))
         .await
         .unwrap();
     let forged_demo = viewer
@@ -411,10 +454,7 @@ async fn secure_layout_roles_do_their_jobs_and_nothing_else() {
     }
     let mut forged_state = left.clone();
     forged_state.sequence = u64::MAX;
-    let server_states = server
-        .declare_subscriber("dqdmp/arm/left/state")
-        .await
-        .unwrap();
+    let server_states = ring(&server, "dqdmp/arm/left/state").await;
     viewer
         .put("dqdmp/arm/left/state", encode(&forged_state).unwrap())
         .encoding(encoding::<ArmState>())
@@ -444,6 +484,20 @@ async fn secure_layout_roles_do_their_jobs_and_nothing_else() {
             "the viewer got replies on {key}: {answered:?}"
         );
     }
+    // Those timeouts are the router's denials, not a stalled viewer: its session still
+    // receives fresh poses.
+    while poses.try_recv().unwrap().is_some() {}
+    let fresh = tokio::time::timeout(LONG, poses.recv_async())
+        .await
+        .expect("the viewer still receives poses after its denied queries")
+        .unwrap();
+    let fresh: PoseSample = dqdmp_msgs::decode_sample(&fresh).unwrap();
+    assert!(
+        fresh.sequence > p.sequence,
+        "{} after {}",
+        fresh.sequence,
+        p.sequence
+    );
     // The server's list holds the real demonstration only, nothing the viewer forged.
     let listed = get(
         &server,
@@ -582,10 +636,7 @@ async fn anonymous_tcp_clients_get_the_viewers_rights_only() {
     let anon = open(anon_cfg).await.unwrap();
 
     // The robot role stands in for the arm: its command subscriber and control queryable.
-    let commands = robot
-        .declare_subscriber("dqdmp/arm/*/command")
-        .await
-        .unwrap();
+    let commands = ring(&robot, "dqdmp/arm/*/command").await;
     let _control = robot
         .declare_queryable("dqdmp/arm/*/control/*")
         .callback(|q| {
@@ -593,7 +644,7 @@ async fn anonymous_tcp_clients_get_the_viewers_rights_only() {
         })
         .await
         .unwrap();
-    let poses = anon.declare_subscriber("dqdmp/mocap/**").await.unwrap();
+    let poses = ring(&anon, "dqdmp/mocap/**").await;
     // Read-only: the poses reach the anonymous client (declarations take a moment to travel,
     // so publish until one arrives).
     let t0 = Instant::now();

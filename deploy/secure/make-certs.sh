@@ -158,7 +158,11 @@ health() { # id, services: the liveliness token and health queryable of each ser
         keys="$keys${keys:+, }\"$R/@health/$s/*\""
     done
     token "$id-health" "$keys"
-    serve "$id-health" "$keys"
+    # Declaring the queryable and replying stay on the role's own keys; the queries it may
+    # receive cover every health key, because the router only forwards a query on a key the
+    # rule includes, and a health probe asks for all of them at once (dqdmp/@health/**).
+    rule "$id-health-serve" '"declare_queryable", "reply"' '"ingress"' "$keys"
+    rule "$id-health-queries" '"query"' '"egress"' "$HEALTH_ALL"
 }
 
 POSES="\"$R/mocap/**\""
