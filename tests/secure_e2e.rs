@@ -184,6 +184,38 @@ async fn arm_state(server: &zenoh::Session, arm: &str) -> ArmState {
     }
 }
 
+/// Waits until every one of `services` answers on `<root>/@health/**`: by its liveliness
+/// token, or by its health queryable.
+async fn wait_for_services(s: &zenoh::Session, tokens: bool, services: &[&str]) {
+    let t0 = Instant::now();
+    loop {
+        let replies = if tokens {
+            s.liveliness()
+                .get("dqdmp/@health/**")
+                .timeout(Duration::from_secs(2))
+                .await
+        } else {
+            s.get("dqdmp/@health/**")
+                .consolidation(zenoh::query::ConsolidationMode::None)
+                .timeout(Duration::from_secs(5))
+                .await
+        }
+        .unwrap();
+        let mut seen = BTreeSet::new();
+        while let Ok(r) = replies.recv_async().await {
+            if let Ok(s) = r.result() {
+                seen.insert(s.key_expr().as_str().split('/').nth(2).unwrap().to_owned());
+            }
+        }
+        if services.iter().all(|s| seen.contains(*s)) {
+            return;
+        }
+        let what = if tokens { "tokens" } else { "health replies" };
+        assert!(t0.elapsed() < LONG, "{what} from: {seen:?}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
 /// GET over HTTP/1.1 (one request per connection, `Connection: close`).
 fn http_get(addr: SocketAddr, path: &str) -> std::io::Result<(u16, serde_json::Value)> {
     let mut s = TcpStream::connect_timeout(&addr, Duration::from_secs(2))?;
@@ -297,56 +329,16 @@ async fn secure_layout_roles_do_their_jobs_and_nothing_else() {
     let server = open(role_config(&dir, "server")).await.unwrap();
     let viewer = open(role_config(&dir, "viewer")).await.unwrap();
 
-    // The server role sees every service's liveliness token (the router's too).
-    let t0 = Instant::now();
-    loop {
-        let tokens = server
-            .liveliness()
-            .get("dqdmp/@health/**")
-            .timeout(Duration::from_secs(2))
-            .await
-            .unwrap();
-        let mut seen = BTreeSet::new();
-        while let Ok(r) = tokens.recv_async().await {
-            if let Ok(s) = r.result() {
-                seen.insert(s.key_expr().as_str().split('/').nth(2).unwrap().to_owned());
-            }
-        }
-        if ["arm", "mocap", "skills", "gateway", "router"]
-            .iter()
-            .all(|s| seen.contains(*s))
-        {
-            break;
-        }
-        assert!(t0.elapsed() < LONG, "services seen: {seen:?}");
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
-
+    // The server role sees every service's liveliness token (the router's too) ...
+    wait_for_services(
+        &server,
+        true,
+        &["arm", "mocap", "skills", "gateway", "router"],
+    )
+    .await;
     // ... and one health probe on every health key is answered by every service of every
     // role (the router forwards a wildcard query only where a rule includes it).
-    let t0 = Instant::now();
-    loop {
-        let replies = server
-            .get("dqdmp/@health/**")
-            .consolidation(zenoh::query::ConsolidationMode::None)
-            .timeout(Duration::from_secs(5))
-            .await
-            .unwrap();
-        let mut answered = BTreeSet::new();
-        while let Ok(r) = replies.recv_async().await {
-            if let Ok(s) = r.result() {
-                answered.insert(s.key_expr().as_str().split('/').nth(2).unwrap().to_owned());
-            }
-        }
-        if ["arm", "mocap", "skills", "gateway"]
-            .iter()
-            .all(|s| answered.contains(*s))
-        {
-            break;
-        }
-        assert!(t0.elapsed() < LONG, "health answered by: {answered:?}");
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
+    wait_for_services(&server, false, &["arm", "mocap", "skills", "gateway"]).await;
 
     // mocap → viewer: poses; robot → viewer: arm states.
     let poses = ring(&viewer, "dqdmp/mocap/**").await;
