@@ -9,13 +9,16 @@
 //!   act on the arm. States show the holder's label, never the token. The lease expires when
 //!   its holder sends nothing for [`ArmServiceConfig::lease_timeout_ms`]; the next holder then
 //!   starts from the current pose.
+//! - The arms, their leases, the state assembly and the `stop` reply are
+//!   [`dqdmp_panda::LeasedBench`], shared with the in-process arms of the skills service.
 //! - **Refused input changes nothing**: a command with another or no token, a stale sequence,
 //!   an undecodable packet or one for an arm in error is dropped and counted (`refused_commands`
 //!   in the state, `commands_refused` and one counter per reason in the health summary, a
 //!   rate-limited WARN line); it updates no sequence, refreshes no lease and latches no error.
 //!   Only the holder's own command (its token readable) whose pose is not a unit dual
 //!   quaternion stops the arm with `cartesian_position_motion_generator_invalid_frame`, as the
-//!   FCI does for an invalid frame from the controlling client.
+//!   FCI does for an invalid frame from the controlling client: it takes its place in the
+//!   stream and latches on its own tick, with its sequence in `ArmState::error_sequence`.
 //! - **Command timing**: the stream is sampled at 1 kHz: a command's `sequence` is its sample
 //!   index, and the arm executes it on the control tick that index names, through a jitter
 //!   buffer ([`crate::stream`], [`ArmServiceConfig::jitter_buffer_ms`]). A late or bursty
@@ -28,11 +31,13 @@
 //!   holds. A stream that keeps losing commands aborts with
 //!   `communication_constraints_violation` ([`ArmServiceConfig::min_command_success_rate`]).
 //! - **Control queryable** `<root>/arm/<arm>/control/<op>`: `state` (an [`ArmState`]
-//!   snapshot), `reset` (clear a latched error), `move_to_joints` ([`MoveToJoints`], refused
+//!   snapshot), `info` ([`ArmInfo`]: base pose, end effector, start configuration, stream
+//!   timing), `reset` (clear a latched error), `move_to_joints` ([`MoveToJoints`], refused
 //!   with `arm_leased` while a lease is held), `lease` (above), `stop` ([`StopRequest`]): the
 //!   lease holder ends its stream at once. The buffered commands are dropped and the arm brakes
 //!   to rest from the current tick with the watchdog's jerk-limited stop (no error latched),
-//!   and the lease is free. Without it a cancelled sender that streamed ahead would leave the
+//!   and the lease is free; the reply says what happened to the stream (never started,
+//!   stopped at a sequence after n commands, already ended or already failed). Without it a cancelled sender that streamed ahead would leave the
 //!   arm running up to `max_lead_ms` of buffered plan, then the watchdog. A stop with another
 //!   token is refused with `arm_leased`; with no lease held it is a no-op. The stopped lease's
 //!   commands still in flight are refused (its token is dead), and renewing it is refused with
@@ -48,15 +53,18 @@
 //! drops the late ticks (the simulated clock slips), rather than extrapolate ahead of the
 //! sender; only a current tick bridges a missing command.
 
-use crate::dual::{ArmSide, DualArm, DualArmConfig};
-use crate::error::ArmError;
-use crate::lease::{ArmLease, End, Ended, LeaseRefusal};
-use crate::sim::{ArmSnapshot, ArmStatus as SimStatus, SimArm};
+use crate::error::ServiceError;
 use crate::stream::{CommandStream, StreamConfig, StreamRefusal, TickCommand};
+use dqdmp_dq::Udq;
 use dqdmp_msgs::{
-    ArmCommand, ArmControlOp, ArmControlReply, ArmState, ArmStatus, DecodeError, ErrorReply, Key,
-    LeaseRequest, MoveToJoints, StopRequest, decode, decode_sample, encode, encoding,
+    ArmCommand, ArmControlOp, ArmControlReply, ArmInfo, ArmState, DecodeError, ErrorReply, Key,
+    LeaseRequest, LeaseToken, MoveToJoints, StopRequest, decode, decode_sample, encode, encoding,
 };
+use dqdmp_panda::bench::{CommandRefusal, MoveRefusal};
+use dqdmp_panda::lease::{End, Ended, LeaseRefusal};
+use dqdmp_panda::panda::CONTROL_PERIOD;
+use dqdmp_panda::sim::ArmStatus as SimStatus;
+use dqdmp_panda::{ArmError, ArmSide, DualArmConfig, LeasedBench, StreamView};
 use dqdmp_runtime::{Counter, Refusals, ServiceContext};
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -103,27 +111,6 @@ impl Default for ArmServiceConfig {
     }
 }
 
-/// Why the service could not run.
-#[derive(Debug, thiserror::Error)]
-#[non_exhaustive]
-pub enum ServiceError {
-    /// The configuration is invalid.
-    #[error("invalid arm configuration: {0}")]
-    Config(String),
-    /// The arms could not be built.
-    #[error(transparent)]
-    Arm(#[from] ArmError),
-    /// A key could not be built.
-    #[error(transparent)]
-    Key(#[from] dqdmp_msgs::KeyError),
-    /// Zenoh refused a declaration.
-    #[error("zenoh: {0}")]
-    Zenoh(String),
-    /// The control thread panicked.
-    #[error("control thread failed")]
-    ControlThread,
-}
-
 fn zerr(e: impl std::fmt::Display) -> ServiceError {
     ServiceError::Zenoh(e.to_string())
 }
@@ -146,11 +133,11 @@ impl Refused {
 
 #[derive(Debug)]
 struct Core {
-    bench: DualArm<SimArm>,
-    leases: [ArmLease; 2],
+    /// The arms, their leases and states: the rules shared with the in-process arms.
+    bench: LeasedBench,
     streams: [CommandStream; 2],
-    refused: [u64; 2],
-    sequence: [u64; 2],
+    /// The `info` reply of each arm.
+    info: [ArmInfo; 2],
     /// Control ticks run.
     tick: u64,
     /// Tick 0 of the control clock.
@@ -159,94 +146,71 @@ struct Core {
     slip: u64,
 }
 
-fn idx(side: ArmSide) -> usize {
-    match side {
-        ArmSide::Right => 0,
-        ArmSide::Left => 1,
-    }
-}
-
-/// The wire status of an arm.
-pub fn wire_status(s: &ArmSnapshot) -> ArmStatus {
-    if s.error.is_some() {
-        return ArmStatus::Error;
-    }
-    match s.status {
-        SimStatus::Idle => ArmStatus::Idle,
-        SimStatus::CartesianStreaming | SimStatus::JointStreaming => ArmStatus::Following,
-        SimStatus::JointMotion => ArmStatus::MovingJoints,
-        SimStatus::Stopping => ArmStatus::Stopping,
-    }
-}
-
 impl Core {
     /// The control clock now, in (fractional) ticks: tick `k` runs once this reaches `k`.
     fn clock(&self) -> f64 {
-        self.start.elapsed().as_secs_f64() / crate::panda::CONTROL_PERIOD - self.slip as f64
+        self.start.elapsed().as_secs_f64() / CONTROL_PERIOD - self.slip as f64
     }
 
-    fn state(&mut self, side: ArmSide) -> ArmState {
-        let i = idx(side);
-        let s = self.bench.arm(side).snapshot();
-        self.sequence[i] += 1;
-        ArmState {
-            sequence: self.sequence[i],
-            time_ns: dqdmp_msgs::unix_ns(),
-            pose: self.bench.to_world(side, &s.pose),
-            q: s.q,
-            dq: s.dq,
-            tracking_error_m: s.tracking_error_translation,
-            tracking_error_rad: s.tracking_error_rotation,
-            status: wire_status(&s),
-            error: s.error.as_ref().map(|v| v.error.name().to_owned()),
-            owner: self.leases[i].owner().map(str::to_owned),
-            refused_commands: self.refused[i],
-            stream_sequence: self.streams[i].position(),
-            stream: self.streams[i].stats(),
+    /// The arm's command stream as the bench sees it.
+    fn view(&self, side: ArmSide) -> StreamView {
+        let s = &self.streams[side.index()];
+        StreamView {
+            running: s.is_active(),
+            position: s.position(),
+            buffered: s.buffered(),
+            stats: s.stats(),
         }
     }
 
-    /// One command from the wire, into the arm's jitter buffer. A refused command changes no
-    /// state but the counters (merely late ones count in the stream statistics instead).
-    fn command(&mut self, side: ArmSide, cmd: &ArmCommand) -> Result<(), Refused> {
-        let i = idx(side);
+    fn state(&mut self, side: ArmSide) -> ArmState {
+        let view = self.view(side);
+        self.bench.state(side, &view, dqdmp_msgs::unix_ns())
+    }
+
+    /// One command from the wire (`pose` `None`: the holder's command with an invalid pose),
+    /// into the arm's jitter buffer. A refused command changes no state but the counters
+    /// (merely late ones count in the stream statistics instead).
+    fn command(
+        &mut self,
+        side: ArmSide,
+        token: &LeaseToken,
+        sequence: u64,
+        pose: Option<Udq>,
+    ) -> Result<(), Refused> {
         let now = self.clock();
-        let r = self.admit(side, cmd, now);
+        let r = self.admit(side, token, sequence, pose, now);
         match &r {
-            Ok(()) => self.leases[i].accepted(cmd.sequence, self.tick),
+            Ok(()) => self.bench.accepted(side, sequence, self.tick),
             Err(e) if e.kind == KIND_LATE => {}
-            Err(_) => self.refused[i] += 1,
+            Err(_) => self.bench.refused(side),
         }
         r
     }
 
-    fn admit(&mut self, side: ArmSide, cmd: &ArmCommand, now: f64) -> Result<(), Refused> {
-        let i = idx(side);
-        self.leases[i]
-            .check(&cmd.token, cmd.sequence)
+    fn admit(
+        &mut self,
+        side: ArmSide,
+        token: &LeaseToken,
+        sequence: u64,
+        pose: Option<Udq>,
+        now: f64,
+    ) -> Result<(), Refused> {
+        let i = side.index();
+        self.bench
+            .admit(side, token, sequence, self.streams[i].is_active())
             .map_err(|e| match e {
-                LeaseRefusal::Stale { .. } => Refused::new("commands_refused_stale", e.to_string()),
-                _ => Refused::new("commands_refused_lease", e.to_string()),
+                CommandRefusal::Lease(LeaseRefusal::Stale { .. }) => {
+                    Refused::new("commands_refused_stale", e.to_string())
+                }
+                CommandRefusal::Lease(_) => Refused::new("commands_refused_lease", e.to_string()),
+                _ => Refused::new("commands_refused_arm", e.to_string()),
             })?;
-        let arm = self.bench.arm(side);
-        if let Some(v) = arm.error() {
-            return Err(Refused::new(
-                "commands_refused_arm",
-                format!("error latched until reset: {v}"),
-            ));
-        }
-        if !self.streams[i].is_active()
-            && !matches!(
-                arm.status(),
-                SimStatus::Idle | SimStatus::CartesianStreaming
-            )
-        {
-            return Err(Refused::new(
-                "commands_refused_arm",
-                format!("arm is busy ({:?})", arm.status()),
-            ));
-        }
-        match self.streams[i].push(cmd.sequence, cmd.pose, now) {
+        let pushed = match pose {
+            Some(p) => self.streams[i].push(sequence, p, now),
+            None => self.streams[i].push_invalid(sequence, now),
+        };
+        match pushed {
             Ok(()) => Ok(()),
             Err(e @ StreamRefusal::Late { .. }) => Err(Refused::new(KIND_LATE, e.to_string())),
             Err(e) => Err(Refused::new("commands_refused_stream", e.to_string())),
@@ -259,8 +223,8 @@ impl Core {
         side: ArmSide,
         req: &LeaseRequest,
     ) -> Result<dqdmp_msgs::LeaseGrant, LeaseRefusal> {
-        let i = idx(side);
-        let (grant, new) = self.leases[i].grant(req, self.tick)?;
+        let i = side.index();
+        let (grant, new) = self.bench.grant(side, req, self.tick)?;
         if new {
             // Whatever the previous holder left is over; this lease's first command starts
             // a new stream from the pose the arm stands at.
@@ -279,36 +243,37 @@ impl Core {
     fn step(&mut self) {
         let tick = self.tick + 1;
         for side in ArmSide::BOTH {
-            let i = idx(side);
+            let i = side.index();
             match self.streams[i].next(tick) {
                 Ok(TickCommand::Execute { pose, bridged }) => {
-                    let r = self.bench.command_pose_world(
-                        side,
-                        &pose.to_array(),
-                        crate::panda::CONTROL_PERIOD,
-                    );
+                    let seq = self.streams[i].position().unwrap_or_default();
+                    let r = self.bench.execute(side, seq, &pose.to_array(), bridged);
                     if let Err(e) = r {
-                        self.refused[i] += 1;
+                        self.bench.refused(side);
                         self.streams[i].end();
                         tracing::debug!(arm = side.name(), bridged, error = %e, "streamed command refused");
                     }
                 }
-                Ok(TickCommand::Stop) => self.bench.arm_mut(side).watchdog_stop(),
+                Ok(TickCommand::InvalidFrame { sequence }) => {
+                    self.bench
+                        .invalid_frame(side, sequence, "the pose is not a unit dual quaternion");
+                }
+                Ok(TickCommand::Stop) => self.bench.watchdog_stop(side),
                 Ok(TickCommand::Idle) => {}
-                Err(v) => {
-                    tracing::warn!(arm = side.name(), error = %v, "command stream aborted");
-                    self.bench.arm_mut(side).raise(v);
+                Err(a) => {
+                    tracing::warn!(arm = side.name(), error = %a, "command stream aborted");
+                    self.bench.raise(side, Some(a.sequence), a.violation);
                 }
             }
         }
         self.bench.step();
         self.tick = tick;
         for side in ArmSide::BOTH {
-            let i = idx(side);
+            let i = side.index();
             // The watchdog or an error stopped the arm: the stream is over, and the owner's
             // next command starts a new one from the pose the arm came to rest at.
             if self.streams[i].has_started()
-                && self.bench.arm(side).status() != SimStatus::CartesianStreaming
+                && self.bench.arms().arm(side).status() != SimStatus::CartesianStreaming
             {
                 self.streams[i].end();
             }
@@ -317,53 +282,40 @@ impl Core {
     }
 
     /// The holder's explicit stop or release: see the module docs. Returns what it did.
-    fn end(
-        &mut self,
-        side: ArmSide,
-        token: &dqdmp_msgs::LeaseToken,
-        how: End,
-    ) -> Result<String, LeaseRefusal> {
-        let i = idx(side);
-        let owner = match self.leases[i].end(token, how, self.tick)? {
-            Ended::NotHeld => return Ok("no lease held: nothing to do".into()),
-            Ended::Ended { owner } => owner,
+    fn end(&mut self, side: ArmSide, token: &LeaseToken, how: End) -> Result<String, LeaseRefusal> {
+        let i = side.index();
+        let view = self.view(side);
+        let (ended, message) = self.bench.end(side, token, how, self.tick, &view)?;
+        let Ended::Ended { owner } = ended else {
+            return Ok(message);
         };
-        let at = self.streams[i].position();
-        let dropped = self.streams[i].buffered();
+        let at = view.position;
         if how == End::Release {
-            tracing::info!(arm = side.name(), %owner, at_sequence = ?at, buffered = dropped, "lease released by its holder");
+            tracing::info!(arm = side.name(), %owner, at_sequence = ?at, buffered = view.buffered, "lease released by its holder");
             self.expire_leases();
-            return Ok(format!(
-                "released; {dropped} buffered commands still run, then the lease is free"
-            ));
+            return Ok(message);
         }
         // Ending the stream drops the buffer, so no later tick executes or bridges a command;
-        // the arm then brakes from the state the last executed tick left it in, exactly as a
+        // the arm brakes from the state the last executed tick left it in, exactly as a
         // watchdog stop would (continuous within the joint limits, nothing latched).
         self.streams[i].end();
-        self.bench.arm_mut(side).stop();
         tracing::info!(
             arm = side.name(),
             %owner,
             at_sequence = ?at,
-            dropped,
+            dropped = view.buffered,
             tick = self.tick,
             "stream stopped by its holder; lease freed"
         );
-        Ok(match at {
-            Some(q) => format!("stopping at sequence {q}; {dropped} buffered commands dropped"),
-            None => {
-                format!("stopping before the stream started; {dropped} buffered commands dropped")
-            }
-        })
+        Ok(message)
     }
 
     fn expire_leases(&mut self) {
         for side in ArmSide::BOTH {
-            let i = idx(side);
+            let i = side.index();
             // An owner whose buffered commands still run is not silent.
             let active = self.streams[i].is_active();
-            if let Some((owner, released)) = self.leases[i].expire(self.tick, active) {
+            if let Some((owner, released)) = self.bench.expire(side, self.tick, active) {
                 if released {
                     tracing::info!(arm = side.name(), %owner, "released lease freed");
                 } else {
@@ -429,33 +381,26 @@ fn control(
     let lease_refusal = |e: LeaseRefusal| refuse(e.code(), format!("arm {}: {e}", side.name()));
     match op {
         ArmControlOp::State => Ok(ArmControlReply::State(Box::new(c.state(side)))),
-        ArmControlOp::Reset => {
-            let cleared = c.bench.arm_mut(side).reset_error();
-            Ok(ArmControlReply::Accepted {
-                message: match cleared {
-                    Some(v) => format!("cleared {}", v.error),
-                    None => "no error latched".into(),
-                },
-            })
-        }
+        ArmControlOp::Info => Ok(ArmControlReply::Info(c.info[side.index()].clone())),
+        ArmControlOp::Reset => Ok(ArmControlReply::Accepted {
+            message: c.bench.reset(side),
+        }),
         ArmControlOp::MoveToJoints => {
             let req: MoveToJoints = payload(op, bytes)?;
-            if let Some(o) = c.leases[idx(side)].owner() {
-                return Err(refuse(
-                    "arm_leased",
-                    format!("arm {} is leased by {o}", side.name()),
-                ));
-            }
-            match c
-                .bench
-                .arm_mut(side)
-                .move_to_joints(&req.q, Some(req.speed_scale))
-            {
+            match c.bench.move_to_joints(side, &req.q, Some(req.speed_scale)) {
                 Ok(d) => Ok(ArmControlReply::Accepted {
                     message: format!("moving to {:?} in {d:.3} s", req.q),
                 }),
-                Err(e @ ArmError::Latched(_)) => Err(refuse("error_latched", e.to_string())),
-                Err(e @ ArmError::Busy { .. }) => Err(refuse("busy", e.to_string())),
+                Err(MoveRefusal::Leased(o)) => Err(refuse(
+                    "arm_leased",
+                    format!("arm {} is leased by {o}", side.name()),
+                )),
+                Err(MoveRefusal::Arm(e @ ArmError::Latched(_))) => {
+                    Err(refuse("error_latched", e.to_string()))
+                }
+                Err(MoveRefusal::Arm(e @ ArmError::Busy { .. })) => {
+                    Err(refuse("busy", e.to_string()))
+                }
                 Err(e) => Err(refuse("invalid_request", e.to_string())),
             }
         }
@@ -500,18 +445,27 @@ pub async fn run(cfg: ArmServiceConfig, ctx: ServiceContext) -> Result<(), Servi
             delay_ticks: cfg.jitter_buffer_ms,
             max_lead_ticks: cfg.max_lead_ms,
             min_success_rate: cfg.min_command_success_rate,
-            watchdog_ticks: (watchdog / crate::panda::CONTROL_PERIOD).round().max(1.0) as u64,
+            watchdog_ticks: (watchdog / CONTROL_PERIOD).round().max(1.0) as u64,
         })
     };
+    let bench = LeasedBench::simulated(&cfg.arms, cfg.lease_timeout_ms)?;
+    let info = |side: ArmSide| {
+        let arm = &cfg.arms.mount(side).arm;
+        ArmInfo {
+            base_pose: *bench.arms().base(side),
+            flange_t_ee: arm.flange_t_ee,
+            initial_q: arm.initial_q,
+            lease_timeout_ms: cfg.lease_timeout_ms,
+            jitter_buffer_ms: cfg.jitter_buffer_ms,
+            max_lead_ms: cfg.max_lead_ms,
+            state_rate_hz: 1000.0 / publish_every as f64,
+        }
+    };
+    let info = [info(ArmSide::Right), info(ArmSide::Left)];
     let core = Arc::new(Mutex::new(Core {
-        bench: DualArm::simulated(&cfg.arms)?,
-        leases: [
-            ArmLease::new(cfg.lease_timeout_ms),
-            ArmLease::new(cfg.lease_timeout_ms),
-        ],
+        bench,
         streams: [stream(ArmSide::Right), stream(ArmSide::Left)],
-        refused: [0; 2],
-        sequence: [0; 2],
+        info,
         tick: 0,
         start: Instant::now(),
         slip: 0,
@@ -546,7 +500,7 @@ pub async fn run(cfg: ArmServiceConfig, ctx: ServiceContext) -> Result<(), Servi
                         return;
                     }
                 };
-                let r = lock(&core_c).command(side, &cmd);
+                let r = lock(&core_c).command(side, &cmd.token, cmd.sequence, Some(cmd.pose));
                 match r {
                     Ok(()) => acc.inc(),
                     Err(r) if r.kind == KIND_LATE => {
@@ -699,26 +653,31 @@ fn on_undecodable(
     log: &Refusals,
 ) {
     let mut c = lock(core);
-    let i = idx(side);
-    c.refused[i] += 1;
-    let holders = matches!(e, DecodeError::Pose(_))
-        && ArmCommand::token_of(bytes).is_some_and(|t| c.leases[i].holds(&t));
-    if holders {
-        c.streams[i].end();
-        let _ = c
-            .bench
-            .arm_mut(side)
-            .command_pose(&[f64::NAN; 8], crate::panda::CONTROL_PERIOD);
+    let holders = match (e, ArmCommand::token_of(bytes), ArmCommand::sequence_of(bytes)) {
+        (DecodeError::Pose(_), Some(t), Some(seq)) if c.bench.lease(side).holds(&t) => {
+            Some((t, seq))
+        }
+        _ => None,
+    };
+    if let Some((token, seq)) = holders {
+        // The holder's own stream is broken: the command takes its tick, which latches the
+        // error, as the controller judges a command when it runs.
+        let r = c.command(side, &token, seq, None);
         drop(c);
+        let why = match &r {
+            Ok(()) => format!("latches invalid_frame on its tick: {e}"),
+            Err(r) => format!("dropped ({}): {e}", r.why),
+        };
         log.refuse(
             "commands_invalid_frame",
             format_args!(
-                "arm {}: the lease holder sent an invalid pose: {e}",
+                "arm {}: the lease holder sent an invalid pose as command {seq}; {why}",
                 side.name()
             ),
         );
         return;
     }
+    c.bench.refused(side);
     drop(c);
     log.refuse(
         "commands_undecodable",

@@ -2,7 +2,7 @@
 //!
 //! A pose stream reaches the arm over a network (or through a loaded machine's scheduler), so
 //! commands arrive late, early or in bursts, while the controller's finite-difference checks
-//! ([`crate::checks`]) must see one command per control period. Executing each command on
+//! ([`dqdmp_panda::checks`]) must see one command per control period. Executing each command on
 //! arrival turns transport jitter into apparent jumps (two commands in one tick, then none).
 //! This buffer decouples the two clocks the way a robot bridge does:
 //!
@@ -37,8 +37,8 @@
 //! The buffer only decides *when* a command is executed; every executed command still goes
 //! through the arm's full libfranka checks.
 
-use crate::checks::{FrankaError, Violation};
-use crate::panda::CONTROL_PERIOD;
+use dqdmp_panda::checks::{FrankaError, Violation};
+use dqdmp_panda::panda::CONTROL_PERIOD;
 use dqdmp_dq::Udq;
 use dqdmp_msgs::StreamStats;
 use nalgebra::UnitQuaternion;
@@ -106,6 +106,16 @@ pub enum StreamRefusal {
     },
 }
 
+/// A stream aborted by the communication rule at the command that resumed it.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("stream aborted at sequence {sequence}: {violation}")]
+pub struct StreamAbort {
+    /// The sequence of the tick that found it (the resuming command's).
+    pub sequence: u64,
+    /// `communication_constraints_violation` and the success rate.
+    pub violation: Violation,
+}
+
 /// What the arm does with the stream on one tick.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum TickCommand {
@@ -120,6 +130,12 @@ pub enum TickCommand {
     },
     /// The stream went silent for the watchdog time: stop the arm (the stream has ended).
     Stop,
+    /// The lease holder's command for this tick was not a valid pose
+    /// ([`CommandStream::push_invalid`]): latch `invalid_frame` (the stream has ended).
+    InvalidFrame {
+        /// The command's sequence.
+        sequence: u64,
+    },
 }
 
 /// One arm's jitter buffer and its statistics (see the module docs).
@@ -128,7 +144,8 @@ pub struct CommandStream {
     cfg: StreamConfig,
     /// `tick = sequence + offset` while a stream runs.
     offset: Option<i128>,
-    buffer: BTreeMap<u64, Udq>,
+    /// Commands waiting for their tick; `None`: the holder's command with an invalid pose.
+    buffer: BTreeMap<u64, Option<Udq>>,
     position: Option<u64>,
     last_executed: Option<u64>,
     /// The last four received and executed commands (newest last), for the extrapolation.
@@ -201,6 +218,17 @@ impl CommandStream {
     /// A command arrives. `now` is the arm's clock in ticks (fractional: tick `k` runs once
     /// `now ≥ k`); the first command of a stream anchors it.
     pub fn push(&mut self, sequence: u64, pose: Udq, now: f64) -> Result<(), StreamRefusal> {
+        self.insert(sequence, Some(pose), now)
+    }
+
+    /// The lease holder's command `sequence` arrives with a pose that is not a valid frame: it
+    /// takes its place in the stream like any command, and its tick latches the error (as the
+    /// controller judges a command when it runs, not when the network delivered it).
+    pub fn push_invalid(&mut self, sequence: u64, now: f64) -> Result<(), StreamRefusal> {
+        self.insert(sequence, None, now)
+    }
+
+    fn insert(&mut self, sequence: u64, pose: Option<Udq>, now: f64) -> Result<(), StreamRefusal> {
         let next_tick = now.floor() as i128 + 1;
         let offset = match self.offset {
             Some(o) => o,
@@ -292,7 +320,7 @@ impl CommandStream {
 
     /// What tick `tick` (the tick about to run) does. `Err` aborts the stream with
     /// `communication_constraints_violation` (the stream is then ended).
-    pub fn next(&mut self, tick: u64) -> Result<TickCommand, Violation> {
+    pub fn next(&mut self, tick: u64) -> Result<TickCommand, StreamAbort> {
         let Some(offset) = self.offset else {
             return Ok(TickCommand::Idle);
         };
@@ -310,7 +338,7 @@ impl CommandStream {
         {
             self.buffer.pop_first();
         }
-        let Some(pose) = self.buffer.remove(&seq) else {
+        let Some(entry) = self.buffer.remove(&seq) else {
             self.run += 1;
             if self.run > self.cfg.watchdog_ticks {
                 self.end();
@@ -321,6 +349,10 @@ impl CommandStream {
                 pose,
                 bridged: true,
             });
+        };
+        let Some(pose) = entry else {
+            self.end();
+            return Ok(TickCommand::InvalidFrame { sequence: seq });
         };
         let missed = std::mem::take(&mut self.run);
         for _ in 0..missed.min(SUCCESS_WINDOW as u64) {
@@ -342,13 +374,16 @@ impl CommandStream {
         }
         if missed > 0 && rate < self.cfg.min_success_rate {
             self.end();
-            return Err(Violation::new(
-                FrankaError::CommunicationConstraintsViolation,
-                format!(
-                    "{missed} commands missing before sequence {seq}: success rate {rate:.2} over the last {} ticks (minimum {})",
-                    SUCCESS_WINDOW, self.cfg.min_success_rate
+            return Err(StreamAbort {
+                sequence: seq,
+                violation: Violation::new(
+                    FrankaError::CommunicationConstraintsViolation,
+                    format!(
+                        "{missed} commands missing before sequence {seq}: success rate {rate:.2} over the last {} ticks (minimum {})",
+                        SUCCESS_WINDOW, self.cfg.min_success_rate
+                    ),
                 ),
-            ));
+            });
         }
         Ok(TickCommand::Execute {
             pose,
@@ -431,6 +466,7 @@ mod tests {
         Run(u64),
         Bridged(u64),
         Stop,
+        Invalid(u64),
     }
 
     fn run(s: &mut CommandStream, ticks: std::ops::RangeInclusive<u64>) -> Vec<Out> {
@@ -448,6 +484,7 @@ mod tests {
                 }
                 TickCommand::Idle => Out::Idle,
                 TickCommand::Stop => Out::Stop,
+                TickCommand::InvalidFrame { sequence } => Out::Invalid(sequence),
             })
             .collect()
     }
@@ -563,8 +600,11 @@ mod tests {
             }
         }
         let (q, v) = err.expect("aborted");
-        assert_eq!(v.error, FrankaError::CommunicationConstraintsViolation);
-        assert_eq!(q, 63);
+        assert_eq!(
+            v.violation.error,
+            FrankaError::CommunicationConstraintsViolation
+        );
+        assert_eq!((q, v.sequence), (63, 63));
         assert!(!s.is_active());
         // 15 consecutive losses once in 100 ticks leave 0.85: bridged, no error.
         let mut s = CommandStream::new(StreamConfig::default());
@@ -595,6 +635,32 @@ mod tests {
             s.push(q, pose(q), q.saturating_sub(30) as f64).unwrap();
         }
         assert!((s.stats().unwrap().min_margin_ms - 6.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn an_invalid_command_waits_for_its_tick() {
+        let mut s = CommandStream::new(StreamConfig {
+            delay_ticks: 2,
+            ..StreamConfig::default()
+        });
+        for q in 0..3 {
+            s.push(q, pose(q), 0.5).unwrap(); // 0 due on tick 3
+        }
+        s.push_invalid(3, 0.5).unwrap();
+        s.push(4, pose(4), 0.5).unwrap();
+        assert_eq!(
+            run(&mut s, 1..=6),
+            vec![
+                Out::Idle,
+                Out::Idle,
+                Out::Run(0),
+                Out::Run(1),
+                Out::Run(2),
+                Out::Invalid(3)
+            ]
+        );
+        assert!(!s.is_active(), "the stream ends on the invalid command");
+        assert_eq!(s.buffered(), 0);
     }
 
     #[test]

@@ -216,13 +216,18 @@ async fn control_queryable_moves_resets_and_refuses_bad_requests() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_broken_pose_in_a_leased_stream_latches_invalid_frame() {
-    let b = Bench::start(ArmServiceConfig::default()).await;
+async fn a_broken_pose_in_a_leased_stream_latches_invalid_frame_on_its_tick() {
+    // A long jitter buffer, so that all six commands are there before the first one runs
+    // whatever the machine's load: the broken one still waits for its own tick.
+    let b = Bench::start(ArmServiceConfig {
+        jitter_buffer_ms: 300,
+        ..ArmServiceConfig::default()
+    })
+    .await;
     let p0 = b.state("right").await.pose;
     for seq in 1..=5 {
         b.send("right", "teleop/a", seq, &p0).await;
     }
-    b.wait_for("right", |s| s.owner.is_some()).await;
     // The next command with its pose's real part scaled to norm 2: decodes as bytes but not as
     // a unit dual quaternion. The f64s of the pose follow the header fields in postcard.
     let cmd = ArmCommand {
@@ -252,12 +257,35 @@ async fn a_broken_pose_in_a_leased_stream_latches_invalid_frame() {
     )
     .await
     .expect("put");
+    // Not on arrival: the five commands before it are still to run.
+    let early = b.state("right").await;
+    assert_eq!(early.error, None, "{early:?}");
     let s = b.wait_for("right", |s| s.error.is_some()).await;
     assert_eq!(
         s.error.as_deref(),
         Some("cartesian_position_motion_generator_invalid_frame")
     );
+    assert_eq!(s.error_sequence, Some(6), "the broken command's own sequence");
+    assert_eq!(s.stream.map(|st| st.executed), Some(5), "{s:?}");
     assert_eq!(s.refused_commands, 1);
+    // The safe order after an error: stop (the lease outlives the error), reset, lease again.
+    let stop = b.stop_request("right", "teleop/a");
+    match b.control("right", ArmControlOp::Stop, stop).await {
+        Ok(ArmControlReply::Accepted { message }) => assert_eq!(
+            message,
+            "the stream had already failed at command 6 with cartesian_position_motion_generator_invalid_frame after 5 executed commands; 0 buffered commands dropped, lease freed (reset before the next motion)"
+        ),
+        other => panic!("{other:?}"),
+    }
+    match b.control("right", ArmControlOp::Reset, None).await {
+        Ok(ArmControlReply::Accepted { message }) => assert_eq!(
+            message,
+            "cleared cartesian_position_motion_generator_invalid_frame (latched by command 6)"
+        ),
+        other => panic!("{other:?}"),
+    }
+    let s = b.state("right").await;
+    assert_eq!((s.error, s.error_sequence, s.owner), (None, None, None));
     b.stop().await;
 }
 
@@ -712,6 +740,42 @@ async fn a_stop_from_another_owner_is_refused_and_the_stream_goes_on() {
     );
     let rest = b.wait_for("left", |s| s.status == ArmStatus::Idle).await;
     assert!((rest.pose.translation() - poses[n - 1].translation()).norm() < 1e-4);
+    b.stop().await;
+}
+
+/// `control/info` tells a client where each arm stands and how it starts, before it streams.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn info_gives_each_arms_base_pose_and_start_configuration() {
+    let mut cfg = ArmServiceConfig {
+        state_rate_hz: 250.0,
+        ..ArmServiceConfig::default()
+    };
+    let mut q = dqdmp_panda::panda::Q_READY;
+    q[0] = 0.3;
+    cfg.arms.left.arm.initial_q = q;
+    let b = Bench::start(cfg).await;
+    for (arm, y, q0) in [("right", -0.5, 0.0), ("left", 0.5, 0.3)] {
+        let info = match b.control(arm, ArmControlOp::Info, None).await {
+            Ok(ArmControlReply::Info(i)) => i,
+            other => panic!("not an info: {other:?}"),
+        };
+        let base = info.base_pose;
+        assert!((base.translation() - Vector3::new(0.0, y, 1.0)).norm() < 1e-15, "{arm}");
+        assert!(base.rotation().angle() < 1e-15);
+        assert_eq!(info.initial_q[0], q0);
+        assert_eq!(&info.initial_q[1..], &dqdmp_panda::panda::Q_READY[1..]);
+        assert!(info.flange_t_ee.dist_up_to_sign(&dqdmp_panda::panda::hand_tcp()) < 1e-15);
+        assert_eq!(
+            (info.lease_timeout_ms, info.jitter_buffer_ms, info.max_lead_ms),
+            (200, 5, 500)
+        );
+        assert_eq!(info.state_rate_hz, 250.0);
+        // What a client computes from it is what the arm reports: world_T_base · FK(q0) · F_T_EE.
+        let st = b.state(arm).await;
+        assert_eq!(st.q, info.initial_q);
+        let fk = base * dqdmp_panda::panda::fk_ee(&info.initial_q.into(), &info.flange_t_ee);
+        assert!(fk.dist_up_to_sign(&st.pose) < 1e-12, "{arm}");
+    }
     b.stop().await;
 }
 

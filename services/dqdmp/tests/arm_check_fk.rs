@@ -4,7 +4,7 @@ use std::process::Command;
 
 const VECTORS: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../arm/tests/data/panda_fk_vectors.json"
+    "/../../shared/panda/tests/data/panda_fk_vectors.json"
 );
 
 fn run(args: &[&str]) -> (Option<i32>, String) {

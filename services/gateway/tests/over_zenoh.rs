@@ -7,7 +7,7 @@
 
 use axum::body::Body;
 use axum::http::{Request, StatusCode, header};
-use dqdmp_arm::DualArmConfig;
+use dqdmp_panda::DualArmConfig;
 use dqdmp_gateway::{AppState, GatewayConfig, app};
 use dqdmp_msgs::Keys;
 use dqdmp_runtime::{ConfigFile, Node, free_local_port, loopback_settings};

@@ -5,7 +5,7 @@
 
 use axum::body::Body;
 use axum::http::{Request, StatusCode, header};
-use dqdmp_arm::DualArmConfig;
+use dqdmp_panda::DualArmConfig;
 use dqdmp_gateway::{AppState, GatewayConfig, ROUTES, app};
 use dqdmp_skills::arms::{ArmLink, SimArms};
 use dqdmp_skills::synthetic::Foam;

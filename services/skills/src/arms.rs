@@ -4,7 +4,7 @@
 //! and follows `<root>/arm/<arm>/state`, so the arm service may run in this process or on
 //! another machine. Executions stream [`ZenohArms::lead_samples`] ahead of time; the arm
 //! service's jitter buffer runs each command on its own tick. [`SimArms`] drives the
-//! simulated dual arm of `dqdmp-arm` directly, one control step per command: paced at 1 kHz
+//! simulated dual arm of `dqdmp-panda` directly, one control step per command: paced at 1 kHz
 //! wall clock (`realtime`), or as fast as it steps, so tests can execute skills
 //! deterministically and faster than real time.
 //!
@@ -14,20 +14,101 @@
 //! watchdog; a finished one releases the lease ([`ArmLink::release`]).
 //!
 //! Only the bench's arm names (`left`, `right`) are followed: a state for any other name is
-//! dropped and counted, so made-up names cannot grow memory. [`SimArms`] keeps its lease with
-//! the arm service's own rules ([`dqdmp_arm::lease`]).
+//! dropped and counted, so made-up names cannot grow memory. [`SimArms`] is the arm service's
+//! own bench ([`dqdmp_panda::LeasedBench`]: leases, refusals, the latched command, the `stop`
+//! reply and the state), stepped one command per tick.
 
-use dqdmp_arm::lease::{ArmLease, End, Ended};
-use dqdmp_arm::{ArmSide, DualArm, DualArmConfig, sim::ArmConfig};
 use dqdmp_dq::Udq;
 use dqdmp_msgs::{
-    ArmCommand, ArmControlOp, ArmControlReply, ArmState, ArmStatus, Keys, LeaseRequest, LeaseToken,
-    Payload, StopRequest, decode_reply, encode, encoding,
+    ArmCommand, ArmControlOp, ArmControlReply, ArmState, KeyError, Keys, LeaseRequest, LeaseToken,
+    Payload, StopRequest, StreamStats, decode_reply, encode, encoding,
 };
+use dqdmp_panda::bench::CommandRefusal;
+use dqdmp_panda::lease::{End, LeaseRefusal};
+use dqdmp_panda::sim::ArmStatus as SimStatus;
+use dqdmp_panda::{ArmConfig, ArmError, ArmSide, DualArmConfig, LeasedBench, StreamView};
 use dqdmp_runtime::{Health, Refusals};
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{Duration, Instant};
+
+/// Why an arm link could not do what it was asked.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ArmLinkError {
+    /// The bench has no arm of this name (only `left` and `right`).
+    #[error("no arm {0:?}")]
+    UnknownArm(String),
+    /// The arm's lease refused (another lease is held, the token is dead, the sequence stale).
+    #[error("{}: arm {arm}: {refusal}", refusal.code())]
+    Lease {
+        /// The arm.
+        arm: String,
+        /// Why.
+        refusal: LeaseRefusal,
+    },
+    /// The arm took the lease's command but refused to run it (an error latched, busy).
+    #[error("arm {arm}: {refusal}")]
+    Command {
+        /// The arm.
+        arm: String,
+        /// Why.
+        refusal: CommandRefusal,
+    },
+    /// The arm ran the command and it broke a controller rule (the error is now latched).
+    #[error("arm {arm}: {source}")]
+    Arm {
+        /// The arm.
+        arm: String,
+        /// The rule it broke.
+        source: ArmError,
+    },
+    /// The arm service did not answer a control query in time.
+    #[error("arm {arm} did not answer {op} within {timeout:?}")]
+    NoAnswer {
+        /// The arm.
+        arm: String,
+        /// The query.
+        op: ArmControlOp,
+        /// How long it waited.
+        timeout: Duration,
+    },
+    /// The arm service refused a control query (`code: message` of its error reply) or its
+    /// reply did not decode.
+    #[error("arm {arm} {op}: {message}")]
+    Refused {
+        /// The arm.
+        arm: String,
+        /// The query.
+        op: ArmControlOp,
+        /// The reply's code and message.
+        message: String,
+    },
+    /// The arm service answered with another reply than the query's.
+    #[error("unexpected reply to {op}: {reply}")]
+    Unexpected {
+        /// The query.
+        op: ArmControlOp,
+        /// The reply, for the log.
+        reply: String,
+    },
+    /// A key could not be built.
+    #[error(transparent)]
+    Key(#[from] KeyError),
+    /// A payload did not encode.
+    #[error("encoding: {0}")]
+    Encode(#[from] dqdmp_msgs::EncodeError),
+    /// Zenoh refused a declaration, a put or a query.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    /// The arms' health counters could not be made.
+    #[error("health: {0}")]
+    Health(String),
+}
+
+fn zerr(e: impl std::fmt::Display) -> ArmLinkError {
+    ArmLinkError::Zenoh(e.to_string())
+}
 
 /// One arm's kinematic description, for checking plans before they run.
 #[derive(Debug, Clone)]
@@ -73,7 +154,7 @@ pub trait ArmLink: Send + Sync + std::fmt::Debug + 'static {
     /// answer. Blocks until the arm answers (bounded).
     fn lease(&self, arm: &str, owner: &str) -> Result<LeaseToken, String>;
     /// Sends one command (carrying the lease's token).
-    fn command(&self, arm: &str, cmd: &ArmCommand) -> Result<(), String>;
+    fn command(&self, arm: &str, cmd: &ArmCommand) -> Result<(), ArmLinkError>;
     /// Called once per control period after every arm got its command.
     fn tick(&self) {}
     /// The lease `token` is done: the arm runs out what it buffered and frees the lease.
@@ -82,7 +163,7 @@ pub trait ArmLink: Send + Sync + std::fmt::Debug + 'static {
     /// executed yet, brakes to rest within its limits and frees the lease. `Ok` with what the
     /// arm did (a no-op when nobody holds the lease); `Err` when another lease is held or the
     /// arm did not answer. Blocks until the arm answers (bounded).
-    fn stop(&self, arm: &str, token: &LeaseToken) -> Result<String, String>;
+    fn stop(&self, arm: &str, token: &LeaseToken) -> Result<String, ArmLinkError>;
     /// Whether executions must pace themselves at the control rate (false: as fast as the
     /// link steps, for simulation in tests).
     fn realtime(&self) -> bool;
@@ -107,17 +188,8 @@ fn side(arm: &str) -> Option<ArmSide> {
     ArmSide::from_name(arm)
 }
 
-fn status_of(s: dqdmp_arm::ArmStatus, error: bool) -> ArmStatus {
-    use dqdmp_arm::ArmStatus as S;
-    if error {
-        return ArmStatus::Error;
-    }
-    match s {
-        S::Idle => ArmStatus::Idle,
-        S::CartesianStreaming | S::JointStreaming => ArmStatus::Following,
-        S::JointMotion => ArmStatus::MovingJoints,
-        S::Stopping => ArmStatus::Stopping,
-    }
+fn side_of(arm: &str) -> Result<ArmSide, ArmLinkError> {
+    side(arm).ok_or_else(|| ArmLinkError::UnknownArm(arm.to_owned()))
 }
 
 /// The arm service's default lease timeout: the simulation ticks only while commanded, so
@@ -126,14 +198,13 @@ const SIM_LEASE_TICKS: u64 = 200;
 
 #[derive(Debug)]
 struct SimInner {
-    dual: DualArm,
-    leases: [ArmLease; 2],
-    sequence: u64,
-    refused: [u64; 2],
+    bench: LeasedBench,
+    /// Steps taken: the lease clock.
+    tick: u64,
     /// Sequence of the command given this tick, per arm.
     commanded: [Option<u64>; 2],
-    /// Commands executed since the owner took the arm.
-    executed: [u64; 2],
+    /// Sequence of the last command executed, per arm.
+    last: [Option<u64>; 2],
     backlog: [VecDeque<ArmState>; 2],
 }
 
@@ -148,19 +219,17 @@ pub struct SimArms {
 impl SimArms {
     /// Two simulated arms at their initial configurations; `realtime` paces executions at
     /// 1 kHz wall clock.
-    pub fn new(cfg: DualArmConfig, realtime: bool) -> Result<Self, String> {
-        let dual = DualArm::simulated(&cfg).map_err(|e| e.to_string())?;
+    pub fn new(cfg: DualArmConfig, realtime: bool) -> Result<Self, ArmLinkError> {
+        let bench = LeasedBench::simulated(&cfg, SIM_LEASE_TICKS).map_err(|e| ArmLinkError::Arm {
+            arm: "left/right".into(),
+            source: e,
+        })?;
         Ok(Self {
             inner: Mutex::new(SimInner {
-                dual,
-                leases: [
-                    ArmLease::new(SIM_LEASE_TICKS),
-                    ArmLease::new(SIM_LEASE_TICKS),
-                ],
-                sequence: 0,
-                refused: [0, 0],
+                bench,
+                tick: 0,
                 commanded: [None, None],
-                executed: [0, 0],
+                last: [None, None],
                 backlog: Default::default(),
             }),
             cfg,
@@ -171,43 +240,25 @@ impl SimArms {
     fn lock(&self) -> std::sync::MutexGuard<'_, SimInner> {
         self.inner.lock().unwrap_or_else(|p| p.into_inner())
     }
-
-    fn idx(s: ArmSide) -> usize {
-        match s {
-            ArmSide::Right => 0,
-            ArmSide::Left => 1,
-        }
-    }
 }
 
 impl SimInner {
-    fn state(&self, s: ArmSide, stream_sequence: Option<u64>) -> ArmState {
-        let i = SimArms::idx(s);
-        let snap = dqdmp_arm::ArmBackend::snapshot(self.dual.arm(s));
-        let pose = self.dual.to_world(s, &snap.pose);
-        // One command per step, no transport: every command runs on its tick.
-        let stream = (self.executed[i] > 0).then(|| dqdmp_msgs::StreamStats {
-            received: self.executed[i],
-            executed: self.executed[i],
-            max_arrival_gap_ms: 1.0,
-            success_rate: 1.0,
-            min_success_rate: 1.0,
-            ..dqdmp_msgs::StreamStats::default()
-        });
-        ArmState {
-            sequence: self.sequence,
-            time_ns: dqdmp_msgs::unix_ns(),
-            pose,
-            q: snap.q,
-            dq: snap.dq,
-            tracking_error_m: snap.tracking_error_translation,
-            tracking_error_rad: snap.tracking_error_rotation,
-            status: status_of(snap.status, snap.error.is_some()),
-            error: snap.error.map(|v| v.error.name().to_owned()),
-            owner: self.leases[i].owner().map(str::to_owned),
-            refused_commands: self.refused[i],
-            stream_sequence,
-            stream,
+    /// The stream as the bench sees it: one command per step, no transport, nothing buffered.
+    fn view(&self, s: ArmSide, position: Option<u64>) -> StreamView {
+        let executed = self.bench.executed(s);
+        StreamView {
+            running: self.bench.arms().arm(s).status() == SimStatus::CartesianStreaming,
+            position,
+            buffered: 0,
+            // Every command runs on its tick.
+            stats: (executed > 0).then(|| StreamStats {
+                received: executed,
+                executed,
+                max_arrival_gap_ms: 1.0,
+                success_rate: 1.0,
+                min_success_rate: 1.0,
+                ..StreamStats::default()
+            }),
         }
     }
 }
@@ -221,13 +272,14 @@ impl ArmLink for SimArms {
         let Some(s) = side(arm) else {
             return Vec::new();
         };
-        self.lock().backlog[Self::idx(s)].drain(..).collect()
+        self.lock().backlog[s.index()].drain(..).collect()
     }
 
     fn latest(&self, arm: &str) -> Option<(ArmState, Instant)> {
         let s = side(arm)?;
-        let g = self.lock();
-        Some((g.state(s, None), Instant::now()))
+        let mut g = self.lock();
+        let view = g.view(s, None);
+        Some((g.bench.state(s, &view, dqdmp_msgs::unix_ns()), Instant::now()))
     }
 
     fn model(&self, arm: &str) -> Option<ArmModel> {
@@ -235,101 +287,105 @@ impl ArmLink for SimArms {
     }
 
     fn lease(&self, arm: &str, owner: &str) -> Result<LeaseToken, String> {
-        let s = side(arm).ok_or_else(|| format!("no arm {arm:?}"))?;
+        let s = side_of(arm).map_err(|e| e.to_string())?;
         let mut g = self.lock();
-        let i = Self::idx(s);
-        let tick = g.sequence;
+        let tick = g.tick;
         let req = LeaseRequest {
             owner: owner.to_owned(),
             renew: None,
         };
-        let (grant, new) = g.leases[i]
-            .grant(&req, tick)
-            .map_err(|e| format!("{}: arm {arm}: {e}", e.code()))?;
+        let (grant, new) = g.bench.grant(s, &req, tick).map_err(|refusal| {
+            ArmLinkError::Lease {
+                arm: arm.to_owned(),
+                refusal,
+            }
+            .to_string()
+        })?;
         if new {
-            g.executed[i] = 0;
+            g.last[s.index()] = None;
         }
         Ok(grant.token)
     }
 
-    fn command(&self, arm: &str, cmd: &ArmCommand) -> Result<(), String> {
-        let s = side(arm).ok_or_else(|| format!("no arm {arm:?}"))?;
+    fn command(&self, arm: &str, cmd: &ArmCommand) -> Result<(), ArmLinkError> {
+        let s = side_of(arm)?;
         let mut g = self.lock();
-        let i = Self::idx(s);
-        if let Err(e) = g.leases[i].check(&cmd.token, cmd.sequence) {
-            g.refused[i] += 1;
-            return Err(format!("arm {arm}: {e}"));
+        if let Err(refusal) = g.bench.admit(s, &cmd.token, cmd.sequence, false) {
+            g.bench.refused(s);
+            return Err(match refusal {
+                CommandRefusal::Lease(refusal) => ArmLinkError::Lease {
+                    arm: arm.to_owned(),
+                    refusal,
+                },
+                refusal => ArmLinkError::Command {
+                    arm: arm.to_owned(),
+                    refusal,
+                },
+            });
         }
-        let r =
-            g.dual
-                .command_pose_world(s, &cmd.pose.to_array(), dqdmp_arm::panda::CONTROL_PERIOD);
-        match r {
+        match g
+            .bench
+            .execute(s, cmd.sequence, &cmd.pose.to_array(), false)
+        {
             Ok(()) => {
-                let tick = g.sequence;
-                g.leases[i].accepted(cmd.sequence, tick);
-                g.executed[i] += 1;
-                g.commanded[i] = Some(cmd.sequence);
+                let tick = g.tick;
+                g.bench.accepted(s, cmd.sequence, tick);
+                g.commanded[s.index()] = Some(cmd.sequence);
+                g.last[s.index()] = Some(cmd.sequence);
                 Ok(())
             }
-            Err(e) => {
-                g.refused[i] += 1;
-                Err(e.to_string())
+            Err(source) => {
+                g.bench.refused(s);
+                Err(ArmLinkError::Arm {
+                    arm: arm.to_owned(),
+                    source,
+                })
             }
         }
     }
 
     fn tick(&self) {
         let mut g = self.lock();
-        g.dual.step();
-        g.sequence += 1;
+        g.bench.step();
+        g.tick += 1;
+        let tick = g.tick;
         for s in ArmSide::BOTH {
-            let i = Self::idx(s);
+            let i = s.index();
             let seq = g.commanded[i].take();
-            let st = g.state(s, seq);
+            let view = g.view(s, seq);
+            let st = g.bench.state(s, &view, dqdmp_msgs::unix_ns());
             push_bounded(&mut g.backlog[i], st);
-            let tick = g.sequence;
             // Each command runs on its own step: nothing is ever buffered.
-            g.leases[i].expire(tick, false);
+            g.bench.expire(s, tick, false);
         }
     }
 
-    fn stop(&self, arm: &str, token: &LeaseToken) -> Result<String, String> {
-        let s = side(arm).ok_or_else(|| format!("no arm {arm:?}"))?;
+    fn stop(&self, arm: &str, token: &LeaseToken) -> Result<String, ArmLinkError> {
+        let s = side_of(arm)?;
         let mut g = self.lock();
-        let i = Self::idx(s);
-        let tick = g.sequence;
-        match g.leases[i].end(token, End::Stop, tick) {
-            Ok(Ended::NotHeld) => Ok("no lease held: nothing to stop".into()),
-            Err(e) => Err(format!("{}: arm {arm}: {e}", e.code())),
-            Ok(Ended::Ended { .. }) => {
-                // Nothing is buffered here (each command runs on its own step), so the stop
-                // starts braking on the next step, as the arm service's does.
-                g.dual.stop(s);
-                Ok("stopping".into())
-            }
-        }
+        let (tick, at) = (g.tick, g.last[s.index()]);
+        let view = g.view(s, at);
+        // Nothing is buffered here (each command runs on its own step), so the stop starts
+        // braking on the next step, as the arm service's does.
+        g.bench
+            .end(s, token, End::Stop, tick, &view)
+            .map(|(_, message)| message)
+            .map_err(|refusal| ArmLinkError::Lease {
+                arm: arm.to_owned(),
+                refusal,
+            })
     }
 
     fn release(&self, arm: &str, token: &LeaseToken) {
         let Some(s) = side(arm) else { return };
         let mut g = self.lock();
-        let i = Self::idx(s);
-        let tick = g.sequence;
+        let (tick, at) = (g.tick, g.last[s.index()]);
+        let view = g.view(s, at);
         // Refused when another lease holds the arm, a no-op when ours was stopped already.
-        let _ = g.leases[i].end(token, End::Release, tick);
-        g.leases[i].expire(tick, false);
-        if g.leases[i].owner().is_some() {
-            return;
-        }
+        let _ = g.bench.end(s, token, End::Release, tick, &view);
+        g.bench.expire(s, tick, false);
         // The real arm's watchdog brings it to rest; do the same here, synchronously.
-        dqdmp_arm::ArmBackend::stop(g.dual.arm_mut(s));
-        for _ in 0..2000 {
-            let st = dqdmp_arm::ArmBackend::snapshot(g.dual.arm(s)).status;
-            if st == dqdmp_arm::ArmStatus::Idle {
-                break;
-            }
-            dqdmp_arm::ArmBackend::step(g.dual.arm_mut(s));
-        }
+        g.bench.settle(s);
     }
 
     fn realtime(&self) -> bool {
@@ -408,17 +464,19 @@ impl ZenohArms {
         session: &zenoh::Session,
         keys: &Keys,
         cfg: DualArmConfig,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, ArmLinkError> {
         let states: StateMap = Arc::default();
         let st = states.clone();
         let k = keys.clone();
         let drops = Arc::new(DropLog {
             service: OnceLock::new(),
-            fallback: Refusals::new(&Health::new("skills", "arms").map_err(|e| e.to_string())?),
+            fallback: Refusals::new(
+                &Health::new("skills", "arms").map_err(|e| ArmLinkError::Health(e.to_string()))?,
+            ),
         });
         let dl = drops.clone();
         let sub = session
-            .declare_subscriber(keys.arm_state_any().map_err(|e| e.to_string())?)
+            .declare_subscriber(keys.arm_state_any()?)
             .callback(move |sample| {
                 let arm = match k.parse(sample.key_expr().as_str()) {
                     Some(dqdmp_msgs::Key::ArmState { arm }) if side(&arm).is_some() => arm,
@@ -443,17 +501,17 @@ impl ZenohArms {
                 }
             })
             .await
-            .map_err(|e| e.to_string())?;
+            .map_err(zerr)?;
         let mut publishers = BTreeMap::new();
         for arm in ["left", "right"] {
             let p = session
-                .declare_publisher(keys.arm_command(arm).map_err(|e| e.to_string())?)
+                .declare_publisher(keys.arm_command(arm)?)
                 .encoding(encoding::<ArmCommand>())
                 .congestion_control(zenoh::qos::CongestionControl::Block)
                 .priority(zenoh::qos::Priority::RealTime)
                 .express(true)
                 .await
-                .map_err(|e| e.to_string())?;
+                .map_err(zerr)?;
             publishers.insert(arm.to_owned(), p);
         }
         Ok(Self {
@@ -491,30 +549,33 @@ impl ZenohArms {
         op: ArmControlOp,
         body: Option<(Vec<u8>, zenoh::bytes::Encoding)>,
         timeout: Duration,
-    ) -> Result<ArmControlReply, String> {
+    ) -> Result<ArmControlReply, ArmLinkError> {
         use zenoh::Wait;
-        let key = self.keys.arm_control(arm, op).map_err(|e| e.to_string())?;
+        let key = self.keys.arm_control(arm, op)?;
         let mut get = self.session.get(key).timeout(timeout);
         if let Some((b, enc)) = body {
             get = get.payload(b).encoding(enc);
         }
-        let replies = get.wait().map_err(|e| e.to_string())?;
-        let reply = replies
-            .recv()
-            .map_err(|_| format!("arm {arm} did not answer {op} within {timeout:?}"))?;
+        let replies = get.wait().map_err(zerr)?;
+        let reply = replies.recv().map_err(|_| ArmLinkError::NoAnswer {
+            arm: arm.to_owned(),
+            op,
+            timeout,
+        })?;
         let r = match reply.result() {
             Ok(sample) => decode_reply(Ok(&sample.payload().to_bytes())),
             Err(e) => decode_reply(Err(&e.payload().to_bytes())),
         };
-        r.map_err(|e| format!("arm {arm} {op}: {e}"))
+        r.map_err(|message| ArmLinkError::Refused {
+            arm: arm.to_owned(),
+            op,
+            message,
+        })
     }
 }
 
-fn body<T: Payload>(v: &T) -> Result<Option<(Vec<u8>, zenoh::bytes::Encoding)>, String> {
-    Ok(Some((
-        encode(v).map_err(|e| e.to_string())?,
-        encoding::<T>(),
-    )))
+fn body<T: Payload>(v: &T) -> Result<Option<(Vec<u8>, zenoh::bytes::Encoding)>, ArmLinkError> {
+    Ok(Some((encode(v)?, encoding::<T>())))
 }
 
 impl ZenohArms {
@@ -554,14 +615,14 @@ impl ArmLink for ZenohArms {
         ArmModel::of(&self.cfg, arm)
     }
 
-    fn command(&self, arm: &str, cmd: &ArmCommand) -> Result<(), String> {
+    fn command(&self, arm: &str, cmd: &ArmCommand) -> Result<(), ArmLinkError> {
         use zenoh::Wait;
         let p = self
             .publishers
             .get(arm)
-            .ok_or_else(|| format!("no arm {arm:?}"))?;
-        let bytes = encode(cmd).map_err(|e| e.to_string())?;
-        p.put(bytes).wait().map_err(|e| e.to_string())
+            .ok_or_else(|| ArmLinkError::UnknownArm(arm.to_owned()))?;
+        let bytes = encode(cmd)?;
+        p.put(bytes).wait().map_err(zerr)
     }
 
     fn confirm(&self, arm: &str, fresh: bool) -> Option<ArmState> {
@@ -591,9 +652,15 @@ impl ArmLink for ZenohArms {
             owner: owner.to_owned(),
             renew: None,
         };
-        match self.control(arm, ArmControlOp::Lease, body(&req)?, STOP_TIMEOUT)? {
-            ArmControlReply::Leased(g) => Ok(g.token),
-            other => Err(format!("unexpected reply to lease: {other:?}")),
+        let r = body(&req).and_then(|b| self.control(arm, ArmControlOp::Lease, b, STOP_TIMEOUT));
+        match r {
+            Ok(ArmControlReply::Leased(g)) => Ok(g.token),
+            Ok(other) => Err(ArmLinkError::Unexpected {
+                op: ArmControlOp::Lease,
+                reply: format!("{other:?}"),
+            }
+            .to_string()),
+            Err(e) => Err(e.to_string()),
         }
     }
 
@@ -606,7 +673,7 @@ impl ArmLink for ZenohArms {
         }
     }
 
-    fn stop(&self, arm: &str, token: &LeaseToken) -> Result<String, String> {
+    fn stop(&self, arm: &str, token: &LeaseToken) -> Result<String, ArmLinkError> {
         match self.control(
             arm,
             ArmControlOp::Stop,
@@ -614,7 +681,10 @@ impl ArmLink for ZenohArms {
             STOP_TIMEOUT,
         )? {
             ArmControlReply::Accepted { message } => Ok(message),
-            other => Err(format!("unexpected reply to stop: {other:?}")),
+            other => Err(ArmLinkError::Unexpected {
+                op: ArmControlOp::Stop,
+                reply: format!("{other:?}"),
+            }),
         }
     }
 

@@ -53,7 +53,7 @@ impl ZenohSkills {
             .callback(move |sample| {
                 // Only the bench's arms: states for made-up names must not grow the map.
                 if let Some(dqdmp_msgs::Key::ArmState { arm }) = k.parse(sample.key_expr().as_str())
-                    && dqdmp_arm::ArmSide::from_name(&arm).is_some()
+                    && dqdmp_panda::ArmSide::from_name(&arm).is_some()
                     && let Ok(s) = dqdmp_msgs::decode_sample::<ArmState>(&sample)
                 {
                     st.lock()

@@ -2,7 +2,7 @@
 //! the start, the skill's rollout, a settling tail) and its check against the arm limits,
 //! including the search for the smallest time scaling τ that passes.
 //!
-//! The check is the arm crate's own ([`dqdmp_arm::check_cartesian_rollout`]): the same
+//! The check is the arm crate's own ([`dqdmp_panda::check_cartesian_rollout`]): the same
 //! simulated controller, libfranka checks and IK the arm runs, from the arm's current joint
 //! configuration, so a plan that passes here is accepted by the arm. The τ search first
 //! bisects with the Cartesian finite-difference checks alone (cheap), then confirms with the
@@ -10,8 +10,8 @@
 
 use crate::arms::ArmModel;
 use crate::limits;
-use dqdmp_arm::checks::CartesianChecker;
-use dqdmp_arm::{RolloutOptions as CheckOptions, Violation, check_cartesian_rollout};
+use dqdmp_panda::checks::CartesianChecker;
+use dqdmp_panda::{RolloutOptions as CheckOptions, Violation, check_cartesian_rollout};
 use dqdmp_dmp::skill::{RolloutOptions, Skill};
 use dqdmp_dq::Udq;
 

@@ -6,7 +6,7 @@
 
 mod common;
 
-use dqdmp_arm::DualArmConfig;
+use dqdmp_panda::DualArmConfig;
 use dqdmp_msgs::{ExecuteRequest, ExecutionState, ExecutionStatus, Start, Tau};
 use dqdmp_skills::api::{ErrorCode, SkillsApi};
 use dqdmp_skills::arms::{ArmLink, SimArms};
@@ -311,7 +311,7 @@ fn sim_arms_stop_only_for_their_owner_and_brake_without_an_error() {
     assert_eq!(moving.status, ArmStatus::Following);
     assert_eq!(moving.owner.as_deref(), Some("skill/x"));
     assert_eq!(moving.refused_commands, 200);
-    let e = link.stop("left", &forged).unwrap_err();
+    let e = link.stop("left", &forged).unwrap_err().to_string();
     assert!(e.contains("skill/x"), "{e}");
     link.stop("left", &token).unwrap();
     link.tick();

@@ -5,7 +5,7 @@
 
 #![allow(clippy::unwrap_used)]
 
-use dqdmp_arm::DualArmConfig;
+use dqdmp_panda::DualArmConfig;
 use dqdmp_dmp::io::Sample;
 use dqdmp_dq::Udq;
 use dqdmp_dq::nalgebra::{UnitQuaternion, Vector3};

@@ -4,7 +4,7 @@
 
 #![allow(clippy::unwrap_used)]
 
-use dqdmp_arm::DualArmConfig;
+use dqdmp_panda::DualArmConfig;
 use dqdmp_msgs::{ExecuteRequest, ExecutionState, Keys, LearnMethod, LearnRequest, Start, Tau};
 use dqdmp_skills::api::{ErrorCode, SkillsApi};
 use dqdmp_skills::arms::{ArmLink, SimArms};

@@ -6,7 +6,7 @@
 //! <root>/teleop/<arm>/setpoint             SetPoint          pub/sub  (filter → skills recorder, plots)
 //! <root>/arm/<arm>/command                 ArmCommand        pub/sub  (filter or skill execution → arm)
 //! <root>/arm/<arm>/state                   ArmState          pub/sub  (arm → everyone)
-//! <root>/arm/<arm>/control/<op>            query             op = state | reset | move_to_joints | lease | stop | release
+//! <root>/arm/<arm>/control/<op>            query             op = state | reset | move_to_joints | lease | stop | release | info
 //! <root>/skills/<name>                     query → SkillSummary (latest version)
 //! <root>/skills/<name>/version/<n>         query → SkillSummary (version n)
 //! <root>/skills/<name>/learn               query, LearnRequest → SkillSummary
@@ -101,17 +101,21 @@ pub enum ArmControlOp {
     /// The lease holder is done: the arm refuses further commands of the lease, runs out the
     /// ones it buffered and then frees the lease; request payload [`crate::StopRequest`].
     Release,
+    /// Reply [`crate::ArmControlReply::Info`]: the arm's base pose, end effector, start
+    /// configuration and stream timing; no request payload.
+    Info,
 }
 
 impl ArmControlOp {
     /// All operations, in key order.
-    pub const ALL: [ArmControlOp; 6] = [
+    pub const ALL: [ArmControlOp; 7] = [
         Self::State,
         Self::Reset,
         Self::MoveToJoints,
         Self::Lease,
         Self::Stop,
         Self::Release,
+        Self::Info,
     ];
 
     /// The key chunk of this operation.
@@ -123,6 +127,7 @@ impl ArmControlOp {
             Self::Lease => "lease",
             Self::Stop => "stop",
             Self::Release => "release",
+            Self::Info => "info",
         }
     }
 

@@ -32,6 +32,7 @@ fn arm_state() -> ArmState {
         tracking_error_rad: 2e-4,
         status: ArmStatus::Error,
         error: Some("cartesian_motion_generator_velocity_limits_violation".into()),
+        error_sequence: Some(1233),
         owner: Some("teleop/filter.host1".into()),
         refused_commands: 3,
         stream_sequence: Some(1234),
@@ -155,6 +156,7 @@ fn every_type_round_trips() {
         token: token(),
         timeout_ms: 200,
     }));
+    roundtrip(&ArmControlReply::Info(arm_info()));
     roundtrip(&ErrorReply {
         code: "not_found".into(),
         message: "no skill \"x\"".into(),
@@ -302,6 +304,142 @@ fn set_point_layout_matches_the_documented_bytes() {
     varint(3, &mut want);
     varint(4, &mut want);
     assert_eq!(encode(&s).unwrap(), want);
+}
+
+fn arm_info() -> ArmInfo {
+    ArmInfo {
+        base_pose: pose(),
+        flange_t_ee: Udq::identity(),
+        initial_q: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785],
+        lease_timeout_ms: 200,
+        jitter_buffer_ms: 5,
+        max_lead_ms: 500,
+        state_rate_hz: 1000.0,
+    }
+}
+
+fn f64s(v: &[f64], out: &mut Vec<u8>) {
+    for c in v {
+        out.extend_from_slice(&c.to_le_bytes());
+    }
+}
+
+/// The arm README's layouts of the control protocol, built by hand (independently of serde).
+#[test]
+fn arm_control_layouts_match_the_documented_bytes() {
+    // `reset`, `state`, `info`: no request payload. `move_to_joints`: MoveToJoints/1.
+    let m = MoveToJoints {
+        q: [0.5; 7],
+        speed_scale: 0.25,
+    };
+    let mut want = vec![1u8];
+    f64s(&m.q, &mut want);
+    f64s(&[0.25], &mut want);
+    assert_eq!(encode(&m).unwrap(), want);
+    // `stop`, `release`: StopRequest/2.
+    let mut want = vec![2u8];
+    want.extend_from_slice(b"0123456789abcdef");
+    assert_eq!(encode(&StopRequest { token: token() }).unwrap(), want);
+    // ArmControlReply/4: variant 1 Accepted { message }.
+    let mut want = vec![4u8, 1, 5];
+    want.extend_from_slice(b"reset");
+    let r = ArmControlReply::Accepted {
+        message: "reset".into(),
+    };
+    assert_eq!(encode(&r).unwrap(), want);
+    // Variant 2 Leased { owner, token, timeout_ms }.
+    let mut want = vec![4u8, 2, 3];
+    want.extend_from_slice(b"a/b");
+    want.extend_from_slice(b"0123456789abcdef");
+    varint(200, &mut want);
+    let r = ArmControlReply::Leased(LeaseGrant {
+        owner: "a/b".into(),
+        token: token(),
+        timeout_ms: 200,
+    });
+    assert_eq!(encode(&r).unwrap(), want);
+    // Variant 3 Info.
+    let i = arm_info();
+    let mut want = vec![4u8, 3];
+    f64s(&pose().to_array(), &mut want);
+    f64s(&Udq::identity().to_array(), &mut want);
+    f64s(&i.initial_q, &mut want);
+    varint(200, &mut want);
+    varint(5, &mut want);
+    varint(500, &mut want);
+    f64s(&[1000.0], &mut want);
+    assert_eq!(encode(&ArmControlReply::Info(i)).unwrap(), want);
+    // Variant 0 State: the ArmState body without its own version byte.
+    let st = arm_state();
+    let mut want = vec![4u8, 0];
+    want.extend_from_slice(&encode(&st).unwrap()[1..]);
+    assert_eq!(
+        encode(&ArmControlReply::State(Box::new(st))).unwrap(),
+        want
+    );
+    // Error/1: code, message.
+    let mut want = vec![1u8, 10];
+    want.extend_from_slice(b"arm_leased");
+    varint(3, &mut want);
+    want.extend_from_slice(b"x y");
+    let e = ErrorReply {
+        code: "arm_leased".into(),
+        message: "x y".into(),
+    };
+    assert_eq!(encode(&e).unwrap(), want);
+}
+
+/// The README's layout of an ArmState, field by field.
+#[test]
+fn arm_state_layout_matches_the_documented_bytes() {
+    let s = arm_state();
+    let mut want = vec![3u8];
+    varint(s.sequence, &mut want);
+    varint(s.time_ns, &mut want);
+    f64s(&pose().to_array(), &mut want);
+    f64s(&s.q, &mut want);
+    f64s(&s.dq, &mut want);
+    f64s(&[s.tracking_error_m, s.tracking_error_rad], &mut want);
+    want.push(4); // Error
+    let e = b"cartesian_motion_generator_velocity_limits_violation";
+    want.push(1);
+    varint(e.len() as u64, &mut want);
+    want.extend_from_slice(e);
+    want.push(1);
+    varint(1233, &mut want);
+    want.push(1);
+    varint(19, &mut want);
+    want.extend_from_slice(b"teleop/filter.host1");
+    varint(3, &mut want);
+    want.push(1);
+    varint(1234, &mut want);
+    want.push(1);
+    for v in [1240, 1230, 4, 3, 1] {
+        varint(v, &mut want);
+    }
+    f64s(&[12.5, -0.5, 0.97, 0.96], &mut want);
+    assert_eq!(encode(&s).unwrap(), want);
+}
+
+#[test]
+fn the_sequence_of_a_broken_command_is_readable() {
+    let c = ArmCommand {
+        token: token(),
+        sequence: 300,
+        time_ns: 2,
+        pose: pose(),
+        velocity: None,
+    };
+    let mut bytes = encode(&c).unwrap();
+    assert_eq!(ArmCommand::sequence_of(&bytes), Some(300));
+    // Break the pose (its first component): the body no longer validates, the sequence stays.
+    let at = 1 + 16 + 2 + 1;
+    bytes[at..at + 8].copy_from_slice(&5.0f64.to_le_bytes());
+    assert!(decode::<ArmCommand>(&bytes).is_err());
+    assert_eq!(ArmCommand::sequence_of(&bytes), Some(300));
+    assert_eq!(ArmCommand::sequence_of(&bytes[..18]), None);
+    bytes[0] = 1;
+    assert_eq!(ArmCommand::sequence_of(&bytes), None);
 }
 
 #[test]

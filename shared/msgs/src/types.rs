@@ -231,6 +231,21 @@ impl ArmCommand {
         let token: [u8; LeaseToken::LEN] = body.get(..LeaseToken::LEN)?.try_into().ok()?;
         (version == <Self as Payload>::VERSION).then_some(LeaseToken::from_bytes(token))
     }
+
+    /// The sequence of an encoded command whose body did not decode or validate (the varint
+    /// after the token), like [`ArmCommand::token_of`]: lets the arm put the lease holder's
+    /// broken command on the tick it was meant for.
+    pub fn sequence_of(bytes: &[u8]) -> Option<u64> {
+        Self::token_of(bytes)?;
+        let mut value: u64 = 0;
+        for (i, b) in bytes.get(1 + LeaseToken::LEN..)?.iter().take(10).enumerate() {
+            value |= u64::from(b & 0x7f).checked_shl(7 * i as u32)?;
+            if b & 0x80 == 0 {
+                return Some(value);
+            }
+        }
+        None
+    }
 }
 
 impl Payload for ArmCommand {
@@ -284,6 +299,10 @@ pub struct ArmState {
     /// The latched error, named as libfranka names it
     /// (e.g. `cartesian_motion_generator_velocity_limits_violation`); `None` when clear.
     pub error: Option<String>,
+    /// The [`ArmCommand::sequence`] of the command whose tick latched [`ArmState::error`]
+    /// (executed or, for a missing command, bridged at that sequence); `None` when clear or
+    /// when no command latched it.
+    pub error_sequence: Option<u64>,
     /// The label of the current lease holder ([`LeaseRequest::owner`]), if any; never its
     /// token.
     pub owner: Option<String>,
@@ -328,8 +347,8 @@ pub struct StreamStats {
 
 impl Payload for ArmState {
     const NAME: &'static str = "ArmState";
-    // 2: `stream_sequence` and `stream`.
-    const VERSION: u8 = 2;
+    // 2: `stream_sequence` and `stream`. 3: `error_sequence`.
+    const VERSION: u8 = 3;
     fn validate(&self) -> Result<(), ValidationError> {
         if let Some(st) = &self.stream {
             finite("stream.max_arrival_gap_ms", st.max_arrival_gap_ms)?;
@@ -407,17 +426,47 @@ pub enum ArmControlReply {
     },
     /// Reply to `lease`: the lease is the caller's.
     Leased(LeaseGrant),
+    /// Reply to `info`: how the arm is mounted and configured.
+    Info(ArmInfo),
+}
+
+/// What a client needs to know about an arm before it streams to it (reply of
+/// `<root>/arm/<arm>/control/info`, [`ArmControlReply::Info`]): its mounting, its start
+/// configuration and the timing rules of its command stream.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ArmInfo {
+    /// `world_T_base`: the arm's base in the robot world frame (the frame of
+    /// [`ArmState::pose`] and [`ArmCommand::pose`]).
+    #[serde(with = "udq_wire")]
+    pub base_pose: Udq,
+    /// `F_T_EE`: the end effector (TCP) on the flange, whose pose the states report.
+    #[serde(with = "udq_wire")]
+    pub flange_t_ee: Udq,
+    /// The joint configuration the arm starts in, rad.
+    pub initial_q: [f64; JOINTS],
+    /// A lease ends after this much silence of its holder, ms.
+    pub lease_timeout_ms: u64,
+    /// Delay between the arrival of a stream's first command and its execution, ms.
+    pub jitter_buffer_ms: u64,
+    /// How far ahead of its tick a command may arrive, ms.
+    pub max_lead_ms: u64,
+    /// The rate of the published states, Hz.
+    pub state_rate_hz: f64,
 }
 
 impl Payload for ArmControlReply {
     const NAME: &'static str = "ArmControlReply";
-    // 2: embeds ArmState 2. 3: `Leased`.
-    const VERSION: u8 = 3;
+    // 2: embeds ArmState 2. 3: `Leased`. 4: embeds ArmState 3; `Info`.
+    const VERSION: u8 = 4;
     fn validate(&self) -> Result<(), ValidationError> {
         match self {
             Self::State(s) => s.validate(),
             Self::Accepted { message } => text("message", message),
             Self::Leased(g) => ident("owner", &g.owner),
+            Self::Info(i) => {
+                finite_all("initial_q", &i.initial_q)?;
+                positive("state_rate_hz", i.state_rate_hz)
+            }
         }
     }
 }

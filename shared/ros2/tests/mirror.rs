@@ -154,6 +154,7 @@ fn arm_state(seq: u64, q0: f64) -> ArmState {
         tracking_error_rad: 0.0,
         status: ArmStatus::Idle,
         error: None,
+        error_sequence: None,
         owner: None,
         refused_commands: 0,
         stream_sequence: None,

@@ -1,9 +1,8 @@
 //! The simulated arm: IK tracking, every libfranka rule from a crafted command stream, the
 //! watchdog stop, joint motions, two arms, and the rollout pre-flight check.
 
-use dqdmp_arm::panda::{self, CONTROL_PERIOD, DOF, PANDA_JOINT_LIMITS, Q_READY, Vec7};
-use dqdmp_arm::stream::{CommandStream, StreamConfig, TickCommand};
-use dqdmp_arm::{
+use dqdmp_panda::panda::{self, CONTROL_PERIOD, DOF, PANDA_JOINT_LIMITS, Q_READY, Vec7};
+use dqdmp_panda::{
     ArmConfig, ArmError, ArmSide, ArmStatus, DualArm, DualArmConfig, FrankaError, RolloutOptions,
     SimArm, StopCause, check_cartesian_rollout,
 };
@@ -99,24 +98,75 @@ fn ik_tracks_a_fast_trajectory() {
 }
 
 #[test]
-fn ik_converges_from_an_offset_start_within_tolerance() {
+fn the_first_command_is_judged_against_rest_like_any_other_tick() {
+    let x0 = arm().pose();
+    let off = |d: f64| Udq::from_translation(&Vector3::new(d, 0.0, 0.0)) * x0;
+    // 50 µm in one tick from rest: v = 0.05 m/s, a = 50 m/s² > 13 m/s², as libfranka's motion
+    // generator differences its first command against the pose at rest.
+    let mut a = arm();
+    let err = a.command_pose(&off(5e-5).to_array(), DT).expect_err("refused");
+    assert!(matches!(err, ArmError::Violation(_)), "{err:?}");
+    assert_eq!(
+        latched(&a),
+        Some(FrankaError::CartesianMotionGeneratorVelocityDiscontinuity)
+    );
+    assert!(
+        a.error().expect("latched").detail.contains("‖a‖ = 50.0000 m/s²"),
+        "{:?}",
+        a.error()
+    );
+    // 10 µm: 10 m/s² passes, its jerk (10⁴ m/s³ > 6500) does not.
+    let mut a = arm();
+    a.command_pose(&off(1e-5).to_array(), DT).expect_err("refused");
+    assert_eq!(
+        latched(&a),
+        Some(FrankaError::CartesianMotionGeneratorAccelerationDiscontinuity)
+    );
+    // Beyond the start tolerance (0.1 mm) it is a start-pose error, before any rate.
+    let mut a = arm();
+    a.command_pose(&off(2e-4).to_array(), DT).expect_err("refused");
+    assert_eq!(
+        latched(&a),
+        Some(FrankaError::CartesianPositionMotionGeneratorStartPoseInvalid)
+    );
+    // The rest pose itself is accepted, and so is a stream that starts there.
+    let mut a = arm();
+    a.command_pose(&x0.to_array(), DT).expect("the rest pose");
+    a.step();
+    assert_eq!(a.status(), ArmStatus::CartesianStreaming);
+    assert!(a.error().is_none());
+    // The joint stream's first command likewise: 50 µrad on joint 1 in one tick is 50 rad/s².
+    let mut a = arm();
+    let mut q = Q_READY;
+    q[0] += 5e-5;
+    a.command_joints(&q, DT).expect_err("refused");
+    assert_eq!(
+        latched(&a),
+        Some(FrankaError::JointMotionGeneratorVelocityDiscontinuity)
+    );
+    let mut a = arm();
+    a.command_joints(&Q_READY, DT).expect("the rest configuration");
+}
+
+#[test]
+fn ik_error_decays_first_order_after_a_small_accepted_step() {
     let mut a = arm();
     let x0 = a.pose();
-    // 50 µm off: inside the start tolerance (1e-4 m), so the command is accepted as a start.
-    let target = Udq::from_translation(&Vector3::new(5e-5, 0.0, 0.0)) * x0;
+    // A 3 µm step, then held: 3 m/s² and 6000 m/s³ at most, inside every Cartesian limit.
+    let target = Udq::from_translation(&Vector3::new(3e-6, 0.0, 0.0)) * x0;
     let mut errs = Vec::new();
     for _ in 0..40 {
         a.command_pose(&target.to_array(), DT).expect("accepted");
         a.step();
         errs.push(a.snapshot().tracking_error_translation);
     }
-    // Once the joints have accelerated (a few ticks), the loop is the documented first-order
-    // decay e_{k+1} = (1 − K Δt) e_k with K Δt = 0.3.
-    for k in 10..30 {
+    // Without feed-forward the loop is the documented first-order decay
+    // e_{k+1} = (1 − K Δt) e_k with K Δt = 0.3.
+    for k in 2..20 {
         let ratio = errs[k + 1] / errs[k];
         assert!((ratio - 0.7).abs() < 0.02, "tick {k}: ratio {ratio}");
     }
-    assert!(errs[39] < 1e-9);
+    assert!(errs[39] < 1e-11, "{}", errs[39]);
 }
 
 fn start_stream(a: &mut SimArm) -> Udq {
@@ -334,76 +384,6 @@ fn cartesian_command_needing_too_much_joint_jerk_latches_joint_acceleration_disc
     assert_eq!(
         latched(&a),
         Some(FrankaError::CartesianMotionGeneratorJointAccelerationDiscontinuity)
-    );
-}
-
-/// Streams `poses` with every `lose`-th command lost, each command on its own tick. With
-/// `buffer`, through the service's command buffer (which bridges a lost tick with its
-/// constant-acceleration model); without, straight into the arm with the next command's
-/// interval spanning the gap. Returns the largest tracking error.
-fn stream_lossy(
-    arm: &mut SimArm,
-    poses: &[Udq],
-    lose: usize,
-    buffer: bool,
-) -> Result<f64, ArmError> {
-    let mut buf = CommandStream::new(StreamConfig {
-        delay_ticks: 0,
-        ..StreamConfig::default()
-    });
-    let mut et = 0.0_f64;
-    let mut gap = 0;
-    for (k, p) in poses.iter().enumerate() {
-        let lost = k % lose == lose - 1;
-        if buffer {
-            if !lost {
-                buf.push(k as u64, *p, k as f64).expect("in order");
-            }
-            match buf.next(k as u64 + 1).expect("no communication error") {
-                TickCommand::Execute { pose, .. } => arm.command_pose(&pose.to_array(), DT)?,
-                other => panic!("{other:?}"),
-            }
-        } else if lost {
-            gap += 1;
-        } else {
-            arm.command_pose(&p.to_array(), (gap + 1) as f64 * DT)?;
-            gap = 0;
-        }
-        arm.step();
-        if let Some(v) = arm.error() {
-            return Err(ArmError::Violation(v.clone()));
-        }
-        et = et.max(arm.snapshot().tracking_error_translation);
-    }
-    Ok(et)
-}
-
-#[test]
-fn lost_commands_in_an_accelerating_stream_are_bridged_not_mistaken_for_a_jerk() {
-    let x0 = arm().pose();
-    // The fast 0.3 m quintic (2.7 m/s², near the elbow's acceleration limit) with every
-    // fifth command lost.
-    let xi = Twist::new(Vector3::zeros(), Vector3::new(0.0, 0.0, 0.3));
-    let poses = screw_trajectory(&x0, &xi, 0.8);
-    let mut a = arm();
-    let et = stream_lossy(&mut a, &poses, 5, true).expect("a lossy smooth stream is accepted");
-    assert!(et < 1e-4, "translation tracking {et} m");
-    assert!(a.pose().dist_up_to_sign(poses.last().expect("poses")) < 1e-4);
-    // Why the buffer extrapolates: differencing the next command over the 2 ms gap puts its
-    // velocity half a period off, and the joint jerk of that reads over the elbow's limit.
-    let mut naive = arm();
-    assert!(stream_lossy(&mut naive, &poses, 5, false).is_err());
-    assert_eq!(
-        latched(&naive),
-        Some(FrankaError::CartesianMotionGeneratorJointAccelerationDiscontinuity)
-    );
-    // The rules keep their strength: the too-fast version is still refused through the buffer.
-    let mut b = arm();
-    let fast = screw_trajectory(&x0, &xi, 0.55);
-    assert!(stream_lossy(&mut b, &fast, 5, true).is_err());
-    assert_eq!(
-        latched(&b),
-        Some(FrankaError::CartesianMotionGeneratorJointVelocityDiscontinuity)
     );
 }
 

@@ -1,8 +1,8 @@
 //! Kinematics against the shared Panda vectors (three independent implementations agree on
 //! them) and against finite differences of our own FK.
 
-use dqdmp_arm::panda::{self, DOF, PANDA_JOINT_LIMITS, Q_READY, Vec7};
-use dqdmp_arm::vectors::{self, TOL_JACOBIAN, TOL_POSE};
+use dqdmp_panda::panda::{self, DOF, PANDA_JOINT_LIMITS, Q_READY, Vec7};
+use dqdmp_panda::vectors::{self, TOL_JACOBIAN, TOL_POSE};
 use dqdmp_dq::Udq;
 
 fn vectors_text() -> String {

@@ -33,7 +33,8 @@ impl ArmSide {
         Self::BOTH.into_iter().find(|s| s.name() == name)
     }
 
-    fn index(self) -> usize {
+    /// `0` for right, `1` for left: the slot of this arm in per-arm arrays.
+    pub fn index(self) -> usize {
         match self {
             Self::Right => 0,
             Self::Left => 1,

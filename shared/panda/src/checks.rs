@@ -8,7 +8,11 @@
 //!   `ω_k = angle-axis(R_k R_{k−1}ᵀ) / Δt` (base frame);
 //! - acceleration `a_k = (v_k − v_{k−1}) / Δt`, jerk `j_k = (a_k − a_{k−1}) / Δt`;
 //! - the first command of a motion is differenced against the current pose at rest
-//!   (`v_{−1} = a_{−1} = 0`), as the FCI starts every motion generator from rest.
+//!   (`p_{−1}` = the current pose, `v_{−1} = a_{−1} = 0`) and judged by the same velocity,
+//!   acceleration and jerk rules as every later command, as libfranka's motion generator
+//!   starts from the robot's pose at rest: a first command 50 µm from rest is 50 m/s² in one
+//!   tick and refused. One further than the start tolerance ([`StartTolerance`]) is refused
+//!   as a start-pose error before the rates are looked at.
 //!
 //! Error naming follows libfranka (`franka::Errors`): a velocity over its limit is a
 //! `*_velocity_limits_violation`, an acceleration over its limit a `*_velocity_discontinuity`,
@@ -167,7 +171,7 @@ pub struct Violation {
 }
 
 impl Violation {
-    pub(crate) fn new(error: FrankaError, detail: impl Into<String>) -> Self {
+    pub fn new(error: FrankaError, detail: impl Into<String>) -> Self {
         Self {
             error,
             detail: detail.into(),
@@ -181,9 +185,10 @@ fn over(value: f64, limit: f64) -> bool {
 }
 
 /// Tolerances of the start-pose check: how far the first command of a motion may be from the
-/// current pose. The FCI demands the first command to equal the current command; a
-/// simulated client that read the pose from the published state gets it exactly, so these
-/// only absorb rounding and the last tick of a stop.
+/// current pose before it is refused as a start-pose error. Within them the first command
+/// still has to pass the rate rules against the pose at rest (a few micrometres at the
+/// Panda's limits), so in practice it must equal the current pose up to rounding, as the FCI
+/// demands; a client that read the pose from the published state gets it exactly.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StartTolerance {
@@ -301,22 +306,26 @@ impl CartesianChecker {
         dt: f64,
         start: &StartTolerance,
     ) -> Result<CartesianRates, Violation> {
-        let Some(last) = self.last else {
-            let (dp, dr) = pose_difference(current, cmd);
-            if over(dp.norm(), start.translation) || over(dr.norm(), start.rotation) {
-                return Err(Violation::new(
-                    FrankaError::CartesianPositionMotionGeneratorStartPoseInvalid,
-                    format!(
-                        "first command is {:.3e} m / {:.3e} rad from the current pose (tolerance {:.0e} m / {:.0e} rad)",
-                        dp.norm(),
-                        dr.norm(),
-                        start.translation,
-                        start.rotation
-                    ),
-                ));
+        let last = match self.last {
+            Some(last) => last,
+            None => {
+                let (dp, dr) = pose_difference(current, cmd);
+                if over(dp.norm(), start.translation) || over(dr.norm(), start.rotation) {
+                    return Err(Violation::new(
+                        FrankaError::CartesianPositionMotionGeneratorStartPoseInvalid,
+                        format!(
+                            "first command is {:.3e} m / {:.3e} rad from the current pose (tolerance {:.0e} m / {:.0e} rad)",
+                            dp.norm(),
+                            dr.norm(),
+                            start.translation,
+                            start.rotation
+                        ),
+                    ));
+                }
+                // Like libfranka's motion generator, the first command is differenced against
+                // the pose at rest (v = a = 0), with the same rules as every later tick.
+                *current
             }
-            self.last = Some(*cmd);
-            return Ok(self.rates());
         };
         if !(dt.is_finite() && dt > 0.0) {
             return Err(Violation::new(
@@ -427,19 +436,23 @@ impl JointChecker {
                 ));
             }
         }
-        let Some(last) = self.last else {
-            let d = (cmd - current).amax();
-            if over(d, start.joint) {
-                return Err(Violation::new(
-                    FrankaError::JointPositionMotionGeneratorStartPoseInvalid,
-                    format!(
-                        "first command is {d:.3e} rad from the current configuration (tolerance {:.0e})",
-                        start.joint
-                    ),
-                ));
+        let last = match self.last {
+            Some(last) => last,
+            None => {
+                let d = (cmd - current).amax();
+                if over(d, start.joint) {
+                    return Err(Violation::new(
+                        FrankaError::JointPositionMotionGeneratorStartPoseInvalid,
+                        format!(
+                            "first command is {d:.3e} rad from the current configuration (tolerance {:.0e})",
+                            start.joint
+                        ),
+                    ));
+                }
+                // Differenced against the configuration at rest, as every later command is
+                // against its predecessor.
+                *current
             }
-            self.last = Some(*cmd);
-            return Ok(());
         };
         if !(dt.is_finite() && dt > 0.0) {
             return Err(Violation::new(

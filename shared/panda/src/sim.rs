@@ -325,7 +325,7 @@ impl SimArm {
     fn latch(&mut self, v: Violation) -> ArmError {
         if self.plan_check {
             tracing::debug!(
-                target: "dqdmp_arm::plan_check",
+                target: "dqdmp_panda::plan_check",
                 error = %v.error,
                 detail = %v.detail,
                 "the planned motion would stop the arm with this error"
