@@ -255,8 +255,11 @@ impl Core {
                     }
                 }
                 Ok(TickCommand::InvalidFrame { sequence }) => {
-                    self.bench
-                        .invalid_frame(side, sequence, "the pose is not a unit dual quaternion");
+                    self.bench.invalid_frame(
+                        side,
+                        sequence,
+                        "the pose is not a unit dual quaternion",
+                    );
                 }
                 Ok(TickCommand::Stop) => self.bench.watchdog_stop(side),
                 Ok(TickCommand::Idle) => {}
@@ -653,7 +656,11 @@ fn on_undecodable(
     log: &Refusals,
 ) {
     let mut c = lock(core);
-    let holders = match (e, ArmCommand::token_of(bytes), ArmCommand::sequence_of(bytes)) {
+    let holders = match (
+        e,
+        ArmCommand::token_of(bytes),
+        ArmCommand::sequence_of(bytes),
+    ) {
         (DecodeError::Pose(_), Some(t), Some(seq)) if c.bench.lease(side).holds(&t) => {
             Some((t, seq))
         }

@@ -37,10 +37,10 @@
 //! The buffer only decides *when* a command is executed; every executed command still goes
 //! through the arm's full libfranka checks.
 
-use dqdmp_panda::checks::{FrankaError, Violation};
-use dqdmp_panda::panda::CONTROL_PERIOD;
 use dqdmp_dq::Udq;
 use dqdmp_msgs::StreamStats;
+use dqdmp_panda::checks::{FrankaError, Violation};
+use dqdmp_panda::panda::CONTROL_PERIOD;
 use nalgebra::UnitQuaternion;
 use std::collections::{BTreeMap, VecDeque};
 

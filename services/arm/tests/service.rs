@@ -265,7 +265,11 @@ async fn a_broken_pose_in_a_leased_stream_latches_invalid_frame_on_its_tick() {
         s.error.as_deref(),
         Some("cartesian_position_motion_generator_invalid_frame")
     );
-    assert_eq!(s.error_sequence, Some(6), "the broken command's own sequence");
+    assert_eq!(
+        s.error_sequence,
+        Some(6),
+        "the broken command's own sequence"
+    );
     assert_eq!(s.stream.map(|st| st.executed), Some(5), "{s:?}");
     assert_eq!(s.refused_commands, 1);
     // The safe order after an error: stop (the lease outlives the error), reset, lease again.
@@ -760,13 +764,24 @@ async fn info_gives_each_arms_base_pose_and_start_configuration() {
             other => panic!("not an info: {other:?}"),
         };
         let base = info.base_pose;
-        assert!((base.translation() - Vector3::new(0.0, y, 1.0)).norm() < 1e-15, "{arm}");
+        assert!(
+            (base.translation() - Vector3::new(0.0, y, 1.0)).norm() < 1e-15,
+            "{arm}"
+        );
         assert!(base.rotation().angle() < 1e-15);
         assert_eq!(info.initial_q[0], q0);
         assert_eq!(&info.initial_q[1..], &dqdmp_panda::panda::Q_READY[1..]);
-        assert!(info.flange_t_ee.dist_up_to_sign(&dqdmp_panda::panda::hand_tcp()) < 1e-15);
+        assert!(
+            info.flange_t_ee
+                .dist_up_to_sign(&dqdmp_panda::panda::hand_tcp())
+                < 1e-15
+        );
         assert_eq!(
-            (info.lease_timeout_ms, info.jitter_buffer_ms, info.max_lead_ms),
+            (
+                info.lease_timeout_ms,
+                info.jitter_buffer_ms,
+                info.max_lead_ms
+            ),
             (200, 5, 500)
         );
         assert_eq!(info.state_rate_hz, 250.0);

@@ -99,4 +99,3 @@ fn lost_commands_in_an_accelerating_stream_are_bridged_not_mistaken_for_a_jerk()
         Some(FrankaError::CartesianMotionGeneratorJointVelocityDiscontinuity)
     );
 }
-

@@ -7,9 +7,9 @@
 
 use axum::body::Body;
 use axum::http::{Request, StatusCode, header};
-use dqdmp_panda::DualArmConfig;
 use dqdmp_gateway::{AppState, GatewayConfig, app};
 use dqdmp_msgs::Keys;
+use dqdmp_panda::DualArmConfig;
 use dqdmp_runtime::{ConfigFile, Node, free_local_port, loopback_settings};
 use dqdmp_skills::arms::{ArmLink, SimArms};
 use dqdmp_skills::client::ZenohSkills;

@@ -5,8 +5,8 @@
 
 use axum::body::Body;
 use axum::http::{Request, StatusCode, header};
-use dqdmp_panda::DualArmConfig;
 use dqdmp_gateway::{AppState, GatewayConfig, ROUTES, app};
+use dqdmp_panda::DualArmConfig;
 use dqdmp_skills::arms::{ArmLink, SimArms};
 use dqdmp_skills::synthetic::Foam;
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};

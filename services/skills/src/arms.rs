@@ -220,10 +220,11 @@ impl SimArms {
     /// Two simulated arms at their initial configurations; `realtime` paces executions at
     /// 1 kHz wall clock.
     pub fn new(cfg: DualArmConfig, realtime: bool) -> Result<Self, ArmLinkError> {
-        let bench = LeasedBench::simulated(&cfg, SIM_LEASE_TICKS).map_err(|e| ArmLinkError::Arm {
-            arm: "left/right".into(),
-            source: e,
-        })?;
+        let bench =
+            LeasedBench::simulated(&cfg, SIM_LEASE_TICKS).map_err(|e| ArmLinkError::Arm {
+                arm: "left/right".into(),
+                source: e,
+            })?;
         Ok(Self {
             inner: Mutex::new(SimInner {
                 bench,
@@ -279,7 +280,10 @@ impl ArmLink for SimArms {
         let s = side(arm)?;
         let mut g = self.lock();
         let view = g.view(s, None);
-        Some((g.bench.state(s, &view, dqdmp_msgs::unix_ns()), Instant::now()))
+        Some((
+            g.bench.state(s, &view, dqdmp_msgs::unix_ns()),
+            Instant::now(),
+        ))
     }
 
     fn model(&self, arm: &str) -> Option<ArmModel> {

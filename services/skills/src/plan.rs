@@ -10,10 +10,10 @@
 
 use crate::arms::ArmModel;
 use crate::limits;
-use dqdmp_panda::checks::CartesianChecker;
-use dqdmp_panda::{RolloutOptions as CheckOptions, Violation, check_cartesian_rollout};
 use dqdmp_dmp::skill::{RolloutOptions, Skill};
 use dqdmp_dq::Udq;
+use dqdmp_panda::checks::CartesianChecker;
+use dqdmp_panda::{RolloutOptions as CheckOptions, Violation, check_cartesian_rollout};
 
 /// Control period of the command stream, s.
 pub const DT: f64 = 1e-3;

@@ -6,8 +6,8 @@
 
 mod common;
 
-use dqdmp_panda::DualArmConfig;
 use dqdmp_msgs::{ExecuteRequest, ExecutionState, ExecutionStatus, Start, Tau};
+use dqdmp_panda::DualArmConfig;
 use dqdmp_skills::api::{ErrorCode, SkillsApi};
 use dqdmp_skills::arms::{ArmLink, SimArms};
 use dqdmp_skills::store::{INTERRUPTED, Store};

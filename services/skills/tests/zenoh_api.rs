@@ -5,7 +5,6 @@
 
 #![allow(clippy::unwrap_used)]
 
-use dqdmp_panda::DualArmConfig;
 use dqdmp_dmp::io::Sample;
 use dqdmp_dq::Udq;
 use dqdmp_dq::nalgebra::{UnitQuaternion, Vector3};
@@ -13,6 +12,7 @@ use dqdmp_msgs::{
     DemoSource, ExecuteRequest, LearnMethod, LearnRequest, SetPoint, SetPointStatus, SkillsError,
     Start, Tau, decode, encode, encoding,
 };
+use dqdmp_panda::DualArmConfig;
 use dqdmp_runtime::{ConfigFile, Node, free_local_port, loopback_settings};
 use dqdmp_skills::api::{
     ApiError, ArmFile, CreateDemonstration, ErrorCode, RecordingSource, SkillsApi, StartRecording,

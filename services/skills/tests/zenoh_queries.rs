@@ -4,8 +4,8 @@
 
 #![allow(clippy::unwrap_used)]
 
-use dqdmp_panda::DualArmConfig;
 use dqdmp_msgs::{ExecuteRequest, ExecutionState, Keys, LearnMethod, LearnRequest, Start, Tau};
+use dqdmp_panda::DualArmConfig;
 use dqdmp_skills::api::{ErrorCode, SkillsApi};
 use dqdmp_skills::arms::{ArmLink, SimArms};
 use dqdmp_skills::client::ZenohSkills;

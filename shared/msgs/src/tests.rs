@@ -373,10 +373,7 @@ fn arm_control_layouts_match_the_documented_bytes() {
     let st = arm_state();
     let mut want = vec![4u8, 0];
     want.extend_from_slice(&encode(&st).unwrap()[1..]);
-    assert_eq!(
-        encode(&ArmControlReply::State(Box::new(st))).unwrap(),
-        want
-    );
+    assert_eq!(encode(&ArmControlReply::State(Box::new(st))).unwrap(), want);
     // Error/1: code, message.
     let mut want = vec![1u8, 10];
     want.extend_from_slice(b"arm_leased");

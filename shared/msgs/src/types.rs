@@ -238,7 +238,12 @@ impl ArmCommand {
     pub fn sequence_of(bytes: &[u8]) -> Option<u64> {
         Self::token_of(bytes)?;
         let mut value: u64 = 0;
-        for (i, b) in bytes.get(1 + LeaseToken::LEN..)?.iter().take(10).enumerate() {
+        for (i, b) in bytes
+            .get(1 + LeaseToken::LEN..)?
+            .iter()
+            .take(10)
+            .enumerate()
+        {
             value |= u64::from(b & 0x7f).checked_shl(7 * i as u32)?;
             if b & 0x80 == 0 {
                 return Some(value);

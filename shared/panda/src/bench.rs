@@ -286,8 +286,8 @@ impl LeasedBench {
                 "released after {n} executed commands; {dropped} buffered commands still run, then the lease is free"
             ),
             (End::Stop, Some(e)) => {
-                let at = self.latched_by[i]
-                    .map_or_else(String::new, |s| format!(" at command {s}"));
+                let at =
+                    self.latched_by[i].map_or_else(String::new, |s| format!(" at command {s}"));
                 format!(
                     "the stream had already failed{at} with {e} after {n} executed commands; {dropped} buffered commands dropped, lease freed (reset before the next motion)"
                 )
@@ -401,12 +401,16 @@ mod tests {
         let side = ArmSide::Right;
         let mut b = LeasedBench::simulated(&DualArmConfig::default(), 200).unwrap();
         let none = LeaseToken::from_bytes([1; 16]);
-        let (_, m) = b.end(side, &none, End::Stop, 0, &view(false, None, 0)).unwrap();
+        let (_, m) = b
+            .end(side, &none, End::Stop, 0, &view(false, None, 0))
+            .unwrap();
         assert_eq!(m, "no lease held: nothing to stop");
 
         // A lease whose stream never ran a command.
         let (g, _) = b.grant(side, &req("t/a"), 0).unwrap();
-        let (_, m) = b.end(side, &g.token, End::Stop, 1, &view(true, None, 7)).unwrap();
+        let (_, m) = b
+            .end(side, &g.token, End::Stop, 1, &view(true, None, 7))
+            .unwrap();
         assert_eq!(
             m,
             "stopped before the stream started; 7 buffered commands dropped"
@@ -434,7 +438,9 @@ mod tests {
         let (g, _) = b.grant(side, &req("t/c"), 600).unwrap();
         b.execute(side, 0, &rest, false).unwrap();
         b.step();
-        let (_, m) = b.end(side, &g.token, End::Stop, 601, &view(false, None, 0)).unwrap();
+        let (_, m) = b
+            .end(side, &g.token, End::Stop, 601, &view(false, None, 0))
+            .unwrap();
         assert_eq!(
             m,
             "the stream had already ended (no command for the watchdog time) after 1 executed commands; lease freed"
@@ -450,7 +456,9 @@ mod tests {
         let st = b.state(side, &view(false, None, 0), 0);
         assert_eq!(st.status, ArmStatus::Error);
         assert_eq!(st.error_sequence, Some(5));
-        let (_, m) = b.end(side, &g.token, End::Stop, 901, &view(false, None, 3)).unwrap();
+        let (_, m) = b
+            .end(side, &g.token, End::Stop, 901, &view(false, None, 3))
+            .unwrap();
         assert_eq!(
             m,
             "the stream had already failed at command 5 with cartesian_position_motion_generator_start_pose_invalid after 0 executed commands; 3 buffered commands dropped, lease freed (reset before the next motion)"

@@ -1,9 +1,9 @@
 //! Kinematics against the shared Panda vectors (three independent implementations agree on
 //! them) and against finite differences of our own FK.
 
+use dqdmp_dq::Udq;
 use dqdmp_panda::panda::{self, DOF, PANDA_JOINT_LIMITS, Q_READY, Vec7};
 use dqdmp_panda::vectors::{self, TOL_JACOBIAN, TOL_POSE};
-use dqdmp_dq::Udq;
 
 fn vectors_text() -> String {
     std::fs::read_to_string(concat!(

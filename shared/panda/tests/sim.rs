@@ -1,13 +1,13 @@
 //! The simulated arm: IK tracking, every libfranka rule from a crafted command stream, the
 //! watchdog stop, joint motions, two arms, and the rollout pre-flight check.
 
+use dqdmp_dq::nalgebra::{UnitQuaternion, Vector3};
+use dqdmp_dq::{Twist, Udq};
 use dqdmp_panda::panda::{self, CONTROL_PERIOD, DOF, PANDA_JOINT_LIMITS, Q_READY, Vec7};
 use dqdmp_panda::{
     ArmConfig, ArmError, ArmSide, ArmStatus, DualArm, DualArmConfig, FrankaError, RolloutOptions,
     SimArm, StopCause, check_cartesian_rollout,
 };
-use dqdmp_dq::nalgebra::{UnitQuaternion, Vector3};
-use dqdmp_dq::{Twist, Udq};
 
 const DT: f64 = CONTROL_PERIOD;
 
@@ -104,27 +104,34 @@ fn the_first_command_is_judged_against_rest_like_any_other_tick() {
     // 50 µm in one tick from rest: v = 0.05 m/s, a = 50 m/s² > 13 m/s², as libfranka's motion
     // generator differences its first command against the pose at rest.
     let mut a = arm();
-    let err = a.command_pose(&off(5e-5).to_array(), DT).expect_err("refused");
+    let err = a
+        .command_pose(&off(5e-5).to_array(), DT)
+        .expect_err("refused");
     assert!(matches!(err, ArmError::Violation(_)), "{err:?}");
     assert_eq!(
         latched(&a),
         Some(FrankaError::CartesianMotionGeneratorVelocityDiscontinuity)
     );
     assert!(
-        a.error().expect("latched").detail.contains("‖a‖ = 50.0000 m/s²"),
+        a.error()
+            .expect("latched")
+            .detail
+            .contains("‖a‖ = 50.0000 m/s²"),
         "{:?}",
         a.error()
     );
     // 10 µm: 10 m/s² passes, its jerk (10⁴ m/s³ > 6500) does not.
     let mut a = arm();
-    a.command_pose(&off(1e-5).to_array(), DT).expect_err("refused");
+    a.command_pose(&off(1e-5).to_array(), DT)
+        .expect_err("refused");
     assert_eq!(
         latched(&a),
         Some(FrankaError::CartesianMotionGeneratorAccelerationDiscontinuity)
     );
     // Beyond the start tolerance (0.1 mm) it is a start-pose error, before any rate.
     let mut a = arm();
-    a.command_pose(&off(2e-4).to_array(), DT).expect_err("refused");
+    a.command_pose(&off(2e-4).to_array(), DT)
+        .expect_err("refused");
     assert_eq!(
         latched(&a),
         Some(FrankaError::CartesianPositionMotionGeneratorStartPoseInvalid)
@@ -145,7 +152,8 @@ fn the_first_command_is_judged_against_rest_like_any_other_tick() {
         Some(FrankaError::JointMotionGeneratorVelocityDiscontinuity)
     );
     let mut a = arm();
-    a.command_joints(&Q_READY, DT).expect("the rest configuration");
+    a.command_joints(&Q_READY, DT)
+        .expect("the rest configuration");
 }
 
 #[test]

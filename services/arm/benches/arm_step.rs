@@ -1,8 +1,8 @@
 //! One 1 kHz control step of both arms: a Cartesian command each (checks) and the IK step.
-//! Run with `cargo bench -p dqdmp-panda --bench arm_step`.
+//! Run with `cargo bench -p dqdmp-arm --bench arm_step`.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use dqdmp_panda::{ArmSide, DualArm, DualArmConfig};
+use dqdmp_arm::{ArmSide, DualArm, DualArmConfig};
 use dqdmp_dq::Udq;
 use dqdmp_dq::nalgebra::Vector3;
 use std::hint::black_box;
