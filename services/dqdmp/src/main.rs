@@ -45,6 +45,9 @@ enum Command {
     Bench(cmd::bench::BenchCmd),
     /// Every service in one process: arm, skills (SQLite), gateway (HTTP).
     ///
+    /// Each service starts through the same entry point as its own command, on one Zenoh
+    /// session; the gateway reaches the skills service over it, as it would across machines.
+    ///
     /// With no --listen (and no --connect or --zenoh-config file that says otherwise) the Zenoh
     /// session opens no network endpoint at all: an isolated in-process system that only the
     /// HTTP gateway exposes. --listen tcp/127.0.0.1:7447 opts in, so that other processes

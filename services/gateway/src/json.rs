@@ -9,8 +9,8 @@ use dqdmp_msgs::{
     ArmGoal, ArmState, ArmStatus, ExecuteRequest, ExecutionStatus, LearnMethod, LearnRequest,
     SkillSummary, Start, Tau, TrainingError,
 };
-use dqdmp_skills::api::{ApiError, ArmView};
-use dqdmp_skills::limits;
+use dqdmp_skills_api::api::{ApiError, ArmView};
+use dqdmp_skills_api::limits;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 

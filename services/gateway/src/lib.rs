@@ -5,11 +5,14 @@
 //! token auth, error mapping to `{"error": {"code": .., "message": ..}}` with the right status,
 //! Server-Sent Events for execution progress, and the services-seen list from Zenoh
 //! liveliness. It *is not*: the skills logic. Every route calls a
-//! [`dqdmp_skills::api::SkillsApi`], the in-process service under `dqdmp up` or the Zenoh
-//! client when the gateway runs alone, so the gateway is only one client among others.
+//! [`dqdmp_skills_api::SkillsApi`]; [`run`] gives it the Zenoh client
+//! ([`dqdmp_skills_api::ZenohSkills`]) on the service's session, so the gateway reaches the
+//! skills service the same way in `dqdmp up` (one process, one session) as across machines,
+//! and is only one client among others.
 //!
-//! [`app`] builds the router without a socket (tests drive it with `tower::ServiceExt::oneshot`);
-//! [`run`] binds it (127.0.0.1:8080 by default) and serves until shutdown.
+//! [`app`] builds the router on any `SkillsApi` without a socket (tests drive it with
+//! `tower::ServiceExt::oneshot`); [`run`] binds it (127.0.0.1:8080 by default) and serves until
+//! the service's shutdown.
 
 pub mod json;
 pub mod openapi;
@@ -27,7 +30,11 @@ use axum::{
     routing::{get, post},
 };
 use dqdmp_msgs::{ExecutionState, Keys};
-use dqdmp_skills::api::{ApiError, CreateDemonstration, ErrorCode, SkillsApi, StartRecording};
+use dqdmp_runtime::ServiceContext;
+use dqdmp_skills_api::ZenohSkills;
+use dqdmp_skills_api::api::{
+    ApiError, CreateDemonstration, ErrorCode, SkillsApi, StartRecording,
+};
 use json::{ArmJson, ExecuteBody, ExecutionJson, LearnBody, SkillJson};
 use serde::{Deserialize, Serialize, de::DeserializeOwned};
 use std::collections::BTreeSet;
@@ -709,40 +716,34 @@ pub async fn watch_services(
         .map_err(|e| e.to_string())
 }
 
-/// Binds `cfg.http_addr` and serves `app` until `shutdown` is cancelled. `session` (when
-/// given) feeds the services-seen list of `/v1/health`.
-pub async fn run(
-    cfg: GatewayConfig,
-    api: Arc<dyn SkillsApi>,
-    session: Option<(zenoh::Session, Keys)>,
-    shutdown: CancellationToken,
-) -> Result<(), GatewayError> {
+/// The gateway service: binds `cfg.http_addr` and serves [`app`] until `ctx.shutdown`,
+/// reaching the skills service over `ctx.session` with [`ZenohSkills`] (each query bounded by
+/// the request timeout); the same session feeds the services-seen list of `/v1/health`.
+pub async fn run(cfg: GatewayConfig, ctx: ServiceContext) -> Result<(), GatewayError> {
     let listener = tokio::net::TcpListener::bind(cfg.http_addr)
         .await
         .map_err(|source| GatewayError::Bind {
             addr: cfg.http_addr,
             source,
         })?;
-    serve(listener, cfg, api, session, shutdown).await
+    serve(listener, cfg, ctx).await
 }
 
 /// As [`run`] on an already bound listener (tests bind port 0).
 pub async fn serve(
     listener: tokio::net::TcpListener,
     cfg: GatewayConfig,
-    api: Arc<dyn SkillsApi>,
-    session: Option<(zenoh::Session, Keys)>,
-    shutdown: CancellationToken,
+    ctx: ServiceContext,
 ) -> Result<(), GatewayError> {
+    let api = Arc::new(ZenohSkills::new(
+        ctx.session.clone(),
+        ctx.keys.clone(),
+        secs(cfg.request_timeout_s, DEFAULT_REQUEST_TIMEOUT_S),
+    ));
     let state = AppState::new(api, &cfg);
-    let _watch = match &session {
-        Some((s, k)) => Some(
-            watch_services(s, k, state.services.clone())
-                .await
-                .map_err(GatewayError::Zenoh)?,
-        ),
-        None => None,
-    };
+    let _watch = watch_services(&ctx.session, &ctx.keys, state.services.clone())
+        .await
+        .map_err(GatewayError::Zenoh)?;
     let addr = listener.local_addr().map_err(|source| GatewayError::Bind {
         addr: cfg.http_addr,
         source,
@@ -752,6 +753,7 @@ pub async fn serve(
     }
     tracing::info!(%addr, auth = cfg.token.is_some(), "gateway listening");
     let router = app(state);
+    let shutdown = ctx.shutdown.clone();
     axum::serve(listener, router)
         .with_graceful_shutdown(async move { shutdown.cancelled().await })
         .await

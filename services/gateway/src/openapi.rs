@@ -1,7 +1,7 @@
 //! The OpenAPI 3.1 document served at `/openapi.json`, written by hand next to the routes
 //! (a test checks that it lists exactly [`crate::ROUTES`]).
 
-use dqdmp_skills::{limits, plan};
+use dqdmp_skills_api::limits;
 use serde_json::{Value, json};
 
 fn err_ref() -> Value {
@@ -134,7 +134,7 @@ pub fn document() -> Value {
         "Execute": {"type": "object", "additionalProperties": false, "properties": {
             "tau": {"oneOf": [{"type": "number", "exclusiveMinimum": 0,
                 "description": format!("at least min_tau_floor = basis x {} s / duration (one control step per basis function; below it 422 plan_rejected with min_tau), \
-                    and the plan (duration + 3 s) x tau at most max_plan_s = {} s (422 limit_exceeded)", plan::DT, limits::MAX_PLAN_S)},
+                    and the plan (duration + 3 s) x tau at most max_plan_s = {} s (422 limit_exceeded)", limits::CONTROL_PERIOD_S, limits::MAX_PLAN_S)},
                 {"type": "string", "enum": ["auto", "default"]}]},
             "start": {"oneOf": [{"type": "string", "enum": ["current"]},
                 {"type": "object", "additionalProperties": false, "required": ["transform"], "properties": {"transform": sref("Pose")}}]},

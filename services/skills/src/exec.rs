@@ -167,7 +167,7 @@ impl ExecHandle {
             .clone()
     }
 
-    fn update(&self, f: impl FnOnce(&mut ExecutionStatus)) {
+    pub(crate) fn update(&self, f: impl FnOnce(&mut ExecutionStatus)) {
         f(&mut self.status.lock().unwrap_or_else(|p| p.into_inner()));
     }
 }
@@ -619,7 +619,7 @@ pub fn run(
         Ok(()) => (ExecutionState::Succeeded, "succeeded".to_owned()),
         Err(e) => e,
     };
-    report.state = crate::service::state_name(state).to_owned();
+    report.state = state.as_str().to_owned();
     let mut last = handle.snapshot();
     last.state = state;
     last.message = message.clone();
@@ -639,4 +639,46 @@ pub fn run(
     on_progress(&last);
     handle.update(|s| *s = last);
     report
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::arms::SimArms;
+
+    fn job(arms: &[&str]) -> Job {
+        Job {
+            id: "exec-1".into(),
+            skill: "foam".into(),
+            version: 1,
+            start: "current".into(),
+            arms: arms.iter().map(|a| (*a).to_owned()).collect(),
+            plan: Plan {
+                tau: 1.0,
+                streams: vec![Vec::new(); arms.len()],
+                approach_len: 0,
+                rollout_len: 0,
+                transforms: vec![Udq::identity(); arms.len()],
+            },
+            demo: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn a_refused_lease_gives_back_the_ones_taken() {
+        let link = SimArms::new(Default::default(), false).unwrap();
+        let held = link.lease("right", "teleop/filter").unwrap();
+        let e = lease_arms(&job(&["left", "right"]), &link, "skill/exec-1").unwrap_err();
+        assert!(e.starts_with("arm right refused the lease: "), "{e}");
+        // The left arm was given back: another owner gets it at once.
+        assert!(link.lease("left", "teleop/other").is_ok());
+        link.release("right", &held);
+        let tokens = lease_arms(&job(&["right"]), &link, "skill/exec-2").unwrap();
+        assert_eq!(tokens.len(), 1);
+        assert_eq!(
+            link.latest("right").unwrap().0.owner.as_deref(),
+            Some("skill/exec-2")
+        );
+    }
 }

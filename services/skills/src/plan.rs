@@ -16,7 +16,7 @@ use dqdmp_dmp::skill::{RolloutOptions, Skill};
 use dqdmp_dq::Udq;
 
 /// Control period of the command stream, s.
-pub const DT: f64 = 1e-3;
+pub const DT: f64 = dqdmp_skills_api::limits::CONTROL_PERIOD_S;
 
 /// τ is searched on a grid of this many steps per unit (hundredths): the smallest passing τ
 /// is a grid value, so the one a refusal names is exactly the one `"tau": "auto"` runs, prints
@@ -156,7 +156,34 @@ pub struct Plan {
     pub transforms: Vec<Udq>,
 }
 
-/// A failed plan.
+/// Why no τ up to the largest passes.
+#[derive(Debug, Clone, PartialEq)]
+pub enum NoTau {
+    /// The smallest plannable τ (the floor, or the τ asked from) is above the largest (the
+    /// plan length limit, or [`TAU_MAX`]).
+    Empty {
+        /// Smallest plannable τ.
+        from: f64,
+        /// Largest plannable τ.
+        max: f64,
+    },
+    /// Even the largest τ tried breaks this limit.
+    Violation(Violation),
+}
+
+impl std::fmt::Display for NoTau {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Empty { from, max } => write!(
+                f,
+                "the smallest plannable tau ({from}) is above the largest ({max})"
+            ),
+            Self::Violation(v) => write!(f, "{v}"),
+        }
+    }
+}
+
+/// Why a plan fails.
 #[derive(Debug, Clone, PartialEq)]
 pub enum PlanError {
     /// The inputs do not fit together.
@@ -185,14 +212,29 @@ pub enum PlanError {
         /// The smallest τ that passes.
         min_tau: Option<f64>,
         /// Why no τ was found, when none was.
-        reason: Option<String>,
+        reason: Option<NoTau>,
     },
+    /// No τ up to [`TAU_MAX`] passes ([`PlanInput::min_tau`]).
+    NoTau(NoTau),
 }
+
+impl PlanError {
+    /// The smallest τ that passes, for a plan refused at the asked τ.
+    pub fn min_tau(&self) -> Option<f64> {
+        match self {
+            Self::TooFast { min_tau, .. } | Self::Limits { min_tau, .. } => *min_tau,
+            _ => None,
+        }
+    }
+}
+
+impl std::error::Error for PlanError {}
 
 impl std::fmt::Display for PlanError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Self::Invalid(m) | Self::Limit(m) => f.write_str(m),
+            Self::NoTau(r) => write!(f, "no tau up to {TAU_MAX} passes: {r}"),
             Self::TooFast {
                 tau,
                 floor,
@@ -422,19 +464,20 @@ impl PlanInput {
         }
     }
 
-    /// The smallest grid index `k ≥ k_from` (τ = k / [`TAU_GRID`]) for which `passes` holds,
-    /// or the last failure's reason when none up to [`TAU_MAX`] does. A slower rollout has
-    /// smaller velocities, accelerations and jerks, so `passes` is taken as monotone in τ:
-    /// bracket geometrically, then bisect on the integers, so the answer does not depend on
-    /// the bracket.
+    /// The smallest grid index `k ≥ k_from` (τ = k / [`TAU_GRID`]) for which `breaks` finds
+    /// no violation, or [`PlanError::NoTau`] with the last violation when none up to
+    /// [`TAU_MAX`] passes. A slower rollout has smaller velocities, accelerations and jerks, so
+    /// passing is taken as monotone in τ: bracket geometrically, then bisect on the integers,
+    /// so the answer does not depend on the bracket.
     fn smallest_passing(
         k_from: u64,
         tau_max: f64,
-        mut passes: impl FnMut(f64) -> Result<Option<String>, PlanError>,
-    ) -> Result<Result<u64, String>, PlanError> {
+        mut breaks: impl FnMut(f64) -> Result<Option<Violation>, PlanError>,
+    ) -> Result<u64, PlanError> {
         let tau = |k: u64| k as f64 / TAU_GRID;
-        let Some(mut reason) = passes(tau(k_from))? else {
-            return Ok(Ok(k_from));
+        let none = |v: Violation| PlanError::NoTau(NoTau::Violation(v));
+        let Some(mut last_violation) = breaks(tau(k_from))? else {
+            return Ok(k_from);
         };
         let mut hi = k_from;
         let mut lo;
@@ -445,65 +488,60 @@ impl PlanInput {
                 // The last grid value within range gets a try before giving up.
                 let last = (tau_max * TAU_GRID).floor() as u64;
                 if last <= lo {
-                    return Ok(Err(reason));
+                    return Err(none(last_violation));
                 }
                 hi = last;
-                match passes(tau(hi))? {
-                    Some(r) => return Ok(Err(r)),
+                match breaks(tau(hi))? {
+                    Some(v) => return Err(none(v)),
                     None => break,
                 }
             }
-            match passes(tau(hi))? {
-                Some(r) => reason = r,
+            match breaks(tau(hi))? {
+                Some(v) => last_violation = v,
                 None => break,
             }
         }
         while hi - lo > 1 {
             let mid = lo + (hi - lo) / 2;
-            if passes(tau(mid))?.is_some() {
+            if breaks(tau(mid))?.is_some() {
                 lo = mid;
             } else {
                 hi = mid;
             }
         }
-        Ok(Ok(hi))
+        Ok(hi)
     }
 
-    /// The smallest grid τ ≥ `from` whose plan passes the full check, or why none ≤
-    /// [`TAU_MAX`] does. The cheap Cartesian check finds the bound first; the full check (the
-    /// arm's controller, IK and joint limits) then searches upward from there, so the τ
-    /// returned is always one that passed the full check.
-    pub fn min_tau(&self, from: f64) -> Result<Result<f64, String>, PlanError> {
-        // The epsilon keeps a grid value (1.0, 0.07) from rounding up past itself.
+    /// The smallest grid τ ≥ `from` whose plan passes the full check, or
+    /// [`PlanError::NoTau`] saying why none ≤ [`TAU_MAX`] does. The cheap Cartesian check
+    /// finds the bound first; the full check (the arm's controller, IK and joint limits) then
+    /// searches upward from there, so the τ returned is always one that passed the full check.
+    pub fn min_tau(&self, from: f64) -> Result<f64, PlanError> {
         let from = from.max(self.tau_floor());
         let tau_max = TAU_MAX.min(self.tau_ceiling());
         if !(from <= tau_max) {
-            return Ok(Err(format!(
-                "the smallest plannable tau ({from}) is above the largest ({tau_max})"
-            )));
+            return Err(PlanError::NoTau(NoTau::Empty { from, max: tau_max }));
         }
+        // The epsilon keeps a grid value (1.0, 0.07) from rounding up past itself.
         let k_from = ((from * TAU_GRID - 1e-9).ceil() as u64).max(1);
-        let reason = |v: Option<(usize, usize, Violation)>| v.map(|(_, _, v)| v.to_string());
+        let violation = |v: Option<(usize, usize, Violation)>| v.map(|(_, _, v)| v);
         let cheap =
-            match Self::smallest_passing(k_from, tau_max, |t| self.check(t, false).map(reason))? {
-                Ok(k) => k,
-                Err(r) => return Ok(Err(r)),
-            };
+            Self::smallest_passing(k_from, tau_max, |t| self.check(t, false).map(violation))?;
         Ok(
-            Self::smallest_passing(cheap, tau_max, |t| self.check(t, true).map(reason))?
-                .map(|k| k as f64 / TAU_GRID),
+            Self::smallest_passing(cheap, tau_max, |t| self.check(t, true).map(violation))? as f64
+                / TAU_GRID,
         )
     }
 
     /// The τ a refusal at `tau` names: what `"tau": "auto"` would run whenever that is ≥ 1
     /// (the same search from the same start), else the smallest passing τ below 1.
-    fn refusal_min_tau(&self, tau: f64) -> Result<Result<f64, String>, PlanError> {
+    fn refusal_min_tau(&self, tau: f64) -> Result<f64, PlanError> {
         if tau >= 1.0 {
             return self.min_tau(1.0);
         }
-        match self.min_tau(tau)? {
+        match self.min_tau(tau) {
             Ok(m) if m >= 1.0 => self.min_tau(1.0),
-            other => Ok(other),
+            other => other,
         }
     }
 
@@ -519,14 +557,18 @@ impl PlanInput {
                     return Err(PlanError::TooFast {
                         tau: t,
                         floor,
-                        min_tau: self.refusal_min_tau(floor)?.ok(),
+                        min_tau: match self.refusal_min_tau(floor) {
+                            Ok(m) => Some(m),
+                            Err(PlanError::NoTau(_)) => None,
+                            Err(e) => return Err(e),
+                        },
                     });
                 }
                 if let Some((a, k, v)) = self.check(t, true)? {
-                    let found = self.refusal_min_tau(t)?;
-                    let (min_tau, reason) = match found {
+                    let (min_tau, reason) = match self.refusal_min_tau(t) {
                         Ok(m) => (Some(m), None),
-                        Err(r) => (None, Some(r)),
+                        Err(PlanError::NoTau(r)) => (None, Some(r)),
+                        Err(e) => return Err(e),
                     };
                     return Err(PlanError::Limits {
                         tau: t,
@@ -540,13 +582,13 @@ impl PlanInput {
                 t
             }
             // Exactly the τ a refusal names: it passed the full check, which is the arm's own.
-            None => match self.min_tau(1.0)? {
+            None => match self.min_tau(1.0) {
                 Ok(t) => t,
-                Err(reason) => {
+                Err(PlanError::NoTau(reason)) => {
                     let last = TAU_MAX.min(self.tau_ceiling());
-                    let (a, k, v) = self
-                        .check(last, true)?
-                        .ok_or_else(|| PlanError::Invalid(reason.clone()))?;
+                    let Some((a, k, v)) = self.check(last, true)? else {
+                        return Err(PlanError::NoTau(reason));
+                    };
                     return Err(PlanError::Limits {
                         tau: last,
                         arm: self.arms[a].clone(),
@@ -556,6 +598,7 @@ impl PlanInput {
                         reason: Some(reason),
                     });
                 }
+                Err(e) => return Err(e),
             },
         };
         let (streams, approach_len, rollout_len) = self.streams(tau)?;

@@ -4,6 +4,11 @@
 use dqdmp_dq::Udq;
 use plotters::prelude::*;
 
+/// Why a plot could not be drawn (the SVG backend refused a drawing operation).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("plot: {0}")]
+pub struct PlotError(pub String);
+
 /// One arm's curves.
 #[derive(Debug, Clone, Default)]
 pub struct ArmSeries {
@@ -89,14 +94,19 @@ fn thin(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
 }
 
 /// Panels stacked in a grid of `cols` columns, `x_label` on every x axis; returns the SVG.
-pub fn panels(title: &str, x_label: &str, panels: &[Panel], cols: usize) -> Result<String, String> {
+pub fn panels(
+    title: &str,
+    x_label: &str,
+    panels: &[Panel],
+    cols: usize,
+) -> Result<String, PlotError> {
     let cols = cols.max(1);
     let rows = panels.len().div_ceil(cols).max(1);
     let (w, h) = (520 * cols as u32, 300 * rows as u32 + 40);
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, (w, h)).into_drawing_area();
-        let e = |e: DrawingAreaErrorKind<_>| e.to_string();
+        let e = |e: DrawingAreaErrorKind<_>| PlotError(e.to_string());
         root.fill(&WHITE).map_err(e)?;
         let root = root.titled(title, ("sans-serif", 20)).map_err(e)?;
         let areas = root.split_evenly((rows, cols));
@@ -152,7 +162,7 @@ pub fn panels(title: &str, x_label: &str, panels: &[Panel], cols: usize) -> Resu
 
 /// Demonstration (dashed) against learned rollout (solid), per arm: position and orientation
 /// (unit quaternion components, sign kept continuous).
-pub fn demo_vs_learned(title: &str, arms: &[ArmSeries]) -> Result<String, String> {
+pub fn demo_vs_learned(title: &str, arms: &[ArmSeries]) -> Result<String, PlotError> {
     let mut ps = Vec::new();
     for a in arms {
         let mut pos = Vec::new();

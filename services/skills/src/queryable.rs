@@ -1,6 +1,6 @@
 //! The skills service on Zenoh: queryables on `<root>/skills/**`, `<root>/executions/**`,
 //! `<root>/demonstrations/**` and `<root>/recordings/**`, so every [`SkillsApi`] operation is
-//! reachable by any Zenoh client (the gateway's [`crate::client::ZenohSkills`] is one).
+//! reachable by any Zenoh client (`dqdmp_skills_api::ZenohSkills`, the gateway's, is one).
 //!
 //! - `get <root>/skills/**` (or any wildcard under it): one `SkillSummary` reply per skill
 //!   (latest version), on `<root>/skills/<name>`;
@@ -14,19 +14,21 @@
 //!   `DemonstrationInfo`; `get <root>/demonstrations/<id>`: that one; a wildcard
 //!   (`<root>/demonstrations/*`): one reply per demonstration on its own key;
 //! - `get <root>/recordings` with a `StartRecording`: replies `RecordingInfo`;
-//!   `get <root>/recordings/<id>/stop`: stores it, replies `DemonstrationInfo`.
+//!   `get <root>/recordings/<id>/stop`: stores it, replies `DemonstrationInfo`;
+//! - `get <root>/skills/@arms`: replies `ArmViews`, the arms as this service sees them.
 //!
-//! Failures are `reply_err` with a `SkillsError` (`code` as in [`crate::api::ErrorCode`], and
+//! Failures are `reply_err` with a `SkillsError` (`code` as in [`ErrorCode`], and
 //! `min_tau` for a refused plan), so a client gets what the in-process API returns. A request
 //! refused as malformed (`invalid_request`: an undecodable, truncated, wrong-version or
 //! oversized payload, a missing one) is also counted (`queries_invalid`) and logged at WARN,
-//! at most once a second ([`serve_counted`]).
+//! at most once a second.
 
-use crate::api::{ApiError, ErrorCode, SkillsApi};
 use dqdmp_msgs::{
-    Key, Keys, Payload, SkillDeleted, SkillPlot, SkillsError, decode, encode, encoding,
+    ArmViews, Key, KeyError, Keys, Payload, SkillDeleted, SkillPlot, SkillsError, decode, encode,
+    encoding,
 };
 use dqdmp_runtime::{Health, Refusals};
+use dqdmp_skills_api::{ApiError, ErrorCode, SkillsApi};
 use std::sync::Arc;
 use tokio_util::sync::CancellationToken;
 use zenoh::key_expr::KeyExpr;
@@ -94,6 +96,7 @@ enum Scope {
     Executions,
     Demonstrations,
     Recordings,
+    Arms,
 }
 
 async fn handle(api: Arc<dyn SkillsApi>, keys: Keys, q: Query, scope: Scope, log: Refusals) {
@@ -160,6 +163,10 @@ async fn handle(api: Arc<dyn SkillsApi>, keys: Keys, q: Query, scope: Scope, log
                 let d = api.stop_recording(&id).await?;
                 reply(&q, own_key(&q), &d).await
             }
+            Some(Key::SkillsArms) => {
+                let arms = api.arms().await?;
+                reply(&q, own_key(&q), &ArmViews { arms }).await
+            }
             _ => list(&*api, &keys, &q, scope).await,
         }
     }
@@ -200,42 +207,49 @@ async fn list(api: &dyn SkillsApi, keys: &Keys, q: &Query, scope: Scope) -> Resu
     Ok(())
 }
 
-/// Serves `api` on the skills, executions, demonstrations and recordings queryables until
-/// `shutdown`; malformed requests are counted in a health of their own (see
-/// [`serve_counted`]).
-pub async fn serve(
-    api: Arc<dyn SkillsApi>,
-    session: zenoh::Session,
-    keys: Keys,
-    shutdown: CancellationToken,
-) -> Result<(), String> {
-    let health = Health::new("skills", "queryables").map_err(|e| e.to_string())?;
-    serve_counted(api, session, keys, shutdown, &health).await
+/// Why the queryables could not be declared.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ServeError {
+    /// A queryable key could not be built (a bad namespace).
+    #[error(transparent)]
+    Key(#[from] KeyError),
+    /// Zenoh refused a queryable.
+    #[error("declaring the queryable {key}: {reason}")]
+    Declare {
+        /// The key.
+        key: String,
+        /// Zenoh's reason.
+        reason: String,
+    },
 }
 
-/// [`serve`], counting malformed requests in `health` (the service's, so `/v1/health` and the
-/// Zenoh health reply show them).
-pub async fn serve_counted(
+/// Serves `api` on the skills, executions, demonstrations, recordings and arms queryables
+/// until `shutdown`; malformed requests are counted in `health` (the service's, so
+/// `/v1/health` and the Zenoh health reply show them).
+pub async fn serve(
     api: Arc<dyn SkillsApi>,
-    session: zenoh::Session,
-    keys: Keys,
-    shutdown: CancellationToken,
+    session: &zenoh::Session,
+    keys: &Keys,
+    shutdown: &CancellationToken,
     health: &Health,
-) -> Result<(), String> {
+) -> Result<(), ServeError> {
     let log = Refusals::new(health);
-    let declare = |k: Result<KeyExpr<'static>, dqdmp_msgs::KeyError>| {
-        let session = session.clone();
-        async move {
-            session
-                .declare_queryable(k.map_err(|e| e.to_string())?)
-                .await
-                .map_err(|e| e.to_string())
-        }
+    let declare = async |k: Result<KeyExpr<'static>, KeyError>| {
+        let k = k?;
+        session
+            .declare_queryable(k.clone())
+            .await
+            .map_err(|e| ServeError::Declare {
+                key: k.to_string(),
+                reason: e.to_string(),
+            })
     };
     let skills = declare(keys.skills_queryable()).await?;
     let executions = declare(keys.executions_queryable()).await?;
     let demonstrations = declare(keys.demonstrations_queryable()).await?;
     let recordings = declare(keys.recordings_queryable()).await?;
+    let arms = declare(keys.skills_arms()).await?;
     tracing::info!(root = keys.root(), "skills queryables declared");
     loop {
         let (q, scope) = tokio::select! {
@@ -244,6 +258,7 @@ pub async fn serve_counted(
             q = executions.recv_async() => (q, Scope::Executions),
             q = demonstrations.recv_async() => (q, Scope::Demonstrations),
             q = recordings.recv_async() => (q, Scope::Recordings),
+            q = arms.recv_async() => (q, Scope::Arms),
         };
         match q {
             Ok(q) => {

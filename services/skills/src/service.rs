@@ -1,22 +1,24 @@
 //! The skills service itself: [`Skills`], the in-process implementation of [`SkillsApi`].
 
-use crate::api::{
-    ApiError, ArmView, CreateDemonstration, ErrorCode, RecordingInfo, RecordingSource, SkillsApi,
-    StartRecording,
-};
 use crate::arms::ArmLink;
 use crate::exec::{self, ExecHandle, Job};
+use crate::execution::{Claim, Claims, StatusWriter, plan_input, plan_refusal, tau_of};
 use crate::limits::{self, Slots};
-use crate::plan::{ApproachLimits, Placement, PlanError, PlanInput};
+use crate::plan::ApproachLimits;
 use crate::store::{
-    DemoArm, DemoSource, Demonstration, DemonstrationInfo, NewDemonstration, Store,
+    DemoArm, DemoSource, Demonstration, DemonstrationInfo, NewDemonstration, Store, StoreError,
+    now_ms,
+};
+use dqdmp_skills_api::api::{
+    ApiError, ArmView, CreateDemonstration, ErrorCode, RecordingInfo, RecordingSource, SkillsApi,
+    StartRecording,
 };
 use dqdmp_dmp::demo::Demonstration as DmpDemo;
 use dqdmp_dmp::io::{self, Format, Sample};
 use dqdmp_dmp::skill::{LearnConfig, Method, RolloutOptions, Skill};
 use dqdmp_msgs::{
     ExecuteRequest, ExecutionState, ExecutionStatus, Keys, LearnMethod, LearnRequest, SkillSummary,
-    Start, Tau, TrainingError, validate_name,
+    Start, TrainingError, validate_name,
 };
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -55,14 +57,15 @@ impl Default for SkillsConfig {
 /// Points of the learned curve in a skill plot.
 const PLOT_POINTS: f64 = 5000.0;
 
-/// Lowercase name of an execution state.
-pub fn state_name(s: ExecutionState) -> &'static str {
-    s.as_str()
-}
+pub use crate::execution::PERSIST_PERIOD;
 
-/// Progress of a running execution reaches the store at most this often; state changes and
-/// the final report are written at once. At 1 kHz every tick would be a transaction.
-pub const PERSIST_PERIOD: Duration = Duration::from_secs(1);
+/// A storage failure is the service's (500); the detail is logged here.
+impl From<StoreError> for ApiError {
+    fn from(e: StoreError) -> Self {
+        tracing::error!(error = %e, "storage failure");
+        Self::internal(format!("storage failure: {e}"))
+    }
+}
 
 #[derive(Debug)]
 struct Recording {
@@ -78,7 +81,7 @@ pub struct Skills {
     cfg: SkillsConfig,
     zenoh: Option<(zenoh::Session, Keys)>,
     executions: Mutex<BTreeMap<String, Arc<ExecHandle>>>,
-    leases: Arc<Mutex<BTreeMap<String, String>>>,
+    claims: Claims,
     recordings: Mutex<BTreeMap<String, Recording>>,
     learns: Arc<Slots>,
     execution_slots: Arc<Slots>,
@@ -99,10 +102,6 @@ impl std::fmt::Debug for Skills {
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
-}
-
-fn now_ms() -> u64 {
-    dqdmp_msgs::unix_ns() / 1_000_000
 }
 
 fn invalid_demo(msg: impl Into<String>) -> ApiError {
@@ -178,7 +177,7 @@ impl Skills {
             cfg,
             zenoh,
             executions: Mutex::default(),
-            leases: Arc::default(),
+            claims: Claims::default(),
             recordings: Mutex::default(),
             learns: Arc::new(Slots::new(
                 limits::MAX_CONCURRENT_LEARNS,
@@ -314,9 +313,9 @@ impl Skills {
             created_unix_ms: now_ms(),
             training_errors: training,
         };
-        let stored = self.store.put_skill(summary, |_| {
-            serde_json::to_string(&skill).map_err(|e| e.to_string())
-        })?;
+        let stored = self
+            .store
+            .put_skill(summary, |_| serde_json::to_string(&skill))?;
         tracing::info!(name, version = stored.summary.version, "skill learned");
         Ok(stored.summary)
     }
@@ -363,7 +362,7 @@ impl Skills {
             ),
             &series,
         )
-        .map_err(|e| ApiError::internal(format!("plot: {e}")))
+        .map_err(|e| ApiError::internal(e.to_string()))
     }
 
     fn arm_ready(&self, arm: &str) -> Result<dqdmp_msgs::ArmState, ApiError> {
@@ -399,6 +398,8 @@ impl Skills {
         Ok(st)
     }
 
+    /// Starts an execution: claim the arms, plan, record, then stream on a thread of its own
+    /// ([`Skills::launch`]). Returns the pending status once the execution is recorded.
     fn execute_blocking(
         self: &Arc<Self>,
         name: &str,
@@ -406,12 +407,40 @@ impl Skills {
     ) -> Result<ExecutionStatus, ApiError> {
         let slot = self.execution_slots.take("executions")?;
         let (summary, skill) = self.load_skill(name, req.version)?;
+        self.check_request(&summary, req)?;
+        let seq = self.exec_counter.fetch_add(1, Ordering::SeqCst) + 1;
+        let id = format!("exec-{seq}");
+        // Claimed first, so a concurrent request for the same arm is refused; every early
+        // return below frees the arms with the claim.
+        let claim = Claim::take(&self.claims, &summary.arms, &id)?;
+        let plan = self.plan(&summary, skill, req)?;
+        let job = Job {
+            id: id.clone(),
+            skill: summary.name.clone(),
+            version: summary.version,
+            start: match req.start {
+                Start::Current => "current".into(),
+                Start::Transform(_) => "transform".into(),
+            },
+            demo: self.demo_samples(&summary),
+            arms: summary.arms.clone(),
+            plan,
+        };
+        let handle = self.record(seq, &job)?;
+        tracing::info!(%id, skill = %summary.name, tau = job.plan.tau, "execution starting");
+        self.launch(job, handle.clone(), claim, slot)?;
+        Ok(handle.snapshot())
+    }
+
+    /// The request's arms and goals against the skill and the bench, before anything is taken.
+    fn check_request(&self, summary: &SkillSummary, req: &ExecuteRequest) -> Result<(), ApiError> {
         let available = self.link.arm_names();
         for arm in &summary.arms {
             if !available.contains(arm) {
                 return Err(ApiError::invalid(format!(
-                    "skill {name:?} moves arm {arm:?}, which is not one of the arms {available:?}; \
-                     name the arms of a demonstration after the arms that should move"
+                    "skill {:?} moves arm {arm:?}, which is not one of the arms {available:?}; \
+                     name the arms of a demonstration after the arms that should move",
+                    summary.name
                 )));
             }
         }
@@ -429,93 +458,39 @@ impl Skills {
         if let Start::Transform(t) = &req.start {
             limits::check_translation("the start transform", t)?;
         }
-        let seq = self.exec_counter.fetch_add(1, Ordering::SeqCst) + 1;
-        let id = format!("exec-{seq}");
-        // Take the leases first, so a concurrent request for the same arm is refused.
-        {
-            let mut leases = lock(&self.leases);
-            if let Some((arm, holder)) = summary
-                .arms
-                .iter()
-                .find_map(|a| leases.get(a).map(|h| (a.clone(), h.clone())))
-            {
-                return Err(ApiError::new(
-                    ErrorCode::ArmLeased,
-                    format!("arm {arm} is leased by execution {holder}"),
-                ));
-            }
-            for a in &summary.arms {
-                leases.insert(a.clone(), id.clone());
-            }
-        }
-        let release = |leases: &Mutex<BTreeMap<String, String>>, arms: &[String], id: &str| {
-            let mut l = lock(leases);
-            for a in arms {
-                if l.get(a).map(String::as_str) == Some(id) {
-                    l.remove(a);
-                }
-            }
-        };
-        let planned = (|| {
-            let states = summary
-                .arms
-                .iter()
-                .map(|a| self.arm_ready(a))
-                .collect::<Result<Vec<_>, _>>()?;
-            let models = summary
-                .arms
-                .iter()
-                .map(|a| {
-                    self.link
-                        .model(a)
-                        .ok_or_else(|| ApiError::internal(format!("no model of arm {a}")))
-                })
-                .collect::<Result<Vec<_>, _>>()?;
-            let input = PlanInput {
-                skill,
-                arms: summary.arms.clone(),
-                current: states.iter().map(|s| s.pose).collect(),
-                q: states.iter().map(|s| s.q).collect(),
-                models,
-                placement: match req.start {
-                    Start::Current => Placement::Current,
-                    Start::Transform(t) => Placement::Transform(t),
-                },
-                goals: summary
-                    .arms
-                    .iter()
-                    .map(|a| req.goals.iter().find(|g| &g.arm == a).map(|g| g.pose))
-                    .collect(),
-                approach: self.cfg.approach,
-            };
-            let tau = match req.tau {
-                Tau::Default => Some(1.0),
-                Tau::Value(t) => Some(t),
-                Tau::Auto => None,
-            };
-            input.plan(tau).map_err(|e| match &e {
-                PlanError::Invalid(m) => ApiError::invalid(m.clone()),
-                PlanError::Limit(m) => limits::exceeded(m.clone()),
-                PlanError::TooFast { min_tau, .. } => ApiError {
-                    code: ErrorCode::PlanRejected,
-                    message: e.to_string(),
-                    min_tau: *min_tau,
-                },
-                PlanError::Limits { min_tau, .. } => ApiError {
-                    code: ErrorCode::PlanRejected,
-                    message: e.to_string(),
-                    min_tau: *min_tau,
-                },
+        Ok(())
+    }
+
+    /// The checked plan from the arms' current states.
+    fn plan(
+        &self,
+        summary: &SkillSummary,
+        skill: Skill,
+        req: &ExecuteRequest,
+    ) -> Result<crate::plan::Plan, ApiError> {
+        let states = summary
+            .arms
+            .iter()
+            .map(|a| self.arm_ready(a))
+            .collect::<Result<Vec<_>, _>>()?;
+        let models = summary
+            .arms
+            .iter()
+            .map(|a| {
+                self.link
+                    .model(a)
+                    .ok_or_else(|| ApiError::internal(format!("no model of arm {a}")))
             })
-        })();
-        let plan = match planned {
-            Ok(p) => p,
-            Err(e) => {
-                release(&self.leases, &summary.arms, &id);
-                return Err(e);
-            }
-        };
-        let demo = match self.store.demonstration(&summary.demonstration) {
+            .collect::<Result<Vec<_>, _>>()?;
+        plan_input(skill, &summary.arms, req, &states, models, self.cfg.approach)
+            .plan(tau_of(req))
+            .map_err(plan_refusal)
+    }
+
+    /// The demonstration per arm of the skill (times from 0), for the relative-pose report;
+    /// empty when it is gone.
+    fn demo_samples(&self, summary: &SkillSummary) -> Vec<Vec<Sample>> {
+        match self.store.demonstration(&summary.demonstration) {
             Ok(Some(d)) => summary
                 .arms
                 .iter()
@@ -528,130 +503,64 @@ impl Skills {
                 })
                 .collect(),
             _ => Vec::new(),
-        };
-        let handle = ExecHandle::new(&id, &summary.name, summary.version);
-        // Recorded before anything moves: an execution that cannot be recorded does not run.
-        if let Err(e) = self.store.insert_execution(seq, &handle.snapshot()) {
-            release(&self.leases, &summary.arms, &id);
-            return Err(e.into());
         }
-        {
-            // A final status is stored before its handle shows it, so finished executions
-            // are served from the store and need not stay in memory for the life of the
-            // process.
-            let mut live = lock(&self.executions);
-            live.retain(|_, h| {
-                matches!(
-                    h.snapshot().state,
-                    ExecutionState::Pending | ExecutionState::Running
-                )
-            });
-            live.insert(id.clone(), handle.clone());
-        }
-        let job = Job {
-            id: id.clone(),
-            skill: summary.name.clone(),
-            version: summary.version,
-            start: match req.start {
-                Start::Current => "current".into(),
-                Start::Transform(_) => "transform".into(),
-            },
-            arms: summary.arms.clone(),
-            plan,
-            demo,
-        };
-        tracing::info!(%id, skill = %summary.name, tau = job.plan.tau, "execution starting");
+    }
+
+    /// Stores the pending execution and makes it live. An execution that cannot be recorded
+    /// does not run.
+    fn record(&self, seq: u64, job: &Job) -> Result<Arc<ExecHandle>, ApiError> {
+        let handle = ExecHandle::new(&job.id, &job.skill, job.version);
+        self.store.insert_execution(seq, &handle.snapshot())?;
+        // A final status is stored before its handle shows it, so finished executions are
+        // served from the store and need not stay in memory for the life of the process.
+        let mut live = lock(&self.executions);
+        live.retain(|_, h| !h.snapshot().state.is_final());
+        live.insert(job.id.clone(), handle.clone());
+        Ok(handle)
+    }
+
+    /// Streams `job` on its own thread; its final status is stored (and the arms freed)
+    /// before the handle shows it.
+    fn launch(
+        &self,
+        job: Job,
+        handle: Arc<ExecHandle>,
+        claim: Claim,
+        slot: limits::Slot,
+    ) -> Result<(), ApiError> {
+        let id = job.id.clone();
         let link = self.link.clone();
-        let leases = self.leases.clone();
-        let arms = summary.arms.clone();
-        let publisher = self.zenoh.clone();
         let store = self.store.clone();
+        let publisher = self.zenoh.clone();
         let h = handle.clone();
-        let id2 = id.clone();
         let spawned = std::thread::Builder::new()
             .name(format!("run-{id}"))
             .spawn(move || {
                 let _slot = slot;
-                // Storing and publishing the status is I/O (an SQLite commit waits for fsync,
-                // which takes seconds while the disk is busy), so it runs on its own thread:
-                // the streaming thread only hands statuses over and never stalls on them. The
-                // final status is waited for, so it is stored before anyone can see it.
-                let (tx, rx) = std::sync::mpsc::channel::<(
-                    ExecutionStatus,
-                    Option<std::sync::mpsc::Sender<()>>,
-                )>();
-                let writer = std::thread::Builder::new()
-                    .name(format!("status-{id2}"))
-                    .spawn(move || {
-                        let mut last = (ExecutionState::Pending, std::time::Instant::now());
-                        while let Ok((mut st, mut ack)) = rx.recv() {
-                            // Only the newest of a backlog matters.
-                            while ack.is_none()
-                                && let Ok(newer) = rx.try_recv()
-                            {
-                                (st, ack) = newer;
-                            }
-                            let finished = ack.is_some();
-                            if finished
-                                || st.state != last.0
-                                || last.1.elapsed() >= PERSIST_PERIOD
-                            {
-                                last = (st.state, std::time::Instant::now());
-                                if let Err(e) = store.update_execution(&st) {
-                                    tracing::error!(id = %st.id, error = %e, "cannot store the execution status");
-                                }
-                            }
-                            if let Some((session, keys)) = &publisher
-                                && let (Ok(key), Ok(bytes)) =
-                                    (keys.execution(&st.id), dqdmp_msgs::encode(&st))
-                            {
-                                use zenoh::Wait;
-                                let _ = session
-                                    .put(key, bytes)
-                                    .encoding(dqdmp_msgs::encoding::<ExecutionStatus>())
-                                    .wait();
-                            }
-                            if let Some(ack) = ack {
-                                let _ = ack.send(());
-                            }
-                        }
-                    });
-                if let Err(e) = &writer {
-                    tracing::error!(id = %id2, error = %e, "cannot start the status writer; statuses stay in memory");
-                }
-                let publish = |st: &ExecutionStatus| {
-                    if matches!(st.state, ExecutionState::Pending | ExecutionState::Running) {
-                        let _ = tx.send((st.clone(), None));
+                let writer = StatusWriter::start(&job.id, store, publisher);
+                let on_status = |st: &ExecutionStatus| {
+                    if st.state.is_final() {
+                        writer.finish(st);
+                        claim.release();
                     } else {
-                        let (done, wait) = std::sync::mpsc::channel();
-                        if tx.send((st.clone(), Some(done))).is_ok() {
-                            let _ = wait.recv();
-                        }
-                        release(&leases, &arms, &id2);
+                        writer.progress(st);
                     }
                 };
-                exec::run(job, link, h, &publish);
-                release(&leases, &arms, &id2);
-                drop(tx);
-                if let Ok(w) = writer {
-                    let _ = w.join();
-                }
+                exec::run(job, link, h, &on_status);
             });
         if let Err(e) = spawned {
-            // The closure (and the leases' release in it) never ran.
-            release(&self.leases, &summary.arms, &id);
+            // The thread never ran; its claim went with it.
             let msg = format!("cannot start the execution thread: {e}");
-            {
-                let mut st = lock(&handle.status);
+            handle.update(|st| {
                 st.state = ExecutionState::Failed;
                 st.message = msg.clone();
-            }
+            });
             if let Err(e) = self.store.update_execution(&handle.snapshot()) {
                 tracing::error!(%id, error = %e, "cannot store the execution status");
             }
             return Err(ApiError::internal(msg));
         }
-        Ok(handle.snapshot())
+        Ok(())
     }
 }
 
@@ -936,8 +845,7 @@ impl SkillsApi for LocalSkills {
     async fn delete_skill(&self, name: &str) -> Result<usize, ApiError> {
         if lock(&self.0.executions).values().any(|h| {
             let st = h.snapshot();
-            st.skill == name
-                && matches!(st.state, ExecutionState::Pending | ExecutionState::Running)
+            st.skill == name && !st.state.is_final()
         }) {
             return Err(ApiError::new(
                 ErrorCode::ArmLeased,

@@ -150,7 +150,8 @@ pub struct Store {
     fail_skill_after_insert: std::sync::atomic::AtomicBool,
 }
 
-fn now_ms() -> u64 {
+/// Wall clock, UNIX ms.
+pub(crate) fn now_ms() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX))
@@ -500,7 +501,7 @@ impl Store {
     pub fn put_skill(
         &self,
         mut summary: SkillSummary,
-        make_json: impl FnOnce(&SkillSummary) -> Result<String, String>,
+        make_json: impl FnOnce(&SkillSummary) -> Result<String, serde_json::Error>,
     ) -> Result<StoredSkill, StoreError> {
         let mut conn = self.conn();
         let tx = conn.transaction()?;
@@ -525,9 +526,9 @@ impl Store {
             table: "skills",
             reason: e.to_string(),
         })?;
-        let skill_json = make_json(&summary).map_err(|reason| StoreError::Corrupt {
+        let skill_json = make_json(&summary).map_err(|e| StoreError::Corrupt {
             table: "skills",
-            reason,
+            reason: e.to_string(),
         })?;
         tx.execute(
             "INSERT INTO skills (name, version, created_unix_ms, summary, skill)
@@ -943,7 +944,7 @@ mod tests {
             // A serialisation failure inside the transaction also rolls back.
             assert!(
                 store
-                    .put_skill(summary("pick"), |_| Err("boom".into()))
+                    .put_skill(summary("pick"), |_| serde_json::from_str::<String>("boom"))
                     .is_err()
             );
             assert_eq!(store.skill_versions("pick").unwrap(), vec![1]);

@@ -10,7 +10,7 @@ mod common;
 use dqdmp_arm::{ArmServiceConfig, DualArmConfig};
 use dqdmp_msgs::{ArmState, ArmStatus, ExecuteRequest, ExecutionState, Start, Tau, decode};
 use dqdmp_runtime::{CommonArgs, Node};
-use dqdmp_skills::api::SkillsApi;
+use dqdmp_skills_api::api::SkillsApi;
 use dqdmp_skills::arms::{ArmLink, DEFAULT_LEAD_SAMPLES, ZenohArms};
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
 use std::sync::{Arc, Mutex};

@@ -8,7 +8,7 @@ mod common;
 
 use dqdmp_arm::DualArmConfig;
 use dqdmp_msgs::{ExecuteRequest, ExecutionState, ExecutionStatus, Start, Tau};
-use dqdmp_skills::api::{ErrorCode, SkillsApi};
+use dqdmp_skills_api::api::{ErrorCode, SkillsApi};
 use dqdmp_skills::arms::{ArmLink, SimArms};
 use dqdmp_skills::store::{INTERRUPTED, Store};
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};

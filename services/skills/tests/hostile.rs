@@ -12,7 +12,7 @@ use dqdmp_msgs::{
     ArmState, ExecuteRequest, ExecutionState, SkillsError, Start, Tau, decode, encode, encoding,
 };
 use dqdmp_runtime::{CommonArgs, Health, Node};
-use dqdmp_skills::api::SkillsApi;
+use dqdmp_skills_api::api::SkillsApi;
 use dqdmp_skills::arms::{ArmLink, ZenohArms};
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
 use std::sync::Arc;
@@ -200,11 +200,11 @@ async fn malformed_queries_get_error_replies_and_are_counted() {
             health.clone(),
         );
         tokio::spawn(async move {
-            dqdmp_skills::queryable::serve_counted(
+            dqdmp_skills::queryable::serve(
                 Arc::new(LocalSkills(skills)),
-                session,
-                keys,
-                shutdown,
+                &session,
+                &keys,
+                &shutdown,
                 &health,
             )
             .await

@@ -14,11 +14,11 @@ use dqdmp_msgs::{
     Start, Tau, decode, encode, encoding,
 };
 use dqdmp_runtime::{ConfigFile, Node, free_local_port, loopback_settings};
-use dqdmp_skills::api::{
+use dqdmp_skills_api::api::{
     ApiError, ArmFile, CreateDemonstration, ErrorCode, RecordingSource, SkillsApi, StartRecording,
 };
 use dqdmp_skills::arms::{ArmLink, SimArms};
-use dqdmp_skills::client::ZenohSkills;
+use dqdmp_skills_api::ZenohSkills;
 use dqdmp_skills::store::NewDemonstration;
 use dqdmp_skills::synthetic::Foam;
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
@@ -53,7 +53,7 @@ struct Setup {
     remote: ZenohSkills,
     link: Arc<SimArms>,
     shutdown: CancellationToken,
-    serve: tokio::task::JoinHandle<Result<(), String>>,
+    serve: tokio::task::JoinHandle<Result<(), dqdmp_skills::queryable::ServeError>>,
 }
 
 impl Setup {
@@ -74,19 +74,19 @@ impl Setup {
         .unwrap();
         let local = LocalSkills(skills.clone());
         let shutdown = CancellationToken::new();
-        let serve = tokio::spawn(dqdmp_skills::queryable::serve(
-            Arc::new(local.clone()),
-            server.session.clone(),
-            server.keys.clone(),
-            shutdown.clone(),
-        ));
-        let remote = within(ZenohSkills::new(
-            client.session.clone(),
-            client.keys.clone(),
-            T,
-        ))
-        .await
-        .unwrap();
+        let serve = {
+            let (api, session, keys, shutdown) = (
+                Arc::new(local.clone()),
+                server.session.clone(),
+                server.keys.clone(),
+                shutdown.clone(),
+            );
+            tokio::spawn(async move {
+                let health = dqdmp_runtime::Health::new("skills", "test").unwrap();
+                dqdmp_skills::queryable::serve(api, &session, &keys, &shutdown, &health).await
+            })
+        };
+        let remote = ZenohSkills::new(client.session.clone(), client.keys.clone(), T);
         // Until the sessions have connected and the four queryable declarations arrived, a
         // query finds nobody (`unavailable`); then each answers `not_found` for an unknown id.
         for _ in 0..200 {
@@ -418,6 +418,18 @@ async fn demonstrations_and_recordings_over_zenoh_match_in_process() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn skill_delete_plot_and_refusals_over_zenoh_match_in_process() {
     let s = Setup::new("zapi_skills").await;
+    // The arms as the service sees them (here the simulated pair, which publishes nothing on
+    // Zenoh): the same arms and states over Zenoh as in process.
+    let remote_arms = within(s.remote.arms()).await.unwrap();
+    let local_arms = within(s.local.arms()).await.unwrap();
+    let names = |v: &[dqdmp_skills_api::ArmView]| v.iter().map(|a| a.arm.clone()).collect::<Vec<_>>();
+    assert_eq!(names(&remote_arms), vec!["left", "right"]);
+    assert_eq!(names(&remote_arms), names(&local_arms));
+    for (r, l) in remote_arms.iter().zip(&local_arms) {
+        let (rs, ls) = (r.state.as_ref().unwrap(), l.state.as_ref().unwrap());
+        assert_eq!((rs.pose, rs.q, rs.status), (ls.pose, ls.q, ls.status), "{}", r.arm);
+        assert!(r.age_s.unwrap() >= 0.0);
+    }
     let (left, right) = s.foam(3.0);
     let demo = s
         .skills

@@ -6,9 +6,9 @@
 
 use dqdmp_arm::DualArmConfig;
 use dqdmp_msgs::{ExecuteRequest, ExecutionState, Keys, LearnMethod, LearnRequest, Start, Tau};
-use dqdmp_skills::api::{ErrorCode, SkillsApi};
+use dqdmp_skills_api::api::{ErrorCode, SkillsApi};
 use dqdmp_skills::arms::{ArmLink, SimArms};
-use dqdmp_skills::client::ZenohSkills;
+use dqdmp_skills_api::ZenohSkills;
 use dqdmp_skills::store::NewDemonstration;
 use dqdmp_skills::synthetic::Foam;
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
@@ -59,15 +59,19 @@ async fn learn_list_execute_and_errors_over_zenoh() {
         .store_demonstration(NewDemonstration::bimanual("foam", left, right))
         .unwrap();
     let shutdown = tokio_util::sync::CancellationToken::new();
-    let serve = tokio::spawn(dqdmp_skills::queryable::serve(
-        Arc::new(LocalSkills(skills.clone())),
-        server.clone(),
-        keys.clone(),
-        shutdown.clone(),
-    ));
-    let api = ZenohSkills::new(client.clone(), keys.clone(), Duration::from_secs(30))
-        .await
-        .unwrap();
+    let serve = {
+        let (api, session, keys, shutdown) = (
+            Arc::new(LocalSkills(skills.clone())),
+            server.clone(),
+            keys.clone(),
+            shutdown.clone(),
+        );
+        tokio::spawn(async move {
+            let health = dqdmp_runtime::Health::new("skills", "test").unwrap();
+            dqdmp_skills::queryable::serve(api, &session, &keys, &shutdown, &health).await
+        })
+    };
+    let api = ZenohSkills::new(client.clone(), keys.clone(), Duration::from_secs(30));
     // The two sessions need a moment to connect and propagate the queryable declarations.
     let mut learned = None;
     for _ in 0..50 {

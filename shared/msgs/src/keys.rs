@@ -13,6 +13,7 @@
 //! <root>/skills/<name>/execute             query, ExecuteRequest → ExecutionStatus
 //! <root>/skills/<name>/delete              query → SkillDeleted (every version)
 //! <root>/skills/<name>[/version/<n>]/plot  query → SkillPlot (SVG)
+//! <root>/skills/@arms                      query → ArmViews (the arms as the skills service sees them)
 //! <root>/executions/<id>                   query → ExecutionStatus; also pub/sub progress
 //! <root>/executions/<id>/cancel            query → ExecutionStatus
 //! <root>/demonstrations                    query, CreateDemonstration → DemonstrationInfo
@@ -212,6 +213,8 @@ pub enum Key {
         /// Recording id.
         id: String,
     },
+    /// `<root>/skills/@arms`
+    SkillsArms,
     /// `<root>/executions/<id>`
     Execution {
         /// Execution id.
@@ -430,6 +433,12 @@ impl Keys {
         self.named("executions", id, "cancel")
     }
 
+    /// `<root>/skills/@arms`: the arms as the skills service sees them. A verbatim chunk, so
+    /// the `<root>/skills/**` queryable and its wildcard listings never see it.
+    pub fn skills_arms(&self) -> Result<KeyExpr<'static>, KeyError> {
+        ke(format!("{}/skills/@arms", self.root))
+    }
+
     /// `<root>/@health/<service>/<instance>`: liveliness token and health queryable.
     pub fn health(&self, service: &str, instance: &str) -> Result<KeyExpr<'static>, KeyError> {
         validate_name(service)?;
@@ -466,6 +475,7 @@ impl Keys {
                 arm: name(arm)?,
                 op: ArmControlOp::parse(op)?,
             },
+            ["skills", "@arms"] => Key::SkillsArms,
             ["skills", n] => Key::Skill {
                 name: name(n)?,
                 version: None,
@@ -624,6 +634,7 @@ mod tests {
                 },
             ),
             (k.recordings().unwrap(), Key::Recordings),
+            (k.skills_arms().unwrap(), Key::SkillsArms),
             (
                 k.recording_stop("rec-1").unwrap(),
                 Key::RecordingStop { id: "rec-1".into() },
@@ -714,6 +725,9 @@ mod tests {
                 .unwrap()
                 .intersects(&k.health("filter", "x").unwrap())
         );
+        // Nor do the skills listings reach the arms view.
+        assert!(!k.skills_queryable().unwrap().intersects(&k.skills_arms().unwrap()));
+        assert!(!all.intersects(&k.skills_arms().unwrap()));
     }
 
     #[test]

@@ -233,6 +233,20 @@ fn every_type_round_trips() {
         name: "foam".into(),
         versions: 3,
     });
+    roundtrip(&ArmViews {
+        arms: vec![
+            ArmView {
+                arm: "left".into(),
+                age_s: Some(0.004),
+                state: Some(arm_state()),
+            },
+            ArmView {
+                arm: "right".into(),
+                age_s: None,
+                state: None,
+            },
+        ],
+    });
     roundtrip(&SkillPlot {
         svg: "<svg xmlns=\"http://www.w3.org/2000/svg\"/>".into(),
     });
@@ -433,6 +447,7 @@ fn try_all(bytes: &[u8]) {
     one::<DemonstrationInfo>(bytes);
     one::<SkillDeleted>(bytes);
     one::<SkillPlot>(bytes);
+    one::<ArmViews>(bytes);
 }
 
 proptest! {

@@ -941,6 +941,41 @@ impl Payload for SkillDeleted {
     }
 }
 
+/// One arm as the skills service sees it: its latest state and how old that is.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ArmView {
+    /// Arm name.
+    pub arm: String,
+    /// Seconds since the last state arrived (`None`: never).
+    pub age_s: Option<f64>,
+    /// The state.
+    pub state: Option<ArmState>,
+}
+
+/// Reply of `<root>/skills/@arms`: every arm the skills service drives, as it sees them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ArmViews {
+    /// One entry per arm.
+    pub arms: Vec<ArmView>,
+}
+
+impl Payload for ArmViews {
+    const NAME: &'static str = "ArmViews";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        for a in &self.arms {
+            name("arms.arm", &a.arm)?;
+            if let Some(age) = a.age_s {
+                finite("arms.age_s", age)?;
+            }
+            if let Some(st) = &a.state {
+                st.validate()?;
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Reply of `<root>/skills/<name>[/version/<n>]/plot`: demonstration against learned
 /// rollout, per arm, as an SVG document.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]

@@ -21,9 +21,10 @@ use dqdmp_msgs::{
     ExecuteRequest, ExecutionState, LearnMethod, LearnRequest, PoseSample, Start, Tau,
 };
 use dqdmp_runtime::{CommonArgs, Node};
-use dqdmp_skills::api::{RecordingSource, StartRecording};
 use dqdmp_skills::plot::{Line, Panel};
+use dqdmp_skills::store::{Store, StoreError};
 use dqdmp_skills::synthetic::Foam;
+use dqdmp_skills_api::api::{RecordingSource, StartRecording};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -91,14 +92,56 @@ async fn demo(args: DemoArgs) -> anyhow::Result<ExitCode> {
     filter.params.sample_rate_hz = Some(MOCAP_RATE_HZ);
     let sys = Embedded::start(node, data_dir, Some(filter), args.sim_arms.then_some(true)).await?;
     let result = scenario(&sys, &args).await;
+    let data_dir = sys.data_dir.clone();
     sys.stop().await?;
-    result
+    let ran = result?;
+    // The stored skill and recording are read back once the skills service has let go of
+    // its store.
+    let store = open_store(&data_dir).await?;
+    let plot = args.out.join("relative_pose.svg");
+    std::fs::write(&plot, relative_plot(&store, &ran)?)
+        .with_context(|| format!("writing {}", plot.display()))?;
+    println!(
+        "   wrote {}, {}, {}",
+        args.out.join("report.json").display(),
+        args.out.join("skill.svg").display(),
+        plot.display()
+    );
+    if !ran.passed {
+        bail!("the demo did not meet its expectations: {}", ran.message);
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
-async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
+/// What the scenario leaves for the plot of the relative pose.
+#[derive(Debug)]
+struct Ran {
+    skill: String,
+    version: u32,
+    demonstration: String,
+    transform: Udq,
+    passed: bool,
+    message: String,
+}
+
+/// The store under `data_dir`, once the stopped skills service has released it (a query
+/// finishing on another thread may hold it a moment longer).
+async fn open_store(data_dir: &std::path::Path) -> anyhow::Result<Store> {
+    let t0 = std::time::Instant::now();
+    loop {
+        match Store::open(data_dir) {
+            Err(StoreError::Locked { .. }) if t0.elapsed() < Duration::from_secs(10) => {
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+            r => return r.context("reading the demo's store"),
+        }
+    }
+}
+
+async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<Ran> {
     let api = sys.api();
     sys.wait_for_arms(Duration::from_secs(10)).await?;
-    let arms = api.arms().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let arms = api.arms().await?;
     let pose_of = |name: &str| {
         arms.iter()
             .find(|a| a.arm == name)
@@ -129,15 +172,13 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
             source: RecordingSource::Setpoint,
             decimate: Some(10),
         })
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        .await?;
     publish_mocap(sys, &left, &right).await?;
     // Let the filter finish the last segment and settle.
     tokio::time::sleep(Duration::from_millis(600)).await;
     let demo = api
         .stop_recording(&rec.id)
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        .await?;
     println!(
         "   recorded {} through mocap -> filter (1 kHz set-points, kept every 10th): {} samples per arm",
         demo.id,
@@ -154,8 +195,7 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
                 alpha_s: Some(0.1),
             },
         )
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        .await?;
     println!(
         "2/4 learned {} v{}: coupled DQ-DMP, N = {}, K = 25, alpha_s = 0.1, both arms on one phase",
         skill.name, skill.version, skill.basis
@@ -189,8 +229,7 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
                 goals: Vec::new(),
             },
         )
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        .await?;
     println!(
         "3/4 executing {} on the simulated dual Panda from a moved start (tau auto), {}",
         st.id,
@@ -202,10 +241,7 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
     );
     let mut last = -1.0;
     let status = loop {
-        let s = api
-            .execution(&st.id)
-            .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let s = api.execution(&st.id).await?;
         if s.progress - last >= 0.2 {
             last = s.progress;
             println!("   {:>3.0} %", s.progress * 100.0);
@@ -235,7 +271,7 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
         && track < 1e-3;
     println!(
         "4/4 {}: tau = {}, {:.2} s; relative pose vs demonstration {:.3} mm / {:.4} rad max (limit 1 mm / 0.01 rad); tracking {:.2} µm max",
-        crate_state(status.state),
+        status.state.as_str(),
         f(&report["tau"]),
         f(&report["duration_s"]),
         rel_m * 1e3,
@@ -268,14 +304,7 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
             );
         }
     }
-    // Files: the report and the plots.
-    let stored = sys
-        .skills
-        .store()
-        .skill(&skill.name, Some(skill.version))
-        .map_err(|e| anyhow::anyhow!("{e}"))?
-        .context("the learned skill is stored")?;
-    let learned: Skill = serde_json::from_str(&stored.skill_json)?;
+    // Files: the report and the skill's plot (the relative pose is plotted from the store).
     let full = serde_json::json!({
         "demonstration": demo,
         "skill": {
@@ -285,41 +314,22 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
                 "arm": e.arm, "position_rms_m": e.position_rms_m, "position_max_m": e.position_max_m,
                 "rotation_rms_rad": e.rotation_rms_rad, "rotation_max_rad": e.rotation_max_rad})).collect::<Vec<_>>(),
         },
-        "execution": {"id": status.id, "state": crate_state(status.state), "message": status.message, "report": report},
+        "execution": {"id": status.id, "state": status.state.as_str(), "message": status.message, "report": report},
         "expectations": {"relative_pose_max_m": 1e-3, "relative_pose_max_rad": 0.01, "tracking_max_m": 1e-3, "passed": ok},
     });
     let rp = args.out.join("report.json");
     std::fs::write(&rp, serde_json::to_string_pretty(&full)?)
         .with_context(|| format!("writing {}", rp.display()))?;
-    let svg = api
-        .skill_plot(&skill.name, Some(skill.version))
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let svg = api.skill_plot(&skill.name, Some(skill.version)).await?;
     std::fs::write(args.out.join("skill.svg"), svg)?;
-    let stored_demo = sys
-        .skills
-        .store()
-        .demonstration(&demo.id)
-        .map_err(|e| anyhow::anyhow!("{e}"))?
-        .context("demonstration")?;
-    std::fs::write(
-        args.out.join("relative_pose.svg"),
-        relative_plot(&learned, &stored_demo, &transform)?,
-    )?;
-    println!(
-        "   wrote {}, {}, {}",
-        rp.display(),
-        args.out.join("skill.svg").display(),
-        args.out.join("relative_pose.svg").display()
-    );
-    if !ok {
-        bail!("the demo did not meet its expectations: {}", status.message);
-    }
-    Ok(ExitCode::SUCCESS)
-}
-
-fn crate_state(s: ExecutionState) -> &'static str {
-    dqdmp_skills::service::state_name(s)
+    Ok(Ran {
+        skill: skill.name,
+        version: skill.version,
+        demonstration: demo.id,
+        transform,
+        passed: ok,
+        message: status.message,
+    })
 }
 
 /// Publishes the two hands' poses as mocap samples, paced at their own rate.
@@ -364,14 +374,16 @@ async fn publish_mocap(
 
 /// Distance between the hands and their relative angle: demonstration, learned rollout, and
 /// the rollout moved by the demo's transform (identical by construction of moveStart).
-fn relative_plot(
-    skill: &Skill,
-    demo: &dqdmp_skills::store::Demonstration,
-    transform: &Udq,
-) -> anyhow::Result<String> {
-    let traj = skill
-        .rollout(&RolloutOptions::default())
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+fn relative_plot(store: &Store, ran: &Ran) -> anyhow::Result<String> {
+    let stored = store
+        .skill(&ran.skill, Some(ran.version))?
+        .context("the learned skill is stored")?;
+    let skill: Skill = serde_json::from_str(&stored.skill_json)?;
+    let demo = store
+        .demonstration(&ran.demonstration)?
+        .context("the recorded demonstration is stored")?;
+    let transform = &ran.transform;
+    let traj = skill.rollout(&RolloutOptions::default())?;
     let rel = |a: &Udq, b: &Udq| a.conj() * *b;
     let mut dist = Vec::new();
     let mut ang = Vec::new();
@@ -430,7 +442,7 @@ fn relative_plot(
             dashed: false,
         });
     }
-    dqdmp_skills::plot::panels(
+    Ok(dqdmp_skills::plot::panels(
         "foam in the box: relative pose between the hands",
         "t [s] (tau = 1)",
         &[
@@ -446,6 +458,5 @@ fn relative_plot(
             },
         ],
         2,
-    )
-    .map_err(anyhow::Error::msg)
+    )?)
 }

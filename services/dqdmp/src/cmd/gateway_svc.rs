@@ -1,14 +1,11 @@
-//! `dqdmp gateway`: the HTTP gateway alone, talking to the skills service over Zenoh.
+//! `dqdmp gateway`: the HTTP gateway alone, reaching the skills service over Zenoh.
 
 use anyhow::Context;
 use clap::Args;
 use dqdmp_gateway::GatewayConfig;
-use dqdmp_runtime::CommonArgs;
-use dqdmp_skills::client::ZenohSkills;
+use dqdmp_runtime::{CommonArgs, Node};
 use std::net::SocketAddr;
 use std::process::ExitCode;
-use std::sync::Arc;
-use std::time::Duration;
 
 /// Flags of `dqdmp gateway`.
 #[derive(Debug, Args)]
@@ -24,38 +21,31 @@ pub struct GatewayArgs {
     pub common: CommonArgs,
 }
 
+/// The `[gateway]` section with the address and token of the command line.
+pub fn gateway_config(
+    node: &Node,
+    http_addr: SocketAddr,
+    token: &Option<String>,
+) -> anyhow::Result<GatewayConfig> {
+    let mut gw: GatewayConfig = node
+        .file
+        .section("gateway")
+        .context("reading the [gateway] section")?;
+    gw.http_addr = http_addr;
+    if token.is_some() {
+        gw.token.clone_from(token);
+    }
+    Ok(gw)
+}
+
 /// Serves until Ctrl-C or SIGTERM.
 pub fn run(args: GatewayArgs) -> anyhow::Result<ExitCode> {
     super::with_node(&args.common, async |node| {
-        let mut gw: GatewayConfig = node
-            .file
-            .section("gateway")
-            .context("reading the [gateway] section")?;
-        gw.http_addr = args.http_addr;
-        if args.token.is_some() {
-            gw.token = args.token.clone();
-        }
-        // Learning a long demonstration takes a while; the query waits for it.
-        let api = ZenohSkills::new(
-            node.session.clone(),
-            node.keys.clone(),
-            Duration::from_secs(120),
-        )
-        .await
-        .map_err(anyhow::Error::msg)?;
+        let gw = gateway_config(node, args.http_addr, &args.token)?;
         let ctx = node
             .service("gateway")
             .await
             .context("declaring the service")?;
-        dqdmp_gateway::run(
-            gw,
-            Arc::new(api),
-            Some((node.session.clone(), node.keys.clone())),
-            node.shutdown.clone(),
-        )
-        .await
-        .context("gateway")?;
-        drop(ctx);
-        Ok(())
+        dqdmp_gateway::run(gw, ctx).await.context("gateway")
     })
 }

@@ -1,17 +1,19 @@
 //! `dqdmp up`: every service in one process (the long-running system), and the embedded
-//! system that `dqdmp demo` starts.
+//! system that `dqdmp demo` starts. Each service starts through its own
+//! `run(config, ServiceContext)` on the one session; the gateway (and the demo) reach the
+//! skills service over that session with the Zenoh skills client, as across machines.
 
 use anyhow::Context;
 use clap::Args;
-use dqdmp_gateway::GatewayConfig;
 use dqdmp_ros2::Source;
-use dqdmp_runtime::{CommonArgs, Node};
-use dqdmp_skills::arms::{SimArms, ZenohArms};
-use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
+use dqdmp_runtime::{CommonArgs, Node, ServiceContext};
+use dqdmp_skills::{ArmsLink, ServiceConfig, SkillsConfig};
+use dqdmp_skills_api::{SkillsApi, ZenohSkills};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
+use std::time::Duration;
 
 /// Flags of `dqdmp up`.
 #[derive(Debug, Args)]
@@ -38,76 +40,78 @@ pub struct UpArgs {
     pub common: CommonArgs,
 }
 
-/// The services of one process, sharing one Zenoh session.
+/// How long a query of the embedded system's own skills client may take (learning a long
+/// demonstration takes a while).
+pub const QUERY_TIMEOUT: Duration = Duration::from_secs(120);
+
+/// The services of one process, sharing one Zenoh session, each started through its own
+/// `run(config, ServiceContext)` exactly as its own command starts it.
 pub struct Embedded {
     /// The node (session, keys, shutdown).
     pub node: Node,
-    /// The skills service.
-    pub skills: Arc<Skills>,
+    /// Where the skills service keeps its store.
+    pub data_dir: PathBuf,
+    api: Arc<dyn SkillsApi>,
     tasks: Vec<(&'static str, tokio::task::JoinHandle<anyhow::Result<()>>)>,
 }
 
 impl std::fmt::Debug for Embedded {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Embedded")
-            .field("skills", &self.skills)
+            .field("data_dir", &self.data_dir)
+            .field("services", &self.tasks.iter().map(|t| t.0).collect::<Vec<_>>())
             .finish_non_exhaustive()
     }
 }
 
 impl Embedded {
     /// Starts the arm service, the mocap service (when configured), the filter service (when
-    /// `filter` is given or configured) and
-    /// the skills service (store under `data_dir`, Zenoh queryables) on `node`. Executions
-    /// stream to the arm service over Zenoh in real time. With `direct_arms: Some(realtime)`,
-    /// they drive an in-process simulated dual arm step by step instead (paced at 1 kHz wall
-    /// clock when `realtime`, as fast as it steps otherwise).
+    /// `filter` is given or configured) and the skills service (store under `data_dir`) on
+    /// `node`, and waits until the skills service answers. Executions stream to the arm
+    /// service over Zenoh in real time. With `sim_arms: Some(realtime)`, the skills service
+    /// drives an in-process simulated dual arm step by step instead (paced at 1 kHz wall
+    /// clock when `realtime`, as fast as it steps otherwise) and no arm service runs.
     pub async fn start(
         node: Node,
         data_dir: PathBuf,
         filter: Option<dqdmp_filter::FilterServiceConfig>,
-        direct_arms: Option<bool>,
+        sim_arms: Option<bool>,
     ) -> anyhow::Result<Self> {
-        let mut tasks = Vec::new();
-        let arm_cfg: dqdmp_arm::ArmServiceConfig = node
+        let api: Arc<dyn SkillsApi> = Arc::new(ZenohSkills::new(
+            node.session.clone(),
+            node.keys.clone(),
+            QUERY_TIMEOUT,
+        ));
+        let mut sys = Self {
+            node,
+            data_dir,
+            api,
+            tasks: Vec::new(),
+        };
+        let arm_cfg: dqdmp_arm::ArmServiceConfig = sys
+            .node
             .file
             .section("arm")
             .context("reading the [arm] section")?;
         let arms = arm_cfg.arms.clone();
-        if direct_arms.is_none() {
-            let ctx = node
-                .service("arm")
-                .await
-                .context("declaring the arm service")?;
-            tasks.push((
-                "arm",
-                tokio::spawn(
-                    async move { dqdmp_arm::run(arm_cfg, ctx).await.context("arm service") },
-                ),
-            ));
+        if sim_arms.is_none() {
+            sys.spawn("arm", |ctx| dqdmp_arm::run(arm_cfg, ctx)).await?;
         }
         // The mocap service runs when the configuration has a [mocap] section (it needs a
         // source: a file, a Qualisys server or a generator).
-        let mocap: Option<dqdmp_mocap::MocapConfig> = node
+        let mocap: Option<dqdmp_mocap::MocapConfig> = sys
+            .node
             .file
             .section("mocap")
             .context("reading the [mocap] section")?;
         if let Some(mcfg) = mocap {
-            let ctx = node
-                .service("mocap")
-                .await
-                .context("declaring the mocap service")?;
-            tasks.push((
-                "mocap",
-                tokio::spawn(
-                    async move { dqdmp_mocap::run(mcfg, ctx).await.context("mocap service") },
-                ),
-            ));
+            sys.spawn("mocap", |ctx| dqdmp_mocap::run(mcfg, ctx)).await?;
         }
         let filter = match filter {
             Some(f) => Some(f),
             None => {
-                let f: dqdmp_filter::FilterServiceConfig = node
+                let f: dqdmp_filter::FilterServiceConfig = sys
+                    .node
                     .file
                     .section("filter")
                     .context("reading the [filter] section")?;
@@ -115,84 +119,83 @@ impl Embedded {
             }
         };
         if let Some(fcfg) = filter {
-            let ctx = node
-                .service("filter")
-                .await
-                .context("declaring the filter service")?;
-            tasks.push((
-                "filter",
-                tokio::spawn(async move {
-                    dqdmp_filter::run(fcfg, ctx).await.context("filter service")
-                }),
-            ));
+            sys.spawn("filter", |ctx| dqdmp_filter::run(fcfg, ctx))
+                .await?;
         }
-        let mut scfg: SkillsConfig = node
+        let mut skills: SkillsConfig = sys
+            .node
             .file
             .section("skills")
             .context("reading the [skills] section")?;
-        scfg.data_dir = data_dir;
-        let mut zenoh_arms = None;
-        let link: Arc<dyn dqdmp_skills::arms::ArmLink> = if let Some(realtime) = direct_arms {
-            Arc::new(SimArms::new(arms, realtime).map_err(anyhow::Error::msg)?)
-        } else {
-            let z = Arc::new(
-                ZenohArms::new(&node.session, &node.keys, arms)
-                    .await
-                    .map_err(anyhow::Error::msg)
-                    .context("connecting to the arms")?,
-            );
-            zenoh_arms = Some(z.clone());
-            z
-        };
-        let skills = Skills::open(scfg, link, Some((node.session.clone(), node.keys.clone())))
-            .map_err(|e| anyhow::anyhow!("{e}"))
-            .context("opening the skills store")?;
-        let ctx = node
-            .service("skills")
-            .await
-            .context("declaring the skills service")?;
-        if let Some(z) = &zenoh_arms {
-            z.count_in(&ctx.health);
-        }
-        let api: Arc<dyn dqdmp_skills::api::SkillsApi> = Arc::new(LocalSkills(skills.clone()));
-        let (session, keys) = (node.session.clone(), node.keys.clone());
-        tasks.push((
-            "skills",
-            tokio::spawn(async move {
-                let _ctx = &ctx;
-                dqdmp_skills::queryable::serve_counted(
-                    api,
-                    session,
-                    keys,
-                    ctx.shutdown.clone(),
-                    &ctx.health,
-                )
-                .await
-                .map_err(anyhow::Error::msg)
-                .context("skills queryables")
-            }),
-        ));
-        Ok(Self {
-            node,
+        skills.data_dir = sys.data_dir.clone();
+        let cfg = ServiceConfig {
             skills,
-            tasks,
-        })
+            arms,
+            link: match sim_arms {
+                Some(realtime) => ArmsLink::Simulated { realtime },
+                None => ArmsLink::Zenoh,
+            },
+        };
+        sys.spawn("skills", |ctx| dqdmp_skills::run(cfg, ctx)).await?;
+        sys.wait_for_skills(Duration::from_secs(30)).await?;
+        Ok(sys)
     }
 
-    /// The in-process API.
-    pub fn api(&self) -> Arc<dyn dqdmp_skills::api::SkillsApi> {
-        Arc::new(LocalSkills(self.skills.clone()))
+    /// Starts one service: its context (liveliness token, health) on the node, its `run` on a
+    /// task of its own. A service that fails stops the whole system.
+    pub async fn spawn<F, E>(
+        &mut self,
+        name: &'static str,
+        run: impl FnOnce(ServiceContext) -> F,
+    ) -> anyhow::Result<()>
+    where
+        F: Future<Output = Result<(), E>> + Send + 'static,
+        E: std::error::Error + Send + Sync + 'static,
+    {
+        let ctx = self
+            .node
+            .service(name)
+            .await
+            .with_context(|| format!("declaring the {name} service"))?;
+        let served = run(ctx);
+        let shutdown = self.node.shutdown.clone();
+        self.tasks.push((
+            name,
+            tokio::spawn(async move {
+                let r = served.await.with_context(|| format!("{name} service"));
+                if r.is_err() {
+                    shutdown.cancel();
+                }
+                r
+            }),
+        ));
+        Ok(())
+    }
+
+    /// The skills API as every client reaches it: over Zenoh, here on the node's session.
+    pub fn api(&self) -> Arc<dyn SkillsApi> {
+        self.api.clone()
+    }
+
+    /// Waits until the skills service answers (at most `timeout`).
+    async fn wait_for_skills(&self, timeout: Duration) -> anyhow::Result<()> {
+        let t0 = std::time::Instant::now();
+        loop {
+            match self.api.arms().await {
+                Ok(_) => return Ok(()),
+                Err(e) if t0.elapsed() >= timeout || self.node.shutdown.is_cancelled() => {
+                    return Err(e).context("the skills service did not answer");
+                }
+                Err(_) => tokio::time::sleep(Duration::from_millis(20)).await,
+            }
+        }
     }
 
     /// Waits until the arms publish their state (at most `timeout`).
-    pub async fn wait_for_arms(&self, timeout: std::time::Duration) -> anyhow::Result<()> {
+    pub async fn wait_for_arms(&self, timeout: Duration) -> anyhow::Result<()> {
         let t0 = std::time::Instant::now();
         loop {
-            let arms = self
-                .api()
-                .arms()
-                .await
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let arms = self.api.arms().await?;
             if arms.iter().all(|a| a.state.is_some()) {
                 return Ok(());
             }
@@ -200,30 +203,33 @@ impl Embedded {
                 t0.elapsed() < timeout,
                 "the arms published no state within {timeout:?}"
             );
-            tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+            tokio::time::sleep(Duration::from_millis(20)).await;
         }
     }
 
-    /// Stops every service and closes the session.
+    /// Stops every service and closes the session; the first service that failed is the
+    /// error.
     pub async fn stop(self) -> anyhow::Result<()> {
         self.node.shutdown.cancel();
         let limit = self.node.shutdown_timeout();
+        let mut failed = None;
         for (name, t) in self.tasks {
             match tokio::time::timeout(limit, t).await {
                 Ok(Ok(Ok(()))) => {}
                 Ok(Ok(Err(e))) => {
-                    tracing::warn!(service = name, error = %format!("{e:#}"), "service failed")
+                    tracing::warn!(service = name, error = %format!("{e:#}"), "service failed");
+                    failed.get_or_insert(e);
                 }
                 Ok(Err(e)) => tracing::warn!(service = name, error = %e, "service task failed"),
                 Err(_) => tracing::warn!(service = name, "service did not stop in time"),
             }
         }
         self.node.close().await.context("closing the session")?;
-        Ok(())
+        failed.map_or(Ok(()), Err)
     }
 }
 
-/// Runs `dqdmp up` until Ctrl-C or SIGTERM.
+/// Runs `dqdmp up` until Ctrl-C, SIGTERM or a service failing.
 pub fn run(mut args: UpArgs) -> anyhow::Result<ExitCode> {
     // Everything runs in this process: no Zenoh endpoint unless asked for.
     args.common.isolated_by_default = true;
@@ -235,8 +241,7 @@ pub fn run(mut args: UpArgs) -> anyhow::Result<ExitCode> {
         let node = Node::open_with_signals(&args.common)
             .await
             .context("opening the Zenoh session")?;
-        let shutdown = node.shutdown.clone();
-        let sys = Embedded::start(
+        let mut sys = Embedded::start(
             node,
             args.data_dir.clone(),
             None,
@@ -250,32 +255,12 @@ pub fn run(mut args: UpArgs) -> anyhow::Result<ExitCode> {
             &[Source::MocapPoses, Source::SetPoints, Source::ArmStates],
         )
         .await?;
-        let mut gw: GatewayConfig = sys
-            .node
-            .file
-            .section("gateway")
-            .context("reading the [gateway] section")?;
-        gw.http_addr = args.http_addr;
-        if args.token.is_some() {
-            gw.token = args.token.clone();
-        }
-        let ctx = sys
-            .node
-            .service("gateway")
-            .await
-            .context("declaring the gateway")?;
-        let served = dqdmp_gateway::run(
-            gw,
-            sys.api(),
-            Some((sys.node.session.clone(), sys.node.keys.clone())),
-            shutdown.clone(),
-        )
-        .await;
-        drop(ctx);
-        shutdown.cancel();
+        let gw = super::gateway_svc::gateway_config(&sys.node, args.http_addr, &args.token)?;
+        sys.spawn("gateway", |ctx| dqdmp_gateway::run(gw, ctx))
+            .await?;
+        sys.node.shutdown.cancelled().await;
         super::stop_ros2(mirror).await;
         sys.stop().await?;
-        served.context("gateway")?;
         Ok(ExitCode::SUCCESS)
     })
 }

@@ -5,7 +5,7 @@
 use dqdmp_dq::Udq;
 use dqdmp_msgs::{LearnMethod, LearnRequest};
 use dqdmp_skills::LocalSkills;
-use dqdmp_skills::api::SkillsApi;
+use dqdmp_skills_api::api::SkillsApi;
 use dqdmp_skills::store::NewDemonstration;
 use dqdmp_skills::synthetic::Foam;
 use std::time::Duration;

@@ -1,6 +1,6 @@
-//! The standalone gateway (`dqdmp gateway`: the router on [`ZenohSkills`], the skills service
-//! behind Zenoh queries) against the in-process one (`dqdmp up`: the router on
-//! [`LocalSkills`]): the same request sequence on two fresh services gives the same statuses,
+//! The gateway as it runs (`dqdmp gateway` and `dqdmp up`: the router on [`ZenohSkills`], the
+//! skills service behind Zenoh queries) against the router on the service itself
+//! ([`LocalSkills`]): the same request sequence on two fresh services gives the same statuses,
 //! error codes and bodies, for every route that goes to the skills service.
 
 #![allow(clippy::unwrap_used)]
@@ -12,13 +12,13 @@ use dqdmp_gateway::{AppState, GatewayConfig, app};
 use dqdmp_msgs::Keys;
 use dqdmp_runtime::{ConfigFile, Node, free_local_port, loopback_settings};
 use dqdmp_skills::arms::{ArmLink, SimArms};
-use dqdmp_skills::client::ZenohSkills;
 use dqdmp_skills::synthetic::Foam;
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
+use dqdmp_skills_api::ZenohSkills;
 use serde_json::{Value, json};
 use std::sync::Arc;
 use std::time::Duration;
-use tokio_util::sync::CancellationToken;
+use dqdmp_runtime::CancellationToken;
 use tower::ServiceExt;
 
 const T: Duration = Duration::from_secs(60);
@@ -78,13 +78,15 @@ async fn call(
     (status, ctype, bytes.to_vec())
 }
 
-/// Clears what differs between two services by design: creation times and recording ids
-/// (which carry the service's start time).
+/// Clears what differs between two services by design: creation times, recording ids (which
+/// carry the service's start time) and the clocks of arm states.
 fn normalise(v: &mut Value) {
     match v {
         Value::Object(m) => {
             for (k, x) in m.iter_mut() {
                 if k == "created_unix_ms"
+                    || k == "age_s"
+                    || k == "time_ns"
                     || (k == "id" && x.as_str().is_some_and(|s| s.starts_with("rec-")))
                 {
                     *x = Value::Null;
@@ -114,19 +116,19 @@ async fn the_gateway_over_zenoh_answers_as_the_in_process_one() {
         (server.session.clone(), Keys::new("gw_zenoh_local").unwrap()),
     );
     let shutdown = CancellationToken::new();
-    let serve = tokio::spawn(dqdmp_skills::queryable::serve(
-        Arc::new(LocalSkills(behind)),
-        server.session.clone(),
-        server.keys.clone(),
-        shutdown.clone(),
-    ));
-    let zenoh_api = within(ZenohSkills::new(
-        client.session.clone(),
-        client.keys.clone(),
-        T,
-    ))
-    .await
-    .unwrap();
+    let serve = {
+        let (api, session, keys, shutdown) = (
+            Arc::new(LocalSkills(behind)),
+            server.session.clone(),
+            server.keys.clone(),
+            shutdown.clone(),
+        );
+        tokio::spawn(async move {
+            let health = dqdmp_runtime::Health::new("skills", "test").unwrap();
+            dqdmp_skills::queryable::serve(api, &session, &keys, &shutdown, &health).await
+        })
+    };
+    let zenoh_api = ZenohSkills::new(client.session.clone(), client.keys.clone(), T);
     let cfg = GatewayConfig::default();
     let remote = AppState::new(Arc::new(zenoh_api), &cfg);
     let local = AppState::new(Arc::new(LocalSkills(inproc)), &cfg);
@@ -150,6 +152,8 @@ async fn the_gateway_over_zenoh_answers_as_the_in_process_one() {
     };
     let arms = json!({"left": {"format": "csv", "data": csv(&left)}, "right": {"format": "csv", "data": csv(&right)}});
     let steps: Vec<(&str, &str, Option<Value>, StatusCode)> = vec![
+        // The arms as the skills service sees them: the simulated pair at rest.
+        ("GET", "/v1/arms", None, StatusCode::OK),
         (
             "POST",
             "/v1/demonstrations",

@@ -1,33 +1,28 @@
-//! [`ZenohSkills`]: the skills API over Zenoh queries, for a gateway (or any client) in
-//! another process than the skills service.
+//! [`ZenohSkills`]: the skills API over Zenoh queries, for the gateway (or any client) of a
+//! skills service in this process or another one.
 //!
-//! Every operation but [`SkillsApi::arms`] is one query to the skills service's queryables
-//! (see [`crate::queryable`]); errors come back as `SkillsError` replies and become the same
-//! [`ApiError`] the in-process service returns, so a gateway using this client answers
-//! exactly as one inside `dqdmp up`. Arm states come from the arm state stream.
+//! Every operation is one query to the skills service's queryables (the keys are in
+//! `dqdmp_msgs::Keys`: `<root>/skills/**`, `<root>/executions/**`, `<root>/demonstrations/**`,
+//! `<root>/recordings/**` and `<root>/skills/@arms`); errors come back as `SkillsError` replies
+//! and become the same [`ApiError`] the in-process service returns, so a gateway using this
+//! client answers exactly as the service would in process.
 
 use crate::api::{
-    ApiError, ArmView, CreateDemonstration, ErrorCode, RecordingInfo, SkillsApi, StartRecording,
+    ApiError, ArmView, CreateDemonstration, DemonstrationInfo, ErrorCode, RecordingInfo,
+    SkillsApi, StartRecording,
 };
-use crate::store::DemonstrationInfo;
 use dqdmp_msgs::{
-    ArmState, ErrorReply, ExecuteRequest, ExecutionStatus, Keys, LearnRequest, Payload,
+    ArmViews, ErrorReply, ExecuteRequest, ExecutionStatus, Keys, LearnRequest, Payload,
     SkillDeleted, SkillPlot, SkillSummary, SkillsError, decode, encode, encoding,
 };
-use std::collections::BTreeMap;
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use zenoh::query::ConsolidationMode;
-
-type States = Arc<Mutex<BTreeMap<String, (ArmState, Instant)>>>;
 
 /// The skills service as a Zenoh client sees it.
 pub struct ZenohSkills {
     session: zenoh::Session,
     keys: Keys,
     timeout: Duration,
-    states: States,
-    _sub: zenoh::pubsub::Subscriber<()>,
 }
 
 impl std::fmt::Debug for ZenohSkills {
@@ -40,36 +35,12 @@ impl std::fmt::Debug for ZenohSkills {
 
 impl ZenohSkills {
     /// A client on `session`; `timeout` bounds each query (learning may take seconds).
-    pub async fn new(
-        session: zenoh::Session,
-        keys: Keys,
-        timeout: Duration,
-    ) -> Result<Self, String> {
-        let states: States = Arc::default();
-        let st = states.clone();
-        let k = keys.clone();
-        let sub = session
-            .declare_subscriber(keys.arm_state_any().map_err(|e| e.to_string())?)
-            .callback(move |sample| {
-                // Only the bench's arms: states for made-up names must not grow the map.
-                if let Some(dqdmp_msgs::Key::ArmState { arm }) = k.parse(sample.key_expr().as_str())
-                    && dqdmp_arm::ArmSide::from_name(&arm).is_some()
-                    && let Ok(s) = dqdmp_msgs::decode_sample::<ArmState>(&sample)
-                {
-                    st.lock()
-                        .unwrap_or_else(|p| p.into_inner())
-                        .insert(arm, (s, Instant::now()));
-                }
-            })
-            .await
-            .map_err(|e| e.to_string())?;
-        Ok(Self {
+    pub fn new(session: zenoh::Session, keys: Keys, timeout: Duration) -> Self {
+        Self {
             session,
             keys,
             timeout,
-            states,
-            _sub: sub,
-        })
+        }
     }
 
     async fn query<T: Payload>(
@@ -256,17 +227,7 @@ impl SkillsApi for ZenohSkills {
         .await
     }
     async fn arms(&self) -> Result<Vec<ArmView>, ApiError> {
-        let s = self.states.lock().unwrap_or_else(|p| p.into_inner());
-        Ok(["left", "right"]
-            .into_iter()
-            .map(|arm| {
-                let l = s.get(arm);
-                ArmView {
-                    arm: arm.to_owned(),
-                    age_s: l.map(|(_, at)| at.elapsed().as_secs_f64()),
-                    state: l.map(|(st, _)| st.clone()),
-                }
-            })
-            .collect())
+        let v: ArmViews = self.one(key(self.keys.skills_arms())?, None).await?;
+        Ok(v.arms)
     }
 }

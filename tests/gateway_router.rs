@@ -1,5 +1,5 @@
-//! Router tests without a socket (`oneshot`): every route, its errors and auth, against the
-//! real skills service on a temporary SQLite database and the simulated dual arm.
+//! Gateway router tests without a socket (`oneshot`): every route, its errors and auth, against
+//! the real skills service on a temporary SQLite database and the simulated dual arm.
 
 #![allow(clippy::unwrap_used)]
 

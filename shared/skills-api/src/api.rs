@@ -1,17 +1,17 @@
 //! The skills interface that clients call: [`SkillsApi`], its request types and its errors.
 //!
-//! The gateway serves HTTP from any `SkillsApi`: the in-process service ([`crate::Skills`],
-//! what `dqdmp up` uses) or the Zenoh client ([`crate::client::ZenohSkills`], what a gateway on
-//! another machine uses). The request types (defined in `dqdmp-msgs`, since they also travel
-//! over Zenoh) are the HTTP JSON bodies too, so they reject unknown fields.
+//! The skills service (`dqdmp-skills`) implements it in process; [`crate::ZenohSkills`]
+//! implements it over Zenoh queries to that service, which is how the gateway reaches it, in
+//! `dqdmp up` as across machines. The request types (defined in `dqdmp-msgs`, since they also
+//! travel over Zenoh) are the HTTP JSON bodies too, so they reject unknown fields.
 
-use crate::store::DemonstrationInfo;
-use dqdmp_msgs::{ArmState, ExecuteRequest, ExecutionStatus, LearnRequest, SkillSummary};
+use dqdmp_msgs::{ExecuteRequest, ExecutionStatus, LearnRequest, SkillSummary};
 use serde::{Deserialize, Serialize};
 
 // The request and reply bodies are wire payloads too, so they live in the msgs crate.
 pub use dqdmp_msgs::{
-    ArmFile, CreateDemonstration, RecordingInfo, RecordingSource, StartRecording,
+    ArmFile, ArmView, CreateDemonstration, DemonstrationInfo, RecordingInfo, RecordingSource,
+    StartRecording,
 };
 
 /// What kind of failure an [`ApiError`] is; the gateway maps it to an HTTP status and the
@@ -106,24 +106,6 @@ impl ApiError {
     pub fn internal(message: impl Into<String>) -> Self {
         Self::new(ErrorCode::Internal, message)
     }
-}
-
-impl From<crate::store::StoreError> for ApiError {
-    fn from(e: crate::store::StoreError) -> Self {
-        tracing::error!(error = %e, "storage failure");
-        Self::internal(format!("storage failure: {e}"))
-    }
-}
-
-/// One arm's latest state as the skills service sees it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ArmView {
-    /// Arm name.
-    pub arm: String,
-    /// Seconds since the last state arrived (`None`: never).
-    pub age_s: Option<f64>,
-    /// The state.
-    pub state: Option<ArmState>,
 }
 
 /// The operations of the skills service.
