@@ -41,7 +41,6 @@ use std::collections::BTreeSet;
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
-use tokio_util::sync::CancellationToken;
 
 /// Default largest accepted request body (a long QTM export of two arms fits).
 pub const DEFAULT_BODY_LIMIT: usize = 16 * 1024 * 1024;

@@ -235,7 +235,7 @@ pub async fn serve(
     health: &Health,
 ) -> Result<(), ServeError> {
     let log = Refusals::new(health);
-    let declare = async |k: Result<KeyExpr<'static>, KeyError>| {
+    let declare = async |k: Result<KeyExpr<'static>, KeyError>| -> Result<_, ServeError> {
         let k = k?;
         session
             .declare_queryable(k.clone())
