@@ -172,7 +172,9 @@ COMMANDS="\"$R/arm/*/command\""
 # control/* covers every arm control operation, present and future (state, reset,
 # move_to_joints, stop, lease, ...).
 CONTROL="\"$R/arm/*/control/*\""
-SKILLS="\"$R/skills/**\", \"$R/executions/**\", \"$R/demonstrations/**\", \"$R/recordings/**\""
+# skills/@arms is a verbatim chunk (the arms as the skills service sees them): skills/** does
+# not cover it.
+SKILLS="\"$R/skills/**\", \"$R/skills/@arms\", \"$R/executions/**\", \"$R/demonstrations/**\", \"$R/recordings/**\""
 HEALTH_ALL="\"$R/@health/**\""
 
 rule_ids() { # the ids of the rules a function prints
