@@ -21,7 +21,19 @@ const RSS_BOUND_KB: u64 = 200 * 1024;
 
 mod common;
 
-use common::{free_port, request as raw, tum};
+use common::tum;
+use dqdmp_testkit::{Http, HttpError, free_addr};
+
+/// One request, the body sent as given (a test can send bytes that are not JSON).
+fn raw(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    auth: Option<&str>,
+    body: &[u8],
+) -> Result<(u16, Value), HttpError> {
+    Http::new(addr).request(method, path, auth, body)
+}
 
 fn bearer() -> String {
     format!("Bearer {TOKEN}")
@@ -525,7 +537,7 @@ fn corpus(demo: &str) -> Vec<Case> {
 fn the_bad_input_corpus_gets_4xx_and_changes_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
-    let addr: SocketAddr = format!("127.0.0.1:{}", free_port()).parse().unwrap();
+    let addr = free_addr();
     let mut up = start(&data, addr);
 
     // Real state to protect: one demonstration, one skill.
@@ -644,7 +656,7 @@ fn the_bad_input_corpus_gets_4xx_and_changes_nothing() {
 
     // A second process on the same data directory refuses to start and leaves the first
     // one serving.
-    let out = up_command(&data, format!("127.0.0.1:{}", free_port()).parse().unwrap())
+    let out = up_command(&data, free_addr())
         .output()
         .unwrap();
     assert!(!out.status.success());

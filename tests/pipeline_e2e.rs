@@ -16,6 +16,7 @@ use std::time::{Duration, Instant};
 
 mod common;
 use common::{root, spawn, terminate};
+use dqdmp_testkit::until;
 
 #[test]
 fn mocap_and_filter_processes_stream_to_rust_and_python_clients() {
@@ -85,14 +86,15 @@ fn mocap_and_filter_processes_stream_to_rust_and_python_clients() {
             })
             .await
             .unwrap();
-        // Wait (bounded) for the stream, then record for 2 s.
-        let t0 = Instant::now();
-        while sps.lock().unwrap().len() < 100 && t0.elapsed() < Duration::from_secs(20) {
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
+        // Once the stream runs, record 150 poses (1.5 s of the recording) and what the filter
+        // made of them, however long that takes on this machine.
+        until("the stream", || (sps.lock().unwrap().len() >= 100).then_some(())).await;
         sps.lock().unwrap().clear();
         poses.lock().unwrap().clear();
-        tokio::time::sleep(Duration::from_secs(2)).await;
+        until("150 poses and 1500 set-points", || {
+            (poses.lock().unwrap().len() >= 150 && sps.lock().unwrap().len() >= 1500).then_some(())
+        })
+        .await;
         let out = (
             std::mem::take(&mut *poses.lock().unwrap()),
             std::mem::take(&mut *sps.lock().unwrap()),
@@ -104,8 +106,9 @@ fn mocap_and_filter_processes_stream_to_rust_and_python_clients() {
         out
     });
 
-    assert!(poses.len() > 150, "{} poses in 2 s at 100 Hz", poses.len());
-    assert!(sps.len() > 1700, "{} set-points in 2 s at 1 kHz", sps.len());
+    for w in poses.windows(2) {
+        assert_eq!(w[1].sequence, w[0].sequence + 1, "a pose was lost");
+    }
     for w in sps.windows(2) {
         assert_eq!(w[1].sequence, w[0].sequence + 1, "a set-point was lost");
     }
@@ -115,18 +118,23 @@ fn mocap_and_filter_processes_stream_to_rust_and_python_clients() {
     }
     // The set-point follows the recording: a critically damped follower (K = 50) lags a ramp
     // of speed v by 2 v / √K (closed form), at most 0.17 m at the recording's 0.6 m/s peak.
-    let last = sps.last().unwrap();
-    let near = poses
+    // Checked on the last set-point made of a pose this client also received (the very last
+    // ones may come from a pose still on its way here).
+    let (sp, p) = sps
         .iter()
         .rev()
-        .find(|p| Some(p.sequence) == last.source.map(|s| s.sequence));
-    if let Some(p) = near {
-        let d = (p.pose.unwrap().translation() - last.pose.translation()).norm();
-        assert!(
-            d < 2.0 * 0.61 / 50f64.sqrt() + 0.01,
-            "set-point {d} m from its input"
-        );
-    }
+        .find_map(|sp| {
+            let src = sp.source?.sequence;
+            poses.iter().find(|p| p.sequence == src).map(|p| (sp, p))
+        })
+        .expect("a set-point made of a received pose");
+    let d = (p.pose.unwrap().translation() - sp.pose.translation()).norm();
+    assert!(
+        d < 2.0 * 0.61 / 50f64.sqrt() + 0.01,
+        "set-point {} is {d} m from its input {}",
+        sp.sequence,
+        p.sequence
+    );
 
     match std::env::var("DQDMP_PYTHON") {
         Ok(py) => {
@@ -166,10 +174,15 @@ fn mocap_and_filter_processes_stream_to_rust_and_python_clients() {
                 );
             }
         }
-        Err(_) => assert!(
-            std::env::var("DQDMP_REQUIRE_PYTHON").is_err(),
-            "DQDMP_REQUIRE_PYTHON is set but DQDMP_PYTHON is not"
-        ),
+        Err(_) => {
+            assert!(
+                std::env::var("DQDMP_REQUIRE_PYTHON").is_err(),
+                "DQDMP_REQUIRE_PYTHON is set but DQDMP_PYTHON is not"
+            );
+            println!(
+                "skipped: the Python example subscriber (examples/python/subscribe_poses.py), because DQDMP_PYTHON does not name a Python with eclipse-zenoh"
+            );
+        }
     }
 
     assert!(

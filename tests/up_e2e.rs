@@ -14,7 +14,8 @@ use std::time::{Duration, Instant};
 
 mod common;
 
-use common::{free_port, tum};
+use common::tum;
+use dqdmp_testkit::{Http, HttpError, free_addr};
 
 /// One request with an optional JSON body.
 fn http(
@@ -22,9 +23,9 @@ fn http(
     method: &str,
     path: &str,
     body: Option<&Value>,
-) -> std::io::Result<(u16, Value)> {
+) -> Result<(u16, Value), HttpError> {
     let payload = body.map(|b| b.to_string()).unwrap_or_default();
-    common::request(addr, method, path, None, payload.as_bytes())
+    Http::new(addr).request(method, path, None, payload.as_bytes())
 }
 
 struct Up(Child);
@@ -71,7 +72,7 @@ fn start(data: &std::path::Path, addr: SocketAddr) -> Up {
 fn up_learn_execute_kill_restart_keeps_the_skill() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
-    let addr: SocketAddr = format!("127.0.0.1:{}", free_port()).parse().unwrap();
+    let addr = free_addr();
     let up = start(&data, addr);
     let (s, h) = http(addr, "GET", "/v1/health", None).unwrap();
     assert_eq!(s, 200);

@@ -1,18 +1,20 @@
-//! The HTTP JSON shapes, and their conversion to and from the wire types of `dqdmp-msgs`.
+//! The HTTP JSON shapes that differ from the wire types of `dqdmp-msgs`, and their conversion.
 //!
-//! The msgs types are made for postcard (enums as variant indices, poses as 8 numbers); the
-//! HTTP API speaks in lowercase names and `{"translation": [x, y, z], "rotation": [w, x, y, z]}`
-//! poses, which is what a person writing `curl` expects. Request bodies reject unknown fields.
+//! Replies are the msgs types themselves wherever the shape is the same (`SkillSummary`,
+//! `DemonstrationInfo`, `RecordingInfo`, ...: serde writes their enums by name, postcard by
+//! index). The types here exist only where HTTP really differs, each saying why. Request
+//! bodies reject unknown fields.
 
 use dqdmp_dq::Udq;
 use dqdmp_msgs::{
-    ArmGoal, ArmState, ArmStatus, ExecuteRequest, ExecutionStatus, LearnMethod, LearnRequest,
-    SkillSummary, Start, Tau, TrainingError,
+    ArmGoal, ArmState, ArmStatus, DemonstrationInfo, ExecuteRequest, ExecutionState,
+    ExecutionStatus, LearnMethod, LearnRequest, SkillSummary, Start, StreamStats, Tau,
 };
 use dqdmp_skills::api::{ApiError, ArmView};
 use dqdmp_skills::limits;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+use utoipa::ToSchema;
 
 /// A pose: translation in metres, rotation as a unit quaternion `[w, x, y, z]`.
 pub use dqdmp_msgs::RigidTransform as PoseJson;
@@ -23,15 +25,10 @@ fn pose_udq(p: &PoseJson, what: &str) -> Result<Udq, ApiError> {
         .map_err(|e| ApiError::invalid(format!("{what}: {e}")))
 }
 
-fn method_str(m: LearnMethod) -> &'static str {
-    match m {
-        LearnMethod::Coupled => "coupled",
-        LearnMethod::Decoupled => "decoupled",
-    }
-}
-
-/// `POST /v1/skills`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+/// `POST /v1/skills`: the wire's `LearnRequest` plus the skill name (a key segment on Zenoh),
+/// with the basis count as a JSON number so that `1e9` is refused by the limit.
+#[derive(Debug, Clone, PartialEq, Deserialize, ToSchema)]
+#[schema(as = Learn)]
 #[serde(deny_unknown_fields)]
 pub struct LearnBody {
     /// Skill name.
@@ -40,31 +37,27 @@ pub struct LearnBody {
     pub demonstration: String,
     /// `coupled` (default) or `decoupled`.
     #[serde(default)]
-    pub method: Option<String>,
+    #[schema(nullable = false)]
+    pub method: Option<LearnMethod>,
     /// Number of basis functions (a JSON number, so `1e9` is refused by the limit, not as a
     /// type error).
     #[serde(default)]
+    #[schema(value_type = Option<u32>, nullable = false, minimum = 1, maximum = 1000)]
     pub basis: Option<f64>,
     /// Stiffness K.
     #[serde(default)]
+    #[schema(nullable = false)]
     pub k: Option<f64>,
     /// Canonical decay α_s.
     #[serde(default)]
+    #[schema(nullable = false)]
     pub alpha_s: Option<f64>,
 }
 
 impl LearnBody {
     /// The wire request.
     pub fn to_request(&self) -> Result<LearnRequest, ApiError> {
-        let method = match self.method.as_deref() {
-            None | Some("coupled") => LearnMethod::Coupled,
-            Some("decoupled") => LearnMethod::Decoupled,
-            Some(other) => {
-                return Err(ApiError::invalid(format!(
-                    "method {other:?}: expected \"coupled\" or \"decoupled\""
-                )));
-            }
-        };
+        let method = self.method.unwrap_or(LearnMethod::Coupled);
         // k and alpha_s are checked by the skills service (as for a Zenoh client); the basis
         // count only has to become an integer first.
         let basis = match self.basis {
@@ -91,108 +84,59 @@ impl LearnBody {
     }
 }
 
-/// Training error of one arm.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct TrainingErrorJson {
-    /// Arm.
-    pub arm: String,
-    /// RMS position error, m.
-    pub position_rms_m: f64,
-    /// Largest position error, m.
-    pub position_max_m: f64,
-    /// RMS rotation error, rad.
-    pub rotation_rms_rad: f64,
-    /// Largest rotation error, rad.
-    pub rotation_max_rad: f64,
-}
-
-impl From<&TrainingError> for TrainingErrorJson {
-    fn from(e: &TrainingError) -> Self {
-        Self {
-            arm: e.arm.clone(),
-            position_rms_m: e.position_rms_m,
-            position_max_m: e.position_max_m,
-            rotation_rms_rad: e.rotation_rms_rad,
-            rotation_max_rad: e.rotation_max_rad,
-        }
-    }
-}
-
-/// A skill summary.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct SkillJson {
-    /// Name.
-    pub name: String,
-    /// Version (1, 2, ...).
-    pub version: u32,
-    /// `coupled` or `decoupled`.
-    pub method: &'static str,
-    /// Arms it moves.
-    pub arms: Vec<String>,
-    /// Basis functions.
-    pub basis: u32,
-    /// Stiffness K.
-    pub k: f64,
-    /// α_s.
-    pub alpha_s: f64,
-    /// Duration at τ = 1, s.
-    pub duration_s: f64,
-    /// Source demonstration id.
-    pub demonstration: String,
-    /// UNIX ms.
-    pub created_unix_ms: u64,
-    /// Per-arm training errors.
-    pub training_errors: Vec<TrainingErrorJson>,
-}
-
-impl From<&SkillSummary> for SkillJson {
-    fn from(s: &SkillSummary) -> Self {
-        Self {
-            name: s.name.clone(),
-            version: s.version,
-            method: method_str(s.method),
-            arms: s.arms.clone(),
-            basis: s.basis,
-            k: s.k,
-            alpha_s: s.alpha_s,
-            duration_s: s.duration_s,
-            demonstration: s.demonstration.clone(),
-            created_unix_ms: s.created_unix_ms,
-            training_errors: s.training_errors.iter().map(Into::into).collect(),
-        }
-    }
-}
-
-/// `"tau"`: a number, `"auto"` or `"default"`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+/// `"tau"`: a number, `"auto"` or `"default"` (the wire's `Tau` is a tagged enum).
+#[derive(Debug, Clone, PartialEq, Deserialize, ToSchema)]
 #[serde(untagged)]
 pub enum TauJson {
-    /// An explicit τ.
+    /// An explicit τ: at least min_tau_floor = basis × 1 ms / duration (one control step per
+    /// basis function; below it 422 plan_rejected with min_tau), and the plan (duration + 3 s)
+    /// × τ at most max_plan_s (422 limit_exceeded).
+    #[schema(minimum = 0)]
     Value(f64),
     /// `"auto"` or `"default"`.
+    #[schema(value_type = TauWord)]
     Word(String),
 }
 
+/// The words `"tau"` may be.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum TauWord {
+    /// The smallest τ the limits allow.
+    Auto,
+    /// τ = 1.
+    Default,
+}
+
 /// `{"transform": {"translation": .., "rotation": ..}}`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct TransformStart {
     /// The rigid transform applied to the whole skill (world frame, left-multiplied).
     pub transform: PoseJson,
 }
 
-/// `"start"`: `"current"` or a transform.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+/// `"start"`: `"current"` or a transform (the wire's `Start` is a tagged enum of a UDQ).
+#[derive(Debug, Clone, PartialEq, Deserialize, ToSchema)]
 #[serde(untagged)]
 pub enum StartJson {
     /// `"current"`.
+    #[schema(value_type = StartWord)]
     Word(String),
     /// moveStart.
     Transform(TransformStart),
 }
 
-/// `"goal"`: one pose (single-arm skills) or one per arm.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+/// The word `"start"` may be.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum StartWord {
+    /// Start where the arms are.
+    Current,
+}
+
+/// `"goal"`: one pose (single-arm skills) or one per arm (the wire carries a list of UDQs).
+#[derive(Debug, Clone, PartialEq, Deserialize, ToSchema)]
 #[serde(untagged)]
 pub enum GoalJson {
     /// The goal of the only arm.
@@ -201,21 +145,27 @@ pub enum GoalJson {
     PerArm(BTreeMap<String, PoseJson>),
 }
 
-/// `POST /v1/skills/{name}/executions`.
-#[derive(Debug, Clone, PartialEq, Deserialize, Default)]
+/// `POST /v1/skills/{name}/executions`: the wire's `ExecuteRequest` with poses as people
+/// write them.
+#[derive(Debug, Clone, PartialEq, Deserialize, Default, ToSchema)]
+#[schema(as = Execute)]
 #[serde(deny_unknown_fields)]
 pub struct ExecuteBody {
     /// Time scaling (default 1).
     #[serde(default)]
+    #[schema(nullable = false)]
     pub tau: Option<TauJson>,
     /// Start option (default `"current"`).
     #[serde(default)]
+    #[schema(nullable = false)]
     pub start: Option<StartJson>,
     /// Goal override.
     #[serde(default)]
+    #[schema(nullable = false)]
     pub goal: Option<GoalJson>,
     /// Skill version (default latest).
     #[serde(default)]
+    #[schema(nullable = false, minimum = 1)]
     pub version: Option<u32>,
 }
 
@@ -286,8 +236,10 @@ impl ExecuteBody {
     }
 }
 
-/// `GET /v1/executions/{id}`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// `GET /v1/executions/{id}`: the wire's `ExecutionStatus`, with the report as a JSON value
+/// (the wire carries it as JSON text, postcard having no self-describing values).
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+#[schema(as = Execution)]
 pub struct ExecutionJson {
     /// Id.
     pub id: String,
@@ -295,13 +247,15 @@ pub struct ExecutionJson {
     pub skill: String,
     /// Skill version.
     pub version: u32,
-    /// `pending`, `running`, `succeeded`, `failed`, `cancelled`.
-    pub state: &'static str,
+    /// Life-cycle state.
+    pub state: ExecutionState,
     /// 0..1.
+    #[schema(minimum = 0, maximum = 1)]
     pub progress: f64,
     /// Detail.
     pub message: String,
     /// The report, once finished.
+    #[schema(value_type = Option<Object>)]
     pub report: Option<serde_json::Value>,
 }
 
@@ -311,7 +265,7 @@ impl From<&ExecutionStatus> for ExecutionJson {
             id: s.id.clone(),
             skill: s.skill.clone(),
             version: s.version,
-            state: s.state.as_str(),
+            state: s.state,
             progress: s.progress,
             message: s.message.clone(),
             report: s
@@ -322,19 +276,13 @@ impl From<&ExecutionStatus> for ExecutionJson {
     }
 }
 
-fn status_str(s: ArmStatus) -> &'static str {
-    match s {
-        ArmStatus::Idle => "idle",
-        ArmStatus::Following => "following",
-        ArmStatus::Stopping => "stopping",
-        ArmStatus::MovingJoints => "moving_joints",
-        ArmStatus::Error => "error",
-    }
-}
-
-/// One arm's state.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// One arm's state: the wire's `ArmState` with the pose as translation + rotation (the wire
+/// carries a UDQ of 8 numbers).
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+#[schema(as = ArmState)]
 pub struct ArmStateJson {
+    /// Per-arm counter, +1 per published state.
+    pub sequence: u64,
     /// Measured TCP pose (world frame).
     pub pose: PoseJson,
     /// Joint positions, rad.
@@ -345,8 +293,8 @@ pub struct ArmStateJson {
     pub tracking_error_m: f64,
     /// Rotation tracking error, rad.
     pub tracking_error_rad: f64,
-    /// `idle`, `following`, `stopping`, `moving_joints`, `error`.
-    pub status: &'static str,
+    /// Current activity.
+    pub status: ArmStatus,
     /// Latched libfranka error name.
     pub error: Option<String>,
     /// Lease holder.
@@ -355,27 +303,35 @@ pub struct ArmStateJson {
     pub refused_commands: u64,
     /// Wall clock of the state, UNIX ns.
     pub time_ns: u64,
+    /// The owner's command sequence this tick stands at; null when no stream runs.
+    pub stream_sequence: Option<u64>,
+    /// Timing of the current (or last) command stream.
+    pub stream: Option<StreamStats>,
 }
 
 impl From<&ArmState> for ArmStateJson {
     fn from(s: &ArmState) -> Self {
         Self {
+            sequence: s.sequence,
             pose: PoseJson::from_udq(&s.pose),
             q: s.q,
             dq: s.dq,
             tracking_error_m: s.tracking_error_m,
             tracking_error_rad: s.tracking_error_rad,
-            status: status_str(s.status),
+            status: s.status,
             error: s.error.clone(),
             owner: s.owner.clone(),
             refused_commands: s.refused_commands,
             time_ns: s.time_ns,
+            stream_sequence: s.stream_sequence,
+            stream: s.stream,
         }
     }
 }
 
-/// One entry of `GET /v1/arms`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// One entry of `GET /v1/arms` (the skills API's `ArmView`, with the HTTP arm state).
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+#[schema(as = Arm)]
 pub struct ArmJson {
     /// Arm name.
     pub arm: String,
@@ -393,4 +349,100 @@ impl From<&ArmView> for ArmJson {
             state: a.state.as_ref().map(Into::into),
         }
     }
+}
+
+/// `GET /v1/demonstrations`: the list in an object, so that fields can be added.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct Demonstrations {
+    /// Every stored demonstration.
+    pub demonstrations: Vec<DemonstrationInfo>,
+}
+
+/// `GET /v1/skills`: the list in an object, so that fields can be added.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct Skills {
+    /// The latest version of every skill.
+    pub skills: Vec<SkillSummary>,
+}
+
+/// `GET /v1/arms`: the list in an object, so that fields can be added.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct Arms {
+    /// Every arm the skills service knows.
+    pub arms: Vec<ArmJson>,
+}
+
+/// `POST /v1/skills/{name}/executions` (202): where to follow the execution.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct Started {
+    /// Execution id (`GET /v1/executions/{id}`).
+    pub id: String,
+}
+
+/// `GET /v1/health`: liveness without a token.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct Health {
+    /// `ok`.
+    pub status: String,
+    /// The gateway's version.
+    pub version: String,
+    /// Services seen through their Zenoh liveliness tokens.
+    pub services: Vec<crate::ServiceSeen>,
+}
+
+/// Every error answer: `{"error": {"code": .., "message": ..}}`.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+#[schema(as = Error)]
+pub struct ErrorBody {
+    /// What went wrong.
+    pub error: ErrorDetail,
+}
+
+/// The error of an [`ErrorBody`].
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct ErrorDetail {
+    /// Stable machine-readable code.
+    #[schema(value_type = ErrorCodeJson)]
+    pub code: String,
+    /// For people.
+    pub message: String,
+    /// `plan_rejected`: the smallest τ that passes.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(nullable = false)]
+    pub min_tau: Option<f64>,
+}
+
+/// The error codes: the skills service's, and the gateway's own (JSON syntax, size, auth,
+/// method, timeout, load).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorCodeJson {
+    /// Not JSON.
+    InvalidJson,
+    /// A wrong type, field or value.
+    InvalidRequest,
+    /// A demonstration that cannot be learned from.
+    InvalidDemonstration,
+    /// No such resource or route.
+    NotFound,
+    /// An arm is leased by another execution.
+    ArmLeased,
+    /// The plan breaks the arm limits.
+    PlanRejected,
+    /// Beyond a documented limit.
+    LimitExceeded,
+    /// A body over the size limit.
+    PayloadTooLarge,
+    /// Missing or wrong bearer token.
+    Unauthorized,
+    /// The route has no such method.
+    MethodNotAllowed,
+    /// Longer than the request timeout.
+    Timeout,
+    /// Too many requests or streams at once.
+    Overloaded,
+    /// A needed service is not reachable.
+    Unavailable,
+    /// A bug or a storage failure.
+    Internal,
 }

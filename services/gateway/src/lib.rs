@@ -26,9 +26,14 @@ use axum::{
     },
     routing::{get, post},
 };
-use dqdmp_msgs::{ExecutionState, Keys};
+use dqdmp_msgs::{
+    DemonstrationInfo, ExecutionState, Keys, RecordingInfo, SkillDeleted, SkillSummary,
+};
 use dqdmp_skills::api::{ApiError, CreateDemonstration, ErrorCode, SkillsApi, StartRecording};
-use json::{ArmJson, ExecuteBody, ExecutionJson, LearnBody, SkillJson};
+use json::{
+    Arms, Demonstrations, ErrorBody, ErrorDetail, ExecuteBody, ExecutionJson, Health, LearnBody,
+    Skills, Started,
+};
 use serde::{Deserialize, Serialize, de::DeserializeOwned};
 use std::collections::BTreeSet;
 use std::net::SocketAddr;
@@ -92,7 +97,7 @@ impl Default for GatewayConfig {
 }
 
 /// One running service seen through its liveliness token.
-#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Serialize, utoipa::ToSchema)]
 pub struct ServiceSeen {
     /// Service kind (`skills`, `arm`, ...).
     pub service: String,
@@ -262,15 +267,14 @@ impl IntoResponse for HttpError {
         if self.status.is_server_error() {
             tracing::warn!(status = %self.status, code = %self.code, message = %self.message, "request failed");
         }
-        let mut error = serde_json::json!({"code": self.code, "message": self.message});
-        if let Some(t) = self.min_tau {
-            error["min_tau"] = serde_json::json!(t);
-        }
-        (
-            self.status,
-            axum::Json(serde_json::json!({ "error": error })),
-        )
-            .into_response()
+        let body = ErrorBody {
+            error: ErrorDetail {
+                code: self.code,
+                message: self.message,
+                min_tau: self.min_tau,
+            },
+        };
+        (self.status, axum::Json(body)).into_response()
     }
 }
 
@@ -465,15 +469,23 @@ async fn auth(
     }
 }
 
+#[utoipa::path(get, path = "/v1/health", tag = "health", security(()),
+    summary = "Services seen (liveliness) and version; never needs a token",
+    responses((status = 200, description = "health", body = Health)))]
 async fn health(State(s): State<AppState>) -> Response {
-    axum::Json(serde_json::json!({
-        "status": "ok",
-        "version": env!("CARGO_PKG_VERSION"),
-        "services": s.services.list(),
-    }))
+    axum::Json(Health {
+        status: "ok".into(),
+        version: env!("CARGO_PKG_VERSION").into(),
+        services: s.services.list(),
+    })
     .into_response()
 }
 
+#[utoipa::path(post, path = "/v1/demonstrations", tag = "demonstrations",
+    summary = "Upload a demonstration: one file per arm", request_body = CreateDemonstration,
+    responses((status = 201, description = "stored", body = DemonstrationInfo),
+        (status = 400, response = openapi::ErrorResponse), (status = 413, response = openapi::ErrorResponse),
+        (status = 422, response = openapi::ErrorResponse)))]
 async fn create_demonstration(
     State(s): State<AppState>,
     JsonBody(body): JsonBody<CreateDemonstration>,
@@ -481,11 +493,18 @@ async fn create_demonstration(
     Ok(created(s.api.create_demonstration(body).await?))
 }
 
+#[utoipa::path(get, path = "/v1/demonstrations", tag = "demonstrations",
+    summary = "List demonstrations",
+    responses((status = 200, description = "list", body = Demonstrations)))]
 async fn list_demonstrations(State(s): State<AppState>) -> HttpResult<Response> {
-    let d = s.api.list_demonstrations().await?;
-    Ok(axum::Json(serde_json::json!({ "demonstrations": d })).into_response())
+    let demonstrations = s.api.list_demonstrations().await?;
+    Ok(axum::Json(Demonstrations { demonstrations }).into_response())
 }
 
+#[utoipa::path(get, path = "/v1/demonstrations/{id}", tag = "demonstrations",
+    summary = "One demonstration's metadata", params(("id" = String, Path)),
+    responses((status = 200, description = "found", body = DemonstrationInfo),
+        (status = 404, response = openapi::ErrorResponse)))]
 async fn get_demonstration(
     State(s): State<AppState>,
     Path(id): Path<String>,
@@ -493,6 +512,11 @@ async fn get_demonstration(
     Ok(axum::Json(s.api.demonstration(&id).await?).into_response())
 }
 
+#[utoipa::path(post, path = "/v1/recordings", tag = "recordings",
+    summary = "Start recording the live set-points (or mocap poses)", request_body = StartRecording,
+    responses((status = 201, description = "recording", body = RecordingInfo),
+        (status = 400, response = openapi::ErrorResponse), (status = 422, response = openapi::ErrorResponse),
+        (status = 503, response = openapi::ErrorResponse)))]
 async fn start_recording(
     State(s): State<AppState>,
     JsonBody(body): JsonBody<StartRecording>,
@@ -500,22 +524,33 @@ async fn start_recording(
     Ok(created(s.api.start_recording(body).await?))
 }
 
+#[utoipa::path(post, path = "/v1/recordings/{id}/stop", tag = "recordings",
+    summary = "Stop a recording and store it as a demonstration", params(("id" = String, Path)),
+    responses((status = 201, description = "stored", body = DemonstrationInfo),
+        (status = 404, response = openapi::ErrorResponse), (status = 422, response = openapi::ErrorResponse)))]
 async fn stop_recording(State(s): State<AppState>, Path(id): Path<String>) -> HttpResult<Response> {
     Ok(created(s.api.stop_recording(&id).await?))
 }
 
+#[utoipa::path(post, path = "/v1/skills", tag = "skills",
+    summary = "Learn a skill (a new version under an existing name)", request_body = LearnBody,
+    responses((status = 201, description = "learned", body = SkillSummary),
+        (status = 400, response = openapi::ErrorResponse), (status = 404, response = openapi::ErrorResponse),
+        (status = 422, response = openapi::ErrorResponse)))]
 async fn learn(
     State(s): State<AppState>,
     JsonBody(body): JsonBody<LearnBody>,
 ) -> HttpResult<Response> {
     let req = body.to_request()?;
-    let summary = s.api.learn(&body.name, req).await?;
-    Ok(created(SkillJson::from(&summary)))
+    Ok(created(s.api.learn(&body.name, req).await?))
 }
 
+#[utoipa::path(get, path = "/v1/skills", tag = "skills",
+    summary = "Latest version of every skill",
+    responses((status = 200, description = "list", body = Skills)))]
 async fn list_skills(State(s): State<AppState>) -> HttpResult<Response> {
-    let list: Vec<SkillJson> = s.api.list_skills().await?.iter().map(Into::into).collect();
-    Ok(axum::Json(serde_json::json!({ "skills": list })).into_response())
+    let skills = s.api.list_skills().await?;
+    Ok(axum::Json(Skills { skills }).into_response())
 }
 
 /// `?version=n`.
@@ -537,21 +572,35 @@ fn version_query(
     })
 }
 
+#[utoipa::path(get, path = "/v1/skills/{name}", tag = "skills",
+    summary = "A skill, latest version (?version=n)",
+    params(("name" = String, Path), ("version" = Option<u32>, Query, minimum = 1)),
+    responses((status = 200, description = "found", body = SkillSummary),
+        (status = 400, response = openapi::ErrorResponse), (status = 404, response = openapi::ErrorResponse)))]
 async fn get_skill(
     State(s): State<AppState>,
     Path(name): Path<String>,
     q: Result<Query<VersionQuery>, axum::extract::rejection::QueryRejection>,
 ) -> HttpResult<Response> {
     let version = version_query(q)?;
-    let summary = s.api.skill(&name, version).await?;
-    Ok(axum::Json(SkillJson::from(&summary)).into_response())
+    Ok(axum::Json(s.api.skill(&name, version).await?).into_response())
 }
 
+#[utoipa::path(delete, path = "/v1/skills/{name}", tag = "skills",
+    summary = "Delete every version of a skill", params(("name" = String, Path)),
+    responses((status = 200, description = "deleted", body = SkillDeleted),
+        (status = 404, response = openapi::ErrorResponse), (status = 409, response = openapi::ErrorResponse)))]
 async fn delete_skill(State(s): State<AppState>, Path(name): Path<String>) -> HttpResult<Response> {
-    let n = s.api.delete_skill(&name).await?;
-    Ok(axum::Json(serde_json::json!({"deleted": name, "versions": n})).into_response())
+    let versions = s.api.delete_skill(&name).await?;
+    Ok(axum::Json(SkillDeleted { name, versions }).into_response())
 }
 
+#[utoipa::path(get, path = "/v1/skills/{name}/plot.svg", tag = "skills",
+    summary = "Demonstration vs learned rollout per arm, SVG (?version=n)",
+    params(("name" = String, Path), ("version" = Option<u32>, Query, minimum = 1)),
+    responses((status = 200, description = "plot", body = String, content_type = "image/svg+xml"),
+        (status = 400, response = openapi::ErrorResponse), (status = 404, response = openapi::ErrorResponse),
+        (status = 422, response = openapi::ErrorResponse)))]
 async fn plot(
     State(s): State<AppState>,
     Path(name): Path<String>,
@@ -562,6 +611,14 @@ async fn plot(
     Ok(([(header::CONTENT_TYPE, "image/svg+xml")], svg).into_response())
 }
 
+#[utoipa::path(post, path = "/v1/skills/{name}/executions", tag = "executions",
+    summary = "Execute a skill on the arms", params(("name" = String, Path)),
+    request_body = ExecuteBody,
+    responses((status = 202, description = "started", body = Started,
+            headers(("location" = String, description = "/v1/executions/{id}"))),
+        (status = 400, response = openapi::ErrorResponse), (status = 404, response = openapi::ErrorResponse),
+        (status = 409, response = openapi::ErrorResponse), (status = 422, response = openapi::ErrorResponse),
+        (status = 503, response = openapi::ErrorResponse)))]
 async fn execute(
     State(s): State<AppState>,
     Path(name): Path<String>,
@@ -575,25 +632,27 @@ async fn execute(
     Ok((
         StatusCode::ACCEPTED,
         [(header::LOCATION, format!("/v1/executions/{}", status.id))],
-        axum::Json(serde_json::json!({ "id": status.id })),
+        axum::Json(Started { id: status.id }),
     )
         .into_response())
 }
 
+#[utoipa::path(get, path = "/v1/executions/{id}", tag = "executions",
+    summary = "An execution's state, progress and report", params(("id" = String, Path)),
+    responses((status = 200, description = "status", body = ExecutionJson),
+        (status = 404, response = openapi::ErrorResponse)))]
 async fn get_execution(State(s): State<AppState>, Path(id): Path<String>) -> HttpResult<Response> {
     let st = s.api.execution(&id).await?;
     Ok(axum::Json(ExecutionJson::from(&st)).into_response())
 }
 
-fn terminal(s: ExecutionState) -> bool {
-    matches!(
-        s,
-        ExecutionState::Succeeded | ExecutionState::Failed | ExecutionState::Cancelled
-    )
-}
-
 /// Progress as Server-Sent Events: one `progress` event whenever state or progress changes,
 /// then one `done` event with the final status (report included), then the stream ends.
+#[utoipa::path(get, path = "/v1/executions/{id}/events", tag = "executions",
+    summary = "Progress as Server-Sent Events (`progress` events, then one `done`; each an Execution as JSON)",
+    params(("id" = String, Path)),
+    responses((status = 200, description = "event stream", body = String, content_type = "text/event-stream"),
+        (status = 404, response = openapi::ErrorResponse), (status = 503, response = openapi::ErrorResponse)))]
 async fn execution_events(
     State(s): State<AppState>,
     Path(id): Path<String>,
@@ -650,7 +709,7 @@ async fn execution_events(
                     }
                 };
                 let key = (st.state, (st.progress * 1000.0).round() / 1000.0);
-                let fin = terminal(st.state);
+                let fin = st.state.is_final();
                 if fin || last != Some(key) {
                     let data = serde_json::to_string(&ExecutionJson::from(&st)).unwrap_or_default();
                     let ev = Event::default()
@@ -666,6 +725,10 @@ async fn execution_events(
         .into_response())
 }
 
+#[utoipa::path(post, path = "/v1/executions/{id}/cancel", tag = "executions",
+    summary = "Cancel an execution (the arms stop smoothly)", params(("id" = String, Path)),
+    responses((status = 200, description = "status", body = ExecutionJson),
+        (status = 404, response = openapi::ErrorResponse)))]
 async fn cancel_execution(
     State(s): State<AppState>,
     Path(id): Path<String>,
@@ -674,11 +737,15 @@ async fn cancel_execution(
     Ok(axum::Json(ExecutionJson::from(&st)).into_response())
 }
 
+#[utoipa::path(get, path = "/v1/arms", tag = "arms", summary = "Both arms' latest state",
+    responses((status = 200, description = "arms", body = Arms)))]
 async fn arms(State(s): State<AppState>) -> HttpResult<Response> {
-    let arms: Vec<ArmJson> = s.api.arms().await?.iter().map(Into::into).collect();
-    Ok(axum::Json(serde_json::json!({ "arms": arms })).into_response())
+    let arms = s.api.arms().await?.iter().map(Into::into).collect();
+    Ok(axum::Json(Arms { arms }).into_response())
 }
 
+#[utoipa::path(get, path = "/openapi.json", tag = "meta", summary = "This document",
+    responses((status = 200, description = "OpenAPI 3.1", body = serde_json::Value)))]
 async fn openapi_doc() -> Response {
     axum::Json(openapi::document()).into_response()
 }

@@ -619,7 +619,7 @@ pub fn run(
         Ok(()) => (ExecutionState::Succeeded, "succeeded".to_owned()),
         Err(e) => e,
     };
-    report.state = crate::service::state_name(state).to_owned();
+    report.state = state.as_str().to_owned();
     let mut last = handle.snapshot();
     last.state = state;
     last.message = message.clone();

@@ -55,11 +55,6 @@ impl Default for SkillsConfig {
 /// Points of the learned curve in a skill plot.
 const PLOT_POINTS: f64 = 5000.0;
 
-/// Lowercase name of an execution state.
-pub fn state_name(s: ExecutionState) -> &'static str {
-    s.as_str()
-}
-
 /// Progress of a running execution reaches the store at most this often; state changes and
 /// the final report are written at once. At 1 kHz every tick would be a transaction.
 pub const PERSIST_PERIOD: Duration = Duration::from_secs(1);
@@ -99,10 +94,6 @@ impl std::fmt::Debug for Skills {
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
-}
-
-fn now_ms() -> u64 {
-    dqdmp_msgs::unix_ns() / 1_000_000
 }
 
 fn invalid_demo(msg: impl Into<String>) -> ApiError {
@@ -192,7 +183,7 @@ impl Skills {
             exec_counter: AtomicU64::new(last_exec),
             // Recording ids (not stored) stay distinct across restarts on the same data
             // directory, so a stale id from before a restart is not mistaken for a new one.
-            epoch: format!("{:x}", now_ms() % 0x1_0000_0000),
+            epoch: format!("{:x}", dqdmp_msgs::unix_ms() % 0x1_0000_0000),
         }))
     }
 
@@ -311,7 +302,7 @@ impl Skills {
             alpha_s: skill.alpha_s,
             duration_s: skill.duration,
             demonstration: req.demonstration.clone(),
-            created_unix_ms: now_ms(),
+            created_unix_ms: dqdmp_msgs::unix_ms(),
             training_errors: training,
         };
         let stored = self.store.put_skill(summary, |_| {
@@ -541,10 +532,7 @@ impl Skills {
             // process.
             let mut live = lock(&self.executions);
             live.retain(|_, h| {
-                matches!(
-                    h.snapshot().state,
-                    ExecutionState::Pending | ExecutionState::Running
-                )
+                !h.snapshot().state.is_final()
             });
             live.insert(id.clone(), handle.clone());
         }
@@ -620,7 +608,7 @@ impl Skills {
                     tracing::error!(id = %id2, error = %e, "cannot start the status writer; statuses stay in memory");
                 }
                 let publish = |st: &ExecutionStatus| {
-                    if matches!(st.state, ExecutionState::Pending | ExecutionState::Running) {
+                    if !st.state.is_final() {
                         let _ = tx.send((st.clone(), None));
                     } else {
                         let (done, wait) = std::sync::mpsc::channel();
@@ -937,7 +925,7 @@ impl SkillsApi for LocalSkills {
         if lock(&self.0.executions).values().any(|h| {
             let st = h.snapshot();
             st.skill == name
-                && matches!(st.state, ExecutionState::Pending | ExecutionState::Running)
+                && !st.state.is_final()
         }) {
             return Err(ApiError::new(
                 ErrorCode::ArmLeased,

@@ -150,13 +150,6 @@ pub struct Store {
     fail_skill_after_insert: std::sync::atomic::AtomicBool,
 }
 
-fn now_ms() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX))
-        .unwrap_or(0)
-}
-
 fn parse_state(s: &str) -> Option<ExecutionState> {
     ExecutionState::ALL.into_iter().find(|st| st.as_str() == s)
 }
@@ -337,7 +330,7 @@ impl Store {
     ) -> Result<DemonstrationInfo, StoreError> {
         let mut conn = self.conn();
         let tx = conn.transaction()?;
-        let created = now_ms();
+        let created = dqdmp_msgs::unix_ms();
         let source = serde_json::to_value(demo.source)
             .ok()
             .and_then(|v| v.as_str().map(str::to_owned))
@@ -642,7 +635,7 @@ impl Store {
     pub fn insert_execution(&self, seq: u64, st: &ExecutionStatus) -> Result<(), StoreError> {
         let mut conn = self.conn();
         let tx = conn.transaction()?;
-        let now = now_ms() as i64;
+        let now = dqdmp_msgs::unix_ms() as i64;
         tx.execute(
             "INSERT INTO executions
                (id, seq, skill, version, state, progress, message, report, created_unix_ms, updated_unix_ms)
@@ -678,7 +671,7 @@ impl Store {
                 st.progress,
                 st.message,
                 st.report_json,
-                now_ms() as i64
+                dqdmp_msgs::unix_ms() as i64
             ],
         )?;
         tx.commit()?;
@@ -748,7 +741,7 @@ impl Store {
         tx.execute(
             "UPDATE executions SET state = 'failed', message = ?1, updated_unix_ms = ?2
              WHERE state IN ('pending', 'running')",
-            params![INTERRUPTED, now_ms() as i64],
+            params![INTERRUPTED, dqdmp_msgs::unix_ms() as i64],
         )?;
         tx.commit()?;
         Ok(ids)

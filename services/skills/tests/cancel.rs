@@ -95,7 +95,7 @@ async fn a_cancelled_execution_stops_both_arms_without_running_out_the_lead() {
     for _ in 0..1000 {
         let st = within(api.execution(&id)).await.unwrap();
         assert!(
-            matches!(st.state, ExecutionState::Pending | ExecutionState::Running),
+            !st.state.is_final(),
             "{st:?}"
         );
         if st.progress > 0.4 {
@@ -106,7 +106,7 @@ async fn a_cancelled_execution_stops_both_arms_without_running_out_the_lead() {
     within(api.cancel_execution(&id)).await.unwrap();
     let done = loop {
         let st = within(api.execution(&id)).await.unwrap();
-        if !matches!(st.state, ExecutionState::Pending | ExecutionState::Running) {
+        if st.state.is_final() {
             break st;
         }
         tokio::time::sleep(Duration::from_millis(2)).await;

@@ -59,7 +59,7 @@ async fn finish(api: &LocalSkills, id: &str) -> ExecutionStatus {
     for _ in 0..6000 {
         let st = within(api.execution(id)).await.unwrap();
         let stored = api.0.store().execution(id).unwrap().unwrap();
-        if !matches!(st.state, ExecutionState::Pending | ExecutionState::Running) && stored == st {
+        if st.state.is_final() && stored == st {
             return st;
         }
         tokio::time::sleep(Duration::from_millis(10)).await;
@@ -250,7 +250,7 @@ async fn a_final_state_is_stored_and_the_arms_free_when_a_client_sees_it() {
     for round in 0..2 {
         let seen = loop {
             let st = within(api.execution(&id)).await.unwrap();
-            if !matches!(st.state, ExecutionState::Pending | ExecutionState::Running) {
+            if st.state.is_final() {
                 break st;
             }
             tokio::time::sleep(Duration::from_millis(1)).await;

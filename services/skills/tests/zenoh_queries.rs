@@ -133,10 +133,7 @@ async fn learn_list_execute_and_errors_over_zenoh() {
     let mut last = st;
     for _ in 0..600 {
         last = api.execution(&last.id).await.unwrap();
-        if !matches!(
-            last.state,
-            ExecutionState::Pending | ExecutionState::Running
-        ) {
+        if last.state.is_final() {
             break;
         }
         tokio::time::sleep(Duration::from_millis(20)).await;

@@ -37,6 +37,12 @@ pub fn unix_ns() -> u64 {
         .unwrap_or(0)
 }
 
+/// The wall clock as UNIX milliseconds (0 if the clock is before 1970), for the `*_unix_ms`
+/// fields.
+pub fn unix_ms() -> u64 {
+    unix_ns() / 1_000_000
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests;

@@ -245,8 +245,11 @@ impl Payload for ArmCommand {
     }
 }
 
-/// What an arm is doing.
+/// What an arm is doing. Postcard encodes the variant index; self-describing formats (the
+/// HTTP JSON, the CLI's JSON) the snake_case name.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
 pub enum ArmStatus {
     /// Holding still, no owner.
     Idle,
@@ -301,6 +304,7 @@ pub struct ArmState {
 /// command: the arm executes each command on the control tick its sequence names, after a
 /// short jitter buffer, so these show how much of the sender's jitter the buffer absorbed.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct StreamStats {
     /// Commands accepted into the buffer.
     pub received: u64,
@@ -440,17 +444,23 @@ impl Payload for ErrorReply {
     }
 }
 
-/// How a skill is learned.
+/// How a skill is learned. Postcard encodes the variant index; JSON the lowercase name (the
+/// capitalised names of skills stored before are still read).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "lowercase")]
 pub enum LearnMethod {
     /// Coupled DQ-DMP: one 6-DoF screw-twist system per arm.
+    #[serde(alias = "Coupled")]
     Coupled,
     /// Conventional decoupled DMP: position DMP + quaternion log-map DMP.
+    #[serde(alias = "Decoupled")]
     Decoupled,
 }
 
 /// Training error of one arm of a learned skill.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct TrainingError {
     /// Arm name.
     pub arm: String,
@@ -467,6 +477,8 @@ pub struct TrainingError {
 /// A stored skill, without its weights (reply of `<root>/skills/<name>[/version/<n>]` and of
 /// `<root>/skills/<name>/learn`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[cfg_attr(feature = "openapi", schema(as = Skill))]
 pub struct SkillSummary {
     /// Skill name.
     pub name: String,
@@ -602,8 +614,11 @@ impl Payload for ExecuteRequest {
     }
 }
 
-/// Life cycle of an execution.
+/// Life cycle of an execution. Postcard encodes the variant index; JSON the lowercase name,
+/// [`ExecutionState::as_str`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "lowercase")]
 pub enum ExecutionState {
     /// Accepted, not yet moving.
     Pending,
@@ -768,6 +783,7 @@ impl Payload for SkillsError {
 
 /// One arm's file in a demonstration upload.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct ArmFile {
     /// `tum`, `csv` or `qtm`.
@@ -782,6 +798,7 @@ pub struct ArmFile {
 /// Request payload of `<root>/demonstrations` (and the body of `POST /v1/demonstrations`):
 /// one file per arm.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct CreateDemonstration {
     /// Name of the demonstration.
@@ -803,6 +820,7 @@ impl Payload for CreateDemonstration {
 
 /// What a live recording records.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "lowercase")]
 pub enum RecordingSource {
     /// The filter's 1 kHz set-points (`<root>/teleop/<arm>/setpoint`): clean, bounded velocity.
@@ -814,6 +832,7 @@ pub enum RecordingSource {
 
 /// Request payload of `<root>/recordings` (and the body of `POST /v1/recordings`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct StartRecording {
     /// Name of the demonstration it becomes.
@@ -842,6 +861,8 @@ impl Payload for StartRecording {
 
 /// A live recording (reply of `<root>/recordings`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[cfg_attr(feature = "openapi", schema(as = Recording))]
 pub struct RecordingInfo {
     /// Id (`rec-<n>`).
     pub id: String,
@@ -867,6 +888,7 @@ impl Payload for RecordingInfo {
 
 /// Where a demonstration came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "lowercase")]
 pub enum DemoSource {
     /// Uploaded as a file (TUM, CSV, QTM).
@@ -879,6 +901,7 @@ pub enum DemoSource {
 
 /// What is known about one arm of a stored demonstration, without its samples.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct DemoArmInfo {
     /// Arm name.
     pub arm: String,
@@ -895,6 +918,8 @@ pub struct DemoArmInfo {
 /// A stored demonstration's metadata (reply of `<root>/demonstrations[/<id>]` and of
 /// `<root>/recordings/<id>/stop`; the JSON of `GET /v1/demonstrations/{id}`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[cfg_attr(feature = "openapi", schema(as = Demonstration))]
 pub struct DemonstrationInfo {
     /// Id (`demo-<n>`).
     pub id: String,
@@ -926,8 +951,11 @@ impl Payload for DemonstrationInfo {
 
 /// Reply of `<root>/skills/<name>/delete`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[cfg_attr(feature = "openapi", schema(as = Deleted))]
 pub struct SkillDeleted {
-    /// The skill name.
+    /// The skill name (`deleted` in JSON: the HTTP answer reads `{"deleted": name, ..}`).
+    #[serde(rename = "deleted")]
     pub name: String,
     /// How many versions were deleted.
     pub versions: u64,
@@ -963,6 +991,8 @@ impl Payload for SkillPlot {
 /// metres and a unit quaternion `[w, x, y, z]`, both defaulting to the identity. Not a wire
 /// payload: poses on the wire are `[f64; 8]` UDQs.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[cfg_attr(feature = "openapi", schema(as = Pose))]
 #[serde(deny_unknown_fields)]
 pub struct RigidTransform {
     /// Metres.

@@ -210,7 +210,7 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
             last = s.progress;
             println!("   {:>3.0} %", s.progress * 100.0);
         }
-        if !matches!(s.state, ExecutionState::Pending | ExecutionState::Running) {
+        if s.state.is_final() {
             break s;
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
@@ -235,7 +235,7 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
         && track < 1e-3;
     println!(
         "4/4 {}: tau = {}, {:.2} s; relative pose vs demonstration {:.3} mm / {:.4} rad max (limit 1 mm / 0.01 rad); tracking {:.2} µm max",
-        crate_state(status.state),
+        status.state.as_str(),
         f(&report["tau"]),
         f(&report["duration_s"]),
         rel_m * 1e3,
@@ -285,7 +285,7 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
                 "arm": e.arm, "position_rms_m": e.position_rms_m, "position_max_m": e.position_max_m,
                 "rotation_rms_rad": e.rotation_rms_rad, "rotation_max_rad": e.rotation_max_rad})).collect::<Vec<_>>(),
         },
-        "execution": {"id": status.id, "state": crate_state(status.state), "message": status.message, "report": report},
+        "execution": {"id": status.id, "state": status.state.as_str(), "message": status.message, "report": report},
         "expectations": {"relative_pose_max_m": 1e-3, "relative_pose_max_rad": 0.01, "tracking_max_m": 1e-3, "passed": ok},
     });
     let rp = args.out.join("report.json");
@@ -316,10 +316,6 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
         bail!("the demo did not meet its expectations: {}", status.message);
     }
     Ok(ExitCode::SUCCESS)
-}
-
-fn crate_state(s: ExecutionState) -> &'static str {
-    dqdmp_skills::service::state_name(s)
 }
 
 /// Publishes the two hands' poses as mocap samples, paced at their own rate.

@@ -88,6 +88,7 @@ pub use decoupled::DecoupledFilter;
 pub use limit::TwistLimit;
 
 use crate::DmpError;
+use crate::basis::check_positive;
 use dqdmp_dq::nalgebra::Vector3;
 use dqdmp_dq::{DqError, Twist, Udq};
 use serde::{Deserialize, Serialize};
@@ -131,18 +132,6 @@ impl Default for FilterConfig {
     }
 }
 
-fn positive(name: &'static str, value: f64) -> Result<(), DmpError> {
-    if value.is_finite() && value > 0.0 {
-        Ok(())
-    } else {
-        Err(DmpError::InvalidParameter {
-            name,
-            value,
-            reason: "must be finite and > 0",
-        })
-    }
-}
-
 impl FilterConfig {
     /// Checks every parameter, including `dt √K / τ < 1`: the discrete follower's double
     /// eigenvalue `(1 − a/2) / (1 + a/2)`, `a = dt √K / τ`, stays well positive (it needs
@@ -150,13 +139,13 @@ impl FilterConfig {
     /// continuous one.
     pub fn validate(&self) -> Result<(), DmpError> {
         self.limit.validate()?;
-        positive("stiffness", self.stiffness)?;
-        positive("tau", self.tau)?;
-        positive("control_rate_hz", self.control_rate_hz)?;
-        positive("timeout_s", self.timeout_s)?;
-        positive("unit_tolerance", self.unit_tolerance)?;
+        check_positive("stiffness", self.stiffness)?;
+        check_positive("tau", self.tau)?;
+        check_positive("control_rate_hz", self.control_rate_hz)?;
+        check_positive("timeout_s", self.timeout_s)?;
+        check_positive("unit_tolerance", self.unit_tolerance)?;
         if let Some(r) = self.sample_rate_hz {
-            positive("sample_rate_hz", r)?;
+            check_positive("sample_rate_hz", r)?;
         }
         let a = self.stiffness.sqrt() / (self.tau * self.control_rate_hz);
         if a >= 1.0 {

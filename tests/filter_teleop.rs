@@ -14,17 +14,10 @@ use dqdmp_msgs::{
     encoding,
 };
 use dqdmp_runtime::{CommonArgs, Health, Node};
+use dqdmp_testkit::{LONG, Paced, T, within};
 use std::collections::BTreeMap;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use zenoh::Wait;
-
-const T: Duration = Duration::from_secs(15);
-
-async fn within<F: std::future::IntoFuture>(f: F) -> F::Output {
-    tokio::time::timeout(T, f).await.expect("timed out")
-}
 
 async fn state(node: &Node, arm: &str) -> ArmState {
     let key = node.keys.arm_control(arm, ArmControlOp::State).unwrap();
@@ -37,7 +30,8 @@ async fn state(node: &Node, arm: &str) -> ArmState {
 }
 
 async fn wait_for(node: &Node, arm: &str, what: impl Fn(&ArmState) -> bool) -> ArmState {
-    for _ in 0..500 {
+    let t0 = Instant::now();
+    while t0.elapsed() < LONG {
         let s = state(node, arm).await;
         if what(&s) {
             return s;
@@ -83,30 +77,25 @@ async fn teleoperation_takes_the_lease_and_shrugs_off_garbage_and_forgeries() {
     };
     let filter = tokio::spawn(dqdmp_filter::run(cfg, fctx));
     // The hand, still, at 100 Hz for as long as the test runs.
-    let stop = Arc::new(AtomicBool::new(false));
     let mocap = {
-        let (session, keys, stop) = (node.session.clone(), node.keys.clone(), stop.clone());
-        std::thread::spawn(move || {
-            let pose = Udq::from_translation(&Vector3::new(0.3, 0.0, 0.4));
-            let key = keys.mocap_pose("hand").unwrap();
-            let mut k = 0u64;
-            while !stop.load(Ordering::SeqCst) {
-                let s = PoseSample {
-                    sequence: k,
-                    source_time: k as f64 * 0.01,
-                    publish_time_ns: dqdmp_msgs::unix_ns(),
-                    frame: "world".into(),
-                    pose: Some(pose),
-                    residual: None,
-                };
-                session
-                    .put(&key, encode(&s).unwrap())
-                    .encoding(encoding::<PoseSample>())
-                    .wait()
-                    .unwrap();
-                k += 1;
-                std::thread::sleep(Duration::from_millis(10));
-            }
+        let (session, keys) = (node.session.clone(), node.keys.clone());
+        let pose = Udq::from_translation(&Vector3::new(0.3, 0.0, 0.4));
+        let key = keys.mocap_pose("hand").unwrap();
+        Paced::spawn(Duration::from_millis(10), move |k| {
+            let s = PoseSample {
+                sequence: k,
+                source_time: k as f64 * 0.01,
+                publish_time_ns: dqdmp_msgs::unix_ns(),
+                frame: "world".into(),
+                pose: Some(pose),
+                residual: None,
+            };
+            session
+                .put(&key, encode(&s).unwrap())
+                .encoding(encoding::<PoseSample>())
+                .wait()
+                .unwrap();
+            true
         })
     };
     let s = wait_for(&node, "right", |s| {
@@ -150,8 +139,7 @@ async fn teleoperation_takes_the_lease_and_shrugs_off_garbage_and_forgeries() {
     assert_eq!(later.owner.as_deref(), Some(label.as_str()));
     assert_eq!(later.refused_commands, refused0 + 3);
     assert_eq!(counter(&fhealth, "malformed") - malformed0, 4);
-    stop.store(true, Ordering::SeqCst);
-    mocap.join().unwrap();
+    assert!(mocap.stop() > 0);
     node.shutdown.cancel();
     within(filter).await.unwrap().unwrap();
     within(arm).await.unwrap().unwrap();

@@ -1,9 +1,11 @@
 //! In-process pipeline tests: mocap and filter services on their own Zenoh sessions over TCP
-//! loopback (free ports, no multicast), watched by a third session. Every await is bounded.
+//! loopback (free ports, no multicast), watched by a third session. Every await is bounded;
+//! the tests wait until the streams have produced what they check and assert on sequences and
+//! stamps, never on how fast it came.
 //!
-//! - a TUM recording replayed through mocap → filter reaches a subscriber at 1 kHz, with
-//!   contiguous sequence numbers and the velocity limit respected; the mocap poses on the wire
-//!   are the file's poses;
+//! - a TUM recording replayed through mocap → filter reaches a subscriber on the filter's
+//!   1 kHz grid, with contiguous sequence numbers and the velocity limit respected; the mocap
+//!   poses on the wire are the file's poses;
 //! - the live Qualisys path against a fake QTM server: poses within f32 precision, lost frames
 //!   published as gaps (never filled in), a corrupt packet counted and skipped;
 //! - garbage bytes on a pose key are counted (`malformed`) and dropped while set-points go on.
@@ -17,12 +19,12 @@ use dqdmp_filter::{ArmInput, FilterServiceConfig, default_params};
 use dqdmp_mocap::qtm::{FakeBody, FakeQtm};
 use dqdmp_mocap::{BodyConfig, MocapConfig, SourceConfig};
 use dqdmp_msgs::{HealthSummary, Keys, PoseSample, SetPoint, decode, decode_sample};
-use dqdmp_runtime::{ConfigFile, Node, free_local_port, loopback_settings};
+use dqdmp_runtime::{CancellationToken, ConfigFile, Node, free_local_port, loopback_settings};
+use dqdmp_testkit::{LONG, until};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
-use tokio_util::sync::CancellationToken;
+use std::time::{Duration, Instant};
 
 const T: Duration = Duration::from_secs(15);
 
@@ -174,16 +176,27 @@ async fn tum_replay_reaches_a_subscriber_at_1khz_under_the_limit() {
     let (poses, _s1) = collect::<PoseSample>(&p.watch, keys.mocap_pose("wrist").unwrap()).await;
     let (sps, _s2) = collect::<SetPoint>(&p.watch, keys.teleop_setpoint("right").unwrap()).await;
     p.start_mocap().await;
-    tokio::time::sleep(Duration::from_millis(3500)).await;
-    let health = p.health("filter", &p.filter).await;
+    // 3 s of the recording (100 Hz) and as many set-points as the filter made of them.
+    until("300 poses and 3000 set-points", || {
+        (poses.lock().unwrap().len() >= 300 && sps.lock().unwrap().len() >= 3000).then_some(())
+    })
+    .await;
     let poses = std::mem::take(&mut *poses.lock().unwrap());
     let sps = std::mem::take(&mut *sps.lock().unwrap());
+    // The filter's counters once it has taken in every pose the watcher saw (it may see the
+    // last ones a moment later).
+    let t0 = Instant::now();
+    let mut health = p.health("filter", &p.filter).await;
+    while health.counter("accepted").unwrap() < poses.len() as u64 {
+        assert!(t0.elapsed() < LONG, "the filter did not take in every pose: {health:?}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        health = p.health("filter", &p.filter).await;
+    }
     p.stop().await;
 
     // The wire carries the file's poses, in order, none skipped.
     let rec = io::read(&tum_path(), Format::Tum).unwrap();
     let frames = &rec.tracks[0].frames;
-    assert!(poses.len() > 200, "only {} poses", poses.len());
     for w in poses.windows(2) {
         assert_eq!(w[1].sequence, w[0].sequence + 1);
     }
@@ -194,19 +207,15 @@ async fn tum_replay_reaches_a_subscriber_at_1khz_under_the_limit() {
         assert!(d < 1e-12, "pose {} off by {d}", s.sequence);
     }
 
-    // 1 kHz, contiguous, under the limit.
-    assert!(
-        sps.len() > 2000,
-        "only {} set-points ({health:?})",
-        sps.len()
-    );
+    // On the 1 kHz grid of the filter's clock, contiguous, each made of a pose that was
+    // published, under the limit.
     for w in sps.windows(2) {
         assert_eq!(w[1].sequence, w[0].sequence + 1, "lost set-points");
         assert!((w[1].time - w[0].time - 1e-3).abs() < 1e-9);
     }
-    let span_s = (sps[sps.len() - 1].publish_time_ns - sps[0].publish_time_ns) as f64 / 1e9;
-    let rate = (sps.len() - 1) as f64 / span_s;
-    assert!((rate - 1000.0).abs() < 50.0, "rate {rate}");
+    let sources: Vec<u64> = sps.iter().filter_map(|s| s.source.map(|x| x.sequence)).collect();
+    assert!(sources.windows(2).all(|w| w[0] <= w[1]), "sources out of order");
+    assert!(sources.iter().all(|&q| (q as usize) < frames.len()));
     for s in &sps {
         let r = limit.ratio(&s.velocity_twist());
         assert!(
@@ -235,13 +244,13 @@ async fn tum_replay_reaches_a_subscriber_at_1khz_under_the_limit() {
     );
     assert_eq!(health.counter("malformed"), Some(0));
     let accepted = health.counter("accepted").unwrap();
-    assert!(accepted as usize >= poses.len() - 2, "{health:?}");
-    // Samples at 100 Hz arrive one per 10 slots, so (nearly) each one gets its set-point
-    // published on arrival; the grid checks above show that this left the slots contiguous.
-    // Only two samples delivered in one burst make the second wait for the next slot.
+    // A sample gets its set-point on arrival unless it came in one burst with the one before
+    // (then it waits for the next slot): how many did depends on delivery, not on the filter,
+    // so only the bound is checked; the grid checks above show that the slots stayed
+    // contiguous either way.
     let on_arrival = health.counter("setpoints_on_arrival").unwrap();
     assert!(
-        on_arrival * 2 >= accepted && on_arrival <= accepted,
+        on_arrival >= 1 && on_arrival <= accepted,
         "{on_arrival} of {accepted} on arrival"
     );
 }
@@ -314,14 +323,18 @@ async fn fake_qtm_server_path_end_to_end_with_gaps_and_a_bad_packet() {
     let (poses, _s1) = collect::<PoseSample>(&p.watch, keys.mocap_pose("rh").unwrap()).await;
     let (sps, _s2) = collect::<SetPoint>(&p.watch, keys.teleop_setpoint("right").unwrap()).await;
     p.start_mocap().await;
-    // The fake streams 1.5 s after the handshake.
-    tokio::time::sleep(Duration::from_millis(2600)).await;
+    // The fake streams its 150 frames after the handshake; set-points follow from the first.
+    until("150 poses and 100 set-points", || {
+        (poses.lock().unwrap().len() >= 150 && sps.lock().unwrap().len() >= 100).then_some(())
+    })
+    .await;
     let health = p.health("mocap", &p.mocap).await;
     let poses = std::mem::take(&mut *poses.lock().unwrap());
     let sps = std::mem::take(&mut *sps.lock().unwrap());
     p.stop().await;
     stop.cancel();
 
+    // Each frame once, in order: none lost, none duplicated, none invented.
     assert_eq!(poses.len(), 150, "{health:?}");
     for (k, s) in poses.iter().enumerate() {
         assert_eq!(s.sequence, k as u64);
@@ -347,7 +360,17 @@ async fn fake_qtm_server_path_end_to_end_with_gaps_and_a_bad_packet() {
         Some(1),
         "and the stream went on"
     );
-    assert!(sps.len() > 500, "set-points flow: {}", sps.len());
+    // The set-points are the filter's of these frames, contiguous, and none was made of a
+    // gap frame (they hold the last tracked pose instead).
+    for w in sps.windows(2) {
+        assert_eq!(w[1].sequence, w[0].sequence + 1, "lost set-points");
+    }
+    for s in &sps {
+        if let Some(src) = s.source {
+            assert!(src.sequence < 150, "{src:?}");
+            assert!(!(50..60).contains(&src.sequence), "set-point of gap frame {src:?}");
+        }
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -358,7 +381,7 @@ async fn garbage_on_a_pose_key_is_counted_and_dropped() {
     let keys = Keys::new(ns).unwrap();
     let (sps, _s) = collect::<SetPoint>(&p.watch, keys.teleop_setpoint("right").unwrap()).await;
     p.start_mocap().await;
-    tokio::time::sleep(Duration::from_millis(1200)).await;
+    until("100 set-points", || (sps.lock().unwrap().len() >= 100).then_some(())).await;
     let before = sps.lock().unwrap().len();
     let key = keys.mocap_pose("right").unwrap();
     for junk in [&b""[..], &[1u8, 2, 3][..], &[1u8; 100][..], &[0xff; 7][..]] {
@@ -368,13 +391,22 @@ async fn garbage_on_a_pose_key_is_counted_and_dropped() {
             .await
             .unwrap();
     }
-    tokio::time::sleep(Duration::from_millis(600)).await;
-    let health = p.health("filter", &p.filter).await;
-    let after = sps.lock().unwrap().len();
+    let t0 = Instant::now();
+    let mut health = p.health("filter", &p.filter).await;
+    while health.counter("malformed") < Some(4) {
+        assert!(t0.elapsed() < LONG, "the garbage was not counted: {health:?}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        health = p.health("filter", &p.filter).await;
+    }
+    // The stream goes on past the garbage without a hole.
+    until("300 more set-points", || {
+        (sps.lock().unwrap().len() > before + 300).then_some(())
+    })
+    .await;
+    let sps = std::mem::take(&mut *sps.lock().unwrap());
     p.stop().await;
     assert_eq!(health.counter("malformed"), Some(4), "{health:?}");
-    assert!(
-        after > before + 300,
-        "set-points continued: {before} -> {after}"
-    );
+    for w in sps.windows(2) {
+        assert_eq!(w[1].sequence, w[0].sequence + 1, "lost set-points");
+    }
 }

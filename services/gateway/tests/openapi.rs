@@ -1,0 +1,366 @@
+//! The OpenAPI document against the router: every documented (route, status) is produced by
+//! a real request to the router (the skills service on a temporary SQLite database and the
+//! simulated dual arm, no socket), and the JSON answered validates against the response
+//! schema the document gives for it (`$ref`s resolved into its components). A status the
+//! router answers that the document does not list fails too. The few answers this in-process
+//! router cannot give (they need a live Zenoh recording source or an unreachable arm) are
+//! named, and a value of the type their handler serializes is validated instead.
+
+#![allow(clippy::unwrap_used)]
+
+use axum::body::Body;
+use axum::http::{Request, header};
+use dqdmp_arm::DualArmConfig;
+use dqdmp_gateway::{AppState, GatewayConfig, ROUTES, app, openapi};
+use dqdmp_skills::arms::{ArmLink, SimArms};
+use dqdmp_skills::synthetic::Foam;
+use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
+use serde_json::{Value, json};
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::Arc;
+use std::time::Duration;
+use tower::ServiceExt;
+
+/// The response schema of `method path status` in `doc`, with response `$ref`s followed;
+/// `None` when the answer is not JSON (SVG, event stream).
+fn response_schema(doc: &Value, method: &str, path: &str, status: u16) -> Option<Value> {
+    let mut r = &doc["paths"][path][method]["responses"][status.to_string()];
+    assert!(r.is_object(), "{method} {path} {status} is not documented");
+    if let Some(target) = r["$ref"].as_str() {
+        r = doc.pointer(target.trim_start_matches('#')).unwrap();
+    }
+    r["content"]["application/json"]["schema"]
+        .is_object()
+        .then(|| r["content"]["application/json"]["schema"].clone())
+}
+
+/// Validates `value` against `schema`, resolving `#/components/...` in `doc`.
+fn validate(doc: &Value, schema: &Value, value: &Value, what: &str) {
+    let root = json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "components": doc["components"],
+        "allOf": [schema],
+    });
+    let v = jsonschema::validator_for(&root).unwrap_or_else(|e| panic!("{what}: schema: {e}"));
+    let errors: Vec<String> = v
+        .iter_errors(value)
+        .map(|e| format!("{} at {}", e, e.instance_path()))
+        .collect();
+    assert!(
+        errors.is_empty(),
+        "{what}: {value} does not match {schema}: {errors:?}"
+    );
+}
+
+struct Fixture {
+    _dir: tempfile::TempDir,
+    state: AppState,
+    link: Arc<SimArms>,
+    doc: Value,
+    /// (method, documented path, status) seen.
+    seen: BTreeSet<(String, String, u16)>,
+}
+
+impl Fixture {
+    fn new() -> Self {
+        let dir = tempfile::tempdir().unwrap();
+        let link = Arc::new(SimArms::new(DualArmConfig::default(), true).unwrap());
+        let cfg = SkillsConfig {
+            data_dir: dir.path().to_owned(),
+            ..SkillsConfig::default()
+        };
+        let skills = Skills::open(cfg, link.clone(), None).unwrap();
+        let gw = GatewayConfig {
+            body_limit: 1 << 20,
+            max_sse_streams: 1,
+            ..GatewayConfig::default()
+        };
+        let mut state = AppState::new(Arc::new(LocalSkills(skills)), &gw);
+        state.sse_period = Duration::from_millis(20);
+        Self {
+            _dir: dir,
+            state,
+            link,
+            doc: openapi::document(),
+            seen: BTreeSet::new(),
+        }
+    }
+
+    async fn send(&self, method: &str, uri: &str, body: Option<Vec<u8>>) -> axum::response::Response {
+        let req = Request::builder().method(method).uri(uri);
+        let req = match body {
+            Some(b) => req
+                .header(header::CONTENT_TYPE, "application/json")
+                .body(Body::from(b)),
+            None => req.body(Body::empty()),
+        }
+        .unwrap();
+        tokio::time::timeout(Duration::from_secs(30), app(self.state.clone()).oneshot(req))
+            .await
+            .expect("answered in time")
+            .unwrap()
+    }
+
+    /// One request to `uri` (a concrete `path`): its status must be `want`, and its JSON must
+    /// match the documented schema for that status.
+    async fn check(
+        &mut self,
+        method: &str,
+        path: &str,
+        uri: &str,
+        body: Option<Vec<u8>>,
+        want: u16,
+    ) -> Value {
+        let resp = self.send(method, uri, body).await;
+        let status = resp.status().as_u16();
+        let ctype = resp
+            .headers()
+            .get(header::CONTENT_TYPE)
+            .map(|v| v.to_str().unwrap().to_owned())
+            .unwrap_or_default();
+        let bytes = tokio::time::timeout(
+            Duration::from_secs(30),
+            axum::body::to_bytes(resp.into_body(), usize::MAX),
+        )
+        .await
+        .expect("body in time")
+        .unwrap();
+        let what = format!("{method} {uri} -> {status}");
+        assert_eq!(status, want, "{what}: {}", String::from_utf8_lossy(&bytes));
+        self.seen
+            .insert((method.to_lowercase(), path.to_owned(), status));
+        match response_schema(&self.doc, &method.to_lowercase(), path, status) {
+            Some(schema) => {
+                assert!(ctype.starts_with("application/json"), "{what}: {ctype}");
+                let v: Value = serde_json::from_slice(&bytes).unwrap();
+                validate(&self.doc, &schema, &v, &what);
+                v
+            }
+            None => {
+                let documented = self.doc["paths"][path][method.to_lowercase()]["responses"]
+                    [status.to_string()]["content"]
+                    .as_object()
+                    .unwrap()
+                    .keys()
+                    .next()
+                    .unwrap()
+                    .clone();
+                assert!(ctype.starts_with(&documented), "{what}: {ctype} vs {documented}");
+                Value::String(String::from_utf8(bytes.to_vec()).unwrap())
+            }
+        }
+    }
+
+    /// Validates a value of the type a handler serializes for an answer the in-process router
+    /// cannot give.
+    fn check_value(&mut self, method: &str, path: &str, status: u16, value: Value) {
+        let schema = response_schema(&self.doc, method, path, status).unwrap();
+        validate(&self.doc, &schema, &value, &format!("{method} {path} {status} (value)"));
+        self.seen.insert((method.to_owned(), path.to_owned(), status));
+    }
+}
+
+fn csv(samples: &[dqdmp_dmp::io::Sample]) -> String {
+    let mut buf = Vec::new();
+    dqdmp_dmp::io::write_csv(&mut buf, samples).unwrap();
+    String::from_utf8(buf).unwrap()
+}
+
+/// A 3 s foam demonstration starting exactly where the simulated arms are.
+fn foam_at_arms(link: &SimArms) -> Value {
+    let l = link.latest("left").unwrap().0.pose;
+    let r = link.latest("right").unwrap().0.pose;
+    let foam = Foam {
+        centre: 0.5 * (l.translation() + r.translation()),
+        width: (l.translation() - r.translation()).norm(),
+        duration: 3.0,
+        ..Foam::default()
+    };
+    let (left, right) = foam.sample(100.0, 0.0, 0.0, 1);
+    json!({"name": "foam", "arms": {"left": {"format": "csv", "data": csv(&left)}, "right": {"format": "csv", "data": csv(&right)}}})
+}
+
+fn body(v: Value) -> Option<Vec<u8>> {
+    Some(v.to_string().into_bytes())
+}
+
+async fn wait_final(f: &mut Fixture, id: &str) -> Value {
+    let uri = format!("/v1/executions/{id}");
+    for _ in 0..3000 {
+        let v = f.check("GET", "/v1/executions/{id}", &uri, None, 200).await;
+        if !["pending", "running"].contains(&v["state"].as_str().unwrap()) {
+            return v;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    panic!("execution {id} did not finish");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_documented_response_validates_what_the_router_answers() {
+    let mut f = Fixture::new();
+    let one = "1.0 0 0 0 0 0 0 1\n";
+
+    f.check("GET", "/v1/health", "/v1/health", None, 200).await;
+    let arms = f.check("GET", "/v1/arms", "/v1/arms", None, 200).await;
+    // The arm state carries every field of the wire state that HTTP serves.
+    let st = &arms["arms"][0]["state"];
+    for k in ["refused_commands", "time_ns", "status", "pose", "q"] {
+        assert!(!st[k].is_null(), "{k} missing: {st}");
+    }
+    let doc = f.check("GET", "/openapi.json", "/openapi.json", None, 200).await;
+    assert_eq!(doc, f.doc);
+
+    // Demonstrations.
+    let p = "/v1/demonstrations";
+    let d = f.check("POST", p, p, body(foam_at_arms(&f.link)), 201).await;
+    let demo = d["id"].as_str().unwrap().to_owned();
+    f.check("POST", p, p, Some(b"{not json".to_vec()), 400).await;
+    let big = json!({"name": "x", "arms": {"right": {"format": "tum", "data": "1".repeat(2 << 20)}}});
+    f.check("POST", p, p, body(big), 413).await;
+    let single = json!({"name": "x", "arms": {"right": {"format": "tum", "data": one}}});
+    f.check("POST", p, p, body(single), 422).await;
+    f.check("GET", p, p, None, 200).await;
+    let p = "/v1/demonstrations/{id}";
+    f.check("GET", p, &format!("/v1/demonstrations/{demo}"), None, 200).await;
+    f.check("GET", p, "/v1/demonstrations/demo-999", None, 404).await;
+
+    // Recordings: the in-process service has no Zenoh source.
+    let p = "/v1/recordings";
+    f.check("POST", p, p, body(json!({"name": "r"})), 503).await;
+    f.check("POST", p, p, body(json!({"name": "r", "colour": "red"})), 400).await;
+    let p = "/v1/recordings/{id}/stop";
+    f.check("POST", p, "/v1/recordings/rec-9/stop", None, 404).await;
+
+    // Skills.
+    let p = "/v1/skills";
+    let learn = json!({"name": "foam", "demonstration": demo, "basis": 30, "k": 25.0, "alpha_s": 0.1});
+    let skill = f.check("POST", p, p, body(learn), 201).await;
+    assert_eq!(skill["method"], "coupled");
+    f.check("POST", p, p, body(json!({"name": "foam"})), 400).await;
+    f.check("POST", p, p, body(json!({"name": "foam", "demonstration": "demo-999"})), 404).await;
+    f.check("POST", p, p, body(json!({"name": "foam", "demonstration": demo, "k": 1e9})), 422).await;
+    f.check("GET", p, p, None, 200).await;
+    let p = "/v1/skills/{name}";
+    f.check("GET", p, "/v1/skills/foam?version=1", None, 200).await;
+    f.check("GET", p, "/v1/skills/foam?version=x", None, 400).await;
+    f.check("GET", p, "/v1/skills/nope", None, 404).await;
+    let p = "/v1/skills/{name}/plot.svg";
+    let svg = f.check("GET", p, "/v1/skills/foam/plot.svg", None, 200).await;
+    assert!(svg.as_str().unwrap().contains("<svg"), "{svg}");
+    f.check("GET", p, "/v1/skills/foam/plot.svg?version=x", None, 400).await;
+    f.check("GET", p, "/v1/skills/nope/plot.svg", None, 404).await;
+
+    // Executions.
+    let p = "/v1/skills/{name}/executions";
+    let run = "/v1/skills/foam/executions";
+    f.check("POST", p, run, body(json!({"speed": 1})), 400).await;
+    f.check("POST", p, "/v1/skills/nope/executions", body(json!({})), 404).await;
+    f.check("POST", p, run, body(json!({"tau": 0.05})), 422).await;
+    let e = f.check("POST", p, run, body(json!({"tau": "auto"})), 202).await;
+    let id = e["id"].as_str().unwrap().to_owned();
+    f.check("POST", p, run, body(json!({"tau": "auto"})), 409).await;
+    f.check("DELETE", "/v1/skills/{name}", "/v1/skills/foam", None, 409).await;
+    let p = "/v1/executions/{id}";
+    f.check("GET", p, &format!("/v1/executions/{id}"), None, 200).await;
+    f.check("GET", p, "/v1/executions/nope", None, 404).await;
+
+    // The event stream: its one permit held by an open stream, a second is refused; each
+    // event's data is an Execution.
+    let p = "/v1/executions/{id}/events";
+    let events = format!("/v1/executions/{id}/events");
+    let open = f.send("GET", &events, None).await;
+    assert_eq!(open.status().as_u16(), 200);
+    f.check("GET", p, &events, None, 503).await;
+    f.check("GET", p, "/v1/executions/nope/events", None, 404).await;
+    let cancel = format!("/v1/executions/{id}/cancel");
+    f.check("POST", "/v1/executions/{id}/cancel", &cancel, None, 200).await;
+    let stream = tokio::time::timeout(
+        Duration::from_secs(60),
+        axum::body::to_bytes(open.into_body(), usize::MAX),
+    )
+    .await
+    .expect("the stream ends after the final state")
+    .unwrap();
+    let stream = String::from_utf8(stream.to_vec()).unwrap();
+    let execution = json!({"$ref": "#/components/schemas/Execution"});
+    let mut data = 0;
+    for line in stream.lines() {
+        if let Some(d) = line.strip_prefix("data: ") {
+            let v: Value = serde_json::from_str(d).unwrap();
+            validate(&f.doc, &execution, &v, "event data");
+            data += 1;
+        }
+    }
+    assert!(data >= 1 && stream.contains("event: done"), "{stream}");
+    f.seen.insert(("get".into(), p.into(), 200));
+    f.check("POST", "/v1/executions/{id}/cancel", "/v1/executions/nope/cancel", None, 404).await;
+    let done = wait_final(&mut f, &id).await;
+    assert_eq!(done["state"], "cancelled", "{done}");
+    let p = "/v1/skills/{name}";
+    f.check("DELETE", p, "/v1/skills/foam", None, 200).await;
+    f.check("DELETE", p, "/v1/skills/foam", None, 404).await;
+
+    // Not given by this router: a recording (and its limit) needs a live Zenoh source; a
+    // stopped recording that cannot be learned from, a plot of an unreadable skill and an
+    // unreachable arm service need a failing store or transport.
+    let error = |code: &str| json!({"error": {"code": code, "message": "m"}});
+    let recording = serde_json::to_value(dqdmp_msgs::RecordingInfo {
+        id: "rec-1".into(),
+        name: "r".into(),
+        state: "recording".into(),
+        source: dqdmp_msgs::RecordingSource::Setpoint,
+        samples: BTreeMap::from([("left".to_owned(), 3)]),
+    })
+    .unwrap();
+    f.check_value("post", "/v1/recordings", 201, recording);
+    f.check_value("post", "/v1/recordings", 422, error("limit_exceeded"));
+    f.check_value("post", "/v1/recordings/{id}/stop", 201, d.clone());
+    f.check_value("post", "/v1/recordings/{id}/stop", 422, error("invalid_demonstration"));
+    f.check_value("get", "/v1/skills/{name}/plot.svg", 422, error("invalid_demonstration"));
+    f.check_value("post", "/v1/skills/{name}/executions", 503, error("unavailable"));
+
+    // Every documented (route, status) was checked, and every route is documented.
+    let mut documented = BTreeSet::new();
+    for (path, ops) in f.doc["paths"].as_object().unwrap() {
+        for (method, op) in ops.as_object().unwrap() {
+            for status in op["responses"].as_object().unwrap().keys() {
+                documented.insert((method.clone(), path.clone(), status.parse::<u16>().unwrap()));
+            }
+        }
+    }
+    let missing: Vec<_> = documented.difference(&f.seen).collect();
+    assert!(missing.is_empty(), "documented but not checked: {missing:?}");
+    let routes: BTreeSet<(String, String)> =
+        ROUTES.iter().map(|(m, p)| (m.to_string(), p.to_string())).collect();
+    let doc_routes: BTreeSet<(String, String)> =
+        documented.iter().map(|(m, p, _)| (m.clone(), p.clone())).collect();
+    assert_eq!(routes, doc_routes);
+}
+
+#[test]
+fn the_error_schema_names_every_code_and_the_limits_are_the_constants() {
+    let doc = openapi::document();
+    let codes = &doc["components"]["schemas"]["ErrorCodeJson"]["enum"];
+    for c in [
+        "invalid_json",
+        "invalid_request",
+        "not_found",
+        "payload_too_large",
+        "unauthorized",
+        "method_not_allowed",
+        "timeout",
+        "overloaded",
+        "internal",
+    ] {
+        assert!(codes.as_array().unwrap().contains(&json!(c)), "{c}: {codes}");
+    }
+    let learn = &doc["components"]["schemas"]["Learn"]["properties"];
+    assert_eq!(learn["basis"]["maximum"], json!(dqdmp_skills::limits::MAX_BASIS));
+    assert_eq!(learn["k"]["minimum"], json!(dqdmp_skills::limits::K_RANGE.0));
+    // The arm state documents the wire state's fields that HTTP serves.
+    let arm = &doc["components"]["schemas"]["ArmState"]["properties"];
+    for k in ["refused_commands", "time_ns", "stream_sequence", "stream"] {
+        assert!(arm[k].is_object(), "{k}: {arm}");
+    }
+}
