@@ -656,9 +656,7 @@ fn the_bad_input_corpus_gets_4xx_and_changes_nothing() {
 
     // A second process on the same data directory refuses to start and leaves the first
     // one serving.
-    let out = up_command(&data, free_addr())
-        .output()
-        .unwrap();
+    let out = up_command(&data, free_addr()).output().unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("in use by another dqdmp process"), "{err}");

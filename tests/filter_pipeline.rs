@@ -188,7 +188,10 @@ async fn tum_replay_reaches_a_subscriber_at_1khz_under_the_limit() {
     let t0 = Instant::now();
     let mut health = p.health("filter", &p.filter).await;
     while health.counter("accepted").unwrap() < poses.len() as u64 {
-        assert!(t0.elapsed() < LONG, "the filter did not take in every pose: {health:?}");
+        assert!(
+            t0.elapsed() < LONG,
+            "the filter did not take in every pose: {health:?}"
+        );
         tokio::time::sleep(Duration::from_millis(20)).await;
         health = p.health("filter", &p.filter).await;
     }
@@ -213,8 +216,14 @@ async fn tum_replay_reaches_a_subscriber_at_1khz_under_the_limit() {
         assert_eq!(w[1].sequence, w[0].sequence + 1, "lost set-points");
         assert!((w[1].time - w[0].time - 1e-3).abs() < 1e-9);
     }
-    let sources: Vec<u64> = sps.iter().filter_map(|s| s.source.map(|x| x.sequence)).collect();
-    assert!(sources.windows(2).all(|w| w[0] <= w[1]), "sources out of order");
+    let sources: Vec<u64> = sps
+        .iter()
+        .filter_map(|s| s.source.map(|x| x.sequence))
+        .collect();
+    assert!(
+        sources.windows(2).all(|w| w[0] <= w[1]),
+        "sources out of order"
+    );
     assert!(sources.iter().all(|&q| (q as usize) < frames.len()));
     for s in &sps {
         let r = limit.ratio(&s.velocity_twist());
@@ -368,7 +377,10 @@ async fn fake_qtm_server_path_end_to_end_with_gaps_and_a_bad_packet() {
     for s in &sps {
         if let Some(src) = s.source {
             assert!(src.sequence < 150, "{src:?}");
-            assert!(!(50..60).contains(&src.sequence), "set-point of gap frame {src:?}");
+            assert!(
+                !(50..60).contains(&src.sequence),
+                "set-point of gap frame {src:?}"
+            );
         }
     }
 }
@@ -381,7 +393,10 @@ async fn garbage_on_a_pose_key_is_counted_and_dropped() {
     let keys = Keys::new(ns).unwrap();
     let (sps, _s) = collect::<SetPoint>(&p.watch, keys.teleop_setpoint("right").unwrap()).await;
     p.start_mocap().await;
-    until("100 set-points", || (sps.lock().unwrap().len() >= 100).then_some(())).await;
+    until("100 set-points", || {
+        (sps.lock().unwrap().len() >= 100).then_some(())
+    })
+    .await;
     let before = sps.lock().unwrap().len();
     let key = keys.mocap_pose("right").unwrap();
     for junk in [&b""[..], &[1u8, 2, 3][..], &[1u8; 100][..], &[0xff; 7][..]] {
@@ -394,7 +409,10 @@ async fn garbage_on_a_pose_key_is_counted_and_dropped() {
     let t0 = Instant::now();
     let mut health = p.health("filter", &p.filter).await;
     while health.counter("malformed") < Some(4) {
-        assert!(t0.elapsed() < LONG, "the garbage was not counted: {health:?}");
+        assert!(
+            t0.elapsed() < LONG,
+            "the garbage was not counted: {health:?}"
+        );
         tokio::time::sleep(Duration::from_millis(20)).await;
         health = p.health("filter", &p.filter).await;
     }

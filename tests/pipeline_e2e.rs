@@ -7,6 +7,7 @@
 //! `DQDMP_REQUIRE_PYTHON=1`, so the Python part cannot be skipped there.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use std::io::Write;
 use dqdmp_msgs::{Keys, PoseSample, SetPoint, decode_sample};
 use dqdmp_runtime::CancellationToken;
 use dqdmp_runtime::{ConfigFile, Node, free_local_port, loopback_settings};
@@ -88,7 +89,10 @@ fn mocap_and_filter_processes_stream_to_rust_and_python_clients() {
             .unwrap();
         // Once the stream runs, record 150 poses (1.5 s of the recording) and what the filter
         // made of them, however long that takes on this machine.
-        until("the stream", || (sps.lock().unwrap().len() >= 100).then_some(())).await;
+        until("the stream", || {
+            (sps.lock().unwrap().len() >= 100).then_some(())
+        })
+        .await;
         sps.lock().unwrap().clear();
         poses.lock().unwrap().clear();
         until("150 poses and 1500 set-points", || {
@@ -179,7 +183,9 @@ fn mocap_and_filter_processes_stream_to_rust_and_python_clients() {
                 std::env::var("DQDMP_REQUIRE_PYTHON").is_err(),
                 "DQDMP_REQUIRE_PYTHON is set but DQDMP_PYTHON is not"
             );
-            println!(
+            // Straight to stderr, past the test harness's capture: a skip shows in every run.
+            let _ = writeln!(
+                std::io::stderr(),
                 "skipped: the Python example subscriber (examples/python/subscribe_poses.py), because DQDMP_PYTHON does not name a Python with eclipse-zenoh"
             );
         }

@@ -8,6 +8,7 @@
 //! `DQDMP_REQUIRE_PYTHON=1`, so the Python part cannot be skipped there.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use std::io::Write;
 use dqdmp_ros2::cdr::{Header, JointState, Pose, PoseStamped, RosMessage, Time};
 use dqdmp_ros2::graph::Attachment;
 use dqdmp_ros2::hash::{JOINT_STATE, POSE_STAMPED, rihs01};
@@ -27,7 +28,11 @@ fn python() -> Option<String> {
                 std::env::var("DQDMP_REQUIRE_PYTHON").is_err(),
                 "DQDMP_REQUIRE_PYTHON is set but DQDMP_PYTHON is not"
             );
-            println!("skipped: the rosbags checks (DQDMP_PYTHON is not set; .ci/run sets it)");
+            // Straight to stderr, past the test harness's capture: a skip shows in every run.
+            let _ = writeln!(
+                std::io::stderr(),
+                "skipped: the rosbags checks (DQDMP_PYTHON is not set; .ci/run sets it)"
+            );
             None
         }
     }

@@ -91,11 +91,9 @@ pub enum TauJson {
     /// An explicit τ: at least min_tau_floor = basis × 1 ms / duration (one control step per
     /// basis function; below it 422 plan_rejected with min_tau), and the plan (duration + 3 s)
     /// × τ at most max_plan_s (422 limit_exceeded).
-    #[schema(minimum = 0)]
     Value(f64),
     /// `"auto"` or `"default"`.
-    #[schema(value_type = TauWord)]
-    Word(String),
+    Word(TauWord),
 }
 
 /// The words `"tau"` may be.
@@ -121,8 +119,7 @@ pub struct TransformStart {
 #[serde(untagged)]
 pub enum StartJson {
     /// `"current"`.
-    #[schema(value_type = StartWord)]
-    Word(String),
+    Word(StartWord),
     /// moveStart.
     Transform(TransformStart),
 }
@@ -178,22 +175,12 @@ impl ExecuteBody {
             Some(TauJson::Value(t)) => {
                 return Err(ApiError::invalid(format!("tau {t} must be positive")));
             }
-            Some(TauJson::Word(w)) if w == "auto" => Tau::Auto,
-            Some(TauJson::Word(w)) if w == "default" => Tau::Default,
-            Some(TauJson::Word(w)) => {
-                return Err(ApiError::invalid(format!(
-                    "tau {w:?}: expected a number, \"auto\" or \"default\""
-                )));
-            }
+            Some(TauJson::Word(TauWord::Auto)) => Tau::Auto,
+            Some(TauJson::Word(TauWord::Default)) => Tau::Default,
         };
         let start = match &self.start {
             None => Start::Current,
-            Some(StartJson::Word(w)) if w == "current" => Start::Current,
-            Some(StartJson::Word(w)) => {
-                return Err(ApiError::invalid(format!(
-                    "start {w:?}: expected \"current\" or {{\"transform\": ..}}"
-                )));
-            }
+            Some(StartJson::Word(StartWord::Current)) => Start::Current,
             Some(StartJson::Transform(t)) => {
                 Start::Transform(pose_udq(&t.transform, "start.transform")?)
             }

@@ -7,8 +7,8 @@
 
 use crate::json::{
     ArmJson, ArmStateJson, Arms, Demonstrations, ErrorBody, ErrorCodeJson, ErrorDetail,
-    ExecuteBody, ExecutionJson, GoalJson, Health, LearnBody, Skills, StartJson, StartWord,
-    Started, TauJson, TauWord, TransformStart,
+    ExecuteBody, ExecutionJson, GoalJson, Health, LearnBody, Skills, StartJson, StartWord, Started,
+    TauJson, TauWord, TransformStart,
 };
 use dqdmp_msgs::{
     ArmFile, ArmStatus, CreateDemonstration, DemoArmInfo, DemoSource, DemonstrationInfo,

@@ -86,7 +86,12 @@ impl Fixture {
         }
     }
 
-    async fn send(&self, method: &str, uri: &str, body: Option<Vec<u8>>) -> axum::response::Response {
+    async fn send(
+        &self,
+        method: &str,
+        uri: &str,
+        body: Option<Vec<u8>>,
+    ) -> axum::response::Response {
         let req = Request::builder().method(method).uri(uri);
         let req = match body {
             Some(b) => req
@@ -95,10 +100,13 @@ impl Fixture {
             None => req.body(Body::empty()),
         }
         .unwrap();
-        tokio::time::timeout(Duration::from_secs(30), app(self.state.clone()).oneshot(req))
-            .await
-            .expect("answered in time")
-            .unwrap()
+        tokio::time::timeout(
+            Duration::from_secs(30),
+            app(self.state.clone()).oneshot(req),
+        )
+        .await
+        .expect("answered in time")
+        .unwrap()
     }
 
     /// One request to `uri` (a concrete `path`): its status must be `want`, and its JSON must
@@ -145,7 +153,10 @@ impl Fixture {
                     .next()
                     .unwrap()
                     .clone();
-                assert!(ctype.starts_with(&documented), "{what}: {ctype} vs {documented}");
+                assert!(
+                    ctype.starts_with(&documented),
+                    "{what}: {ctype} vs {documented}"
+                );
                 Value::String(String::from_utf8(bytes.to_vec()).unwrap())
             }
         }
@@ -155,8 +166,14 @@ impl Fixture {
     /// cannot give.
     fn check_value(&mut self, method: &str, path: &str, status: u16, value: Value) {
         let schema = response_schema(&self.doc, method, path, status).unwrap();
-        validate(&self.doc, &schema, &value, &format!("{method} {path} {status} (value)"));
-        self.seen.insert((method.to_owned(), path.to_owned(), status));
+        validate(
+            &self.doc,
+            &schema,
+            &value,
+            &format!("{method} {path} {status} (value)"),
+        );
+        self.seen
+            .insert((method.to_owned(), path.to_owned(), status));
     }
 }
 
@@ -208,61 +225,113 @@ async fn every_documented_response_validates_what_the_router_answers() {
     for k in ["refused_commands", "time_ns", "status", "pose", "q"] {
         assert!(!st[k].is_null(), "{k} missing: {st}");
     }
-    let doc = f.check("GET", "/openapi.json", "/openapi.json", None, 200).await;
+    let doc = f
+        .check("GET", "/openapi.json", "/openapi.json", None, 200)
+        .await;
     assert_eq!(doc, f.doc);
 
     // Demonstrations.
     let p = "/v1/demonstrations";
-    let d = f.check("POST", p, p, body(foam_at_arms(&f.link)), 201).await;
+    let d = f
+        .check("POST", p, p, body(foam_at_arms(&f.link)), 201)
+        .await;
     let demo = d["id"].as_str().unwrap().to_owned();
-    f.check("POST", p, p, Some(b"{not json".to_vec()), 400).await;
-    let big = json!({"name": "x", "arms": {"right": {"format": "tum", "data": "1".repeat(2 << 20)}}});
+    f.check("POST", p, p, Some(b"{not json".to_vec()), 400)
+        .await;
+    let big =
+        json!({"name": "x", "arms": {"right": {"format": "tum", "data": "1".repeat(2 << 20)}}});
     f.check("POST", p, p, body(big), 413).await;
     let single = json!({"name": "x", "arms": {"right": {"format": "tum", "data": one}}});
     f.check("POST", p, p, body(single), 422).await;
     f.check("GET", p, p, None, 200).await;
     let p = "/v1/demonstrations/{id}";
-    f.check("GET", p, &format!("/v1/demonstrations/{demo}"), None, 200).await;
-    f.check("GET", p, "/v1/demonstrations/demo-999", None, 404).await;
+    f.check("GET", p, &format!("/v1/demonstrations/{demo}"), None, 200)
+        .await;
+    f.check("GET", p, "/v1/demonstrations/demo-999", None, 404)
+        .await;
 
     // Recordings: the in-process service has no Zenoh source.
     let p = "/v1/recordings";
     f.check("POST", p, p, body(json!({"name": "r"})), 503).await;
-    f.check("POST", p, p, body(json!({"name": "r", "colour": "red"})), 400).await;
+    f.check(
+        "POST",
+        p,
+        p,
+        body(json!({"name": "r", "colour": "red"})),
+        400,
+    )
+    .await;
     let p = "/v1/recordings/{id}/stop";
-    f.check("POST", p, "/v1/recordings/rec-9/stop", None, 404).await;
+    f.check("POST", p, "/v1/recordings/rec-9/stop", None, 404)
+        .await;
 
     // Skills.
     let p = "/v1/skills";
-    let learn = json!({"name": "foam", "demonstration": demo, "basis": 30, "k": 25.0, "alpha_s": 0.1});
+    let learn =
+        json!({"name": "foam", "demonstration": demo, "basis": 30, "k": 25.0, "alpha_s": 0.1});
     let skill = f.check("POST", p, p, body(learn), 201).await;
     assert_eq!(skill["method"], "coupled");
-    f.check("POST", p, p, body(json!({"name": "foam"})), 400).await;
-    f.check("POST", p, p, body(json!({"name": "foam", "demonstration": "demo-999"})), 404).await;
-    f.check("POST", p, p, body(json!({"name": "foam", "demonstration": demo, "k": 1e9})), 422).await;
+    f.check("POST", p, p, body(json!({"name": "foam"})), 400)
+        .await;
+    f.check(
+        "POST",
+        p,
+        p,
+        body(json!({"name": "foam", "demonstration": "demo-999"})),
+        404,
+    )
+    .await;
+    f.check(
+        "POST",
+        p,
+        p,
+        body(json!({"name": "foam", "demonstration": demo, "k": 1e9})),
+        422,
+    )
+    .await;
     f.check("GET", p, p, None, 200).await;
     let p = "/v1/skills/{name}";
-    f.check("GET", p, "/v1/skills/foam?version=1", None, 200).await;
-    f.check("GET", p, "/v1/skills/foam?version=x", None, 400).await;
+    f.check("GET", p, "/v1/skills/foam?version=1", None, 200)
+        .await;
+    f.check("GET", p, "/v1/skills/foam?version=x", None, 400)
+        .await;
     f.check("GET", p, "/v1/skills/nope", None, 404).await;
     let p = "/v1/skills/{name}/plot.svg";
-    let svg = f.check("GET", p, "/v1/skills/foam/plot.svg", None, 200).await;
+    let svg = f
+        .check("GET", p, "/v1/skills/foam/plot.svg", None, 200)
+        .await;
     assert!(svg.as_str().unwrap().contains("<svg"), "{svg}");
-    f.check("GET", p, "/v1/skills/foam/plot.svg?version=x", None, 400).await;
-    f.check("GET", p, "/v1/skills/nope/plot.svg", None, 404).await;
+    f.check("GET", p, "/v1/skills/foam/plot.svg?version=x", None, 400)
+        .await;
+    f.check("GET", p, "/v1/skills/nope/plot.svg", None, 404)
+        .await;
 
     // Executions.
     let p = "/v1/skills/{name}/executions";
     let run = "/v1/skills/foam/executions";
-    f.check("POST", p, run, body(json!({"speed": 1})), 400).await;
-    f.check("POST", p, "/v1/skills/nope/executions", body(json!({})), 404).await;
-    f.check("POST", p, run, body(json!({"tau": 0.05})), 422).await;
-    let e = f.check("POST", p, run, body(json!({"tau": "auto"})), 202).await;
+    f.check("POST", p, run, body(json!({"speed": 1})), 400)
+        .await;
+    f.check(
+        "POST",
+        p,
+        "/v1/skills/nope/executions",
+        body(json!({})),
+        404,
+    )
+    .await;
+    f.check("POST", p, run, body(json!({"tau": 0.05})), 422)
+        .await;
+    let e = f
+        .check("POST", p, run, body(json!({"tau": "auto"})), 202)
+        .await;
     let id = e["id"].as_str().unwrap().to_owned();
-    f.check("POST", p, run, body(json!({"tau": "auto"})), 409).await;
-    f.check("DELETE", "/v1/skills/{name}", "/v1/skills/foam", None, 409).await;
+    f.check("POST", p, run, body(json!({"tau": "auto"})), 409)
+        .await;
+    f.check("DELETE", "/v1/skills/{name}", "/v1/skills/foam", None, 409)
+        .await;
     let p = "/v1/executions/{id}";
-    f.check("GET", p, &format!("/v1/executions/{id}"), None, 200).await;
+    f.check("GET", p, &format!("/v1/executions/{id}"), None, 200)
+        .await;
     f.check("GET", p, "/v1/executions/nope", None, 404).await;
 
     // The event stream: its one permit held by an open stream, a second is refused; each
@@ -272,9 +341,11 @@ async fn every_documented_response_validates_what_the_router_answers() {
     let open = f.send("GET", &events, None).await;
     assert_eq!(open.status().as_u16(), 200);
     f.check("GET", p, &events, None, 503).await;
-    f.check("GET", p, "/v1/executions/nope/events", None, 404).await;
+    f.check("GET", p, "/v1/executions/nope/events", None, 404)
+        .await;
     let cancel = format!("/v1/executions/{id}/cancel");
-    f.check("POST", "/v1/executions/{id}/cancel", &cancel, None, 200).await;
+    f.check("POST", "/v1/executions/{id}/cancel", &cancel, None, 200)
+        .await;
     let stream = tokio::time::timeout(
         Duration::from_secs(60),
         axum::body::to_bytes(open.into_body(), usize::MAX),
@@ -294,7 +365,14 @@ async fn every_documented_response_validates_what_the_router_answers() {
     }
     assert!(data >= 1 && stream.contains("event: done"), "{stream}");
     f.seen.insert(("get".into(), p.into(), 200));
-    f.check("POST", "/v1/executions/{id}/cancel", "/v1/executions/nope/cancel", None, 404).await;
+    f.check(
+        "POST",
+        "/v1/executions/{id}/cancel",
+        "/v1/executions/nope/cancel",
+        None,
+        404,
+    )
+    .await;
     let done = wait_final(&mut f, &id).await;
     assert_eq!(done["state"], "cancelled", "{done}");
     let p = "/v1/skills/{name}";
@@ -316,9 +394,24 @@ async fn every_documented_response_validates_what_the_router_answers() {
     f.check_value("post", "/v1/recordings", 201, recording);
     f.check_value("post", "/v1/recordings", 422, error("limit_exceeded"));
     f.check_value("post", "/v1/recordings/{id}/stop", 201, d.clone());
-    f.check_value("post", "/v1/recordings/{id}/stop", 422, error("invalid_demonstration"));
-    f.check_value("get", "/v1/skills/{name}/plot.svg", 422, error("invalid_demonstration"));
-    f.check_value("post", "/v1/skills/{name}/executions", 503, error("unavailable"));
+    f.check_value(
+        "post",
+        "/v1/recordings/{id}/stop",
+        422,
+        error("invalid_demonstration"),
+    );
+    f.check_value(
+        "get",
+        "/v1/skills/{name}/plot.svg",
+        422,
+        error("invalid_demonstration"),
+    );
+    f.check_value(
+        "post",
+        "/v1/skills/{name}/executions",
+        503,
+        error("unavailable"),
+    );
 
     // Every documented (route, status) was checked, and every route is documented.
     let mut documented = BTreeSet::new();
@@ -330,11 +423,18 @@ async fn every_documented_response_validates_what_the_router_answers() {
         }
     }
     let missing: Vec<_> = documented.difference(&f.seen).collect();
-    assert!(missing.is_empty(), "documented but not checked: {missing:?}");
-    let routes: BTreeSet<(String, String)> =
-        ROUTES.iter().map(|(m, p)| (m.to_string(), p.to_string())).collect();
-    let doc_routes: BTreeSet<(String, String)> =
-        documented.iter().map(|(m, p, _)| (m.clone(), p.clone())).collect();
+    assert!(
+        missing.is_empty(),
+        "documented but not checked: {missing:?}"
+    );
+    let routes: BTreeSet<(String, String)> = ROUTES
+        .iter()
+        .map(|(m, p)| (m.to_string(), p.to_string()))
+        .collect();
+    let doc_routes: BTreeSet<(String, String)> = documented
+        .iter()
+        .map(|(m, p, _)| (m.clone(), p.clone()))
+        .collect();
     assert_eq!(routes, doc_routes);
 }
 
@@ -353,11 +453,20 @@ fn the_error_schema_names_every_code_and_the_limits_are_the_constants() {
         "overloaded",
         "internal",
     ] {
-        assert!(codes.as_array().unwrap().contains(&json!(c)), "{c}: {codes}");
+        assert!(
+            codes.as_array().unwrap().contains(&json!(c)),
+            "{c}: {codes}"
+        );
     }
     let learn = &doc["components"]["schemas"]["Learn"]["properties"];
-    assert_eq!(learn["basis"]["maximum"], json!(dqdmp_skills::limits::MAX_BASIS));
-    assert_eq!(learn["k"]["minimum"], json!(dqdmp_skills::limits::K_RANGE.0));
+    assert_eq!(
+        learn["basis"]["maximum"],
+        json!(dqdmp_skills::limits::MAX_BASIS)
+    );
+    assert_eq!(
+        learn["k"]["minimum"],
+        json!(dqdmp_skills::limits::K_RANGE.0)
+    );
     // The arm state documents the wire state's fields that HTTP serves.
     let arm = &doc["components"]["schemas"]["ArmState"]["properties"];
     for k in ["refused_commands", "time_ns", "stream_sequence", "stream"] {

@@ -531,9 +531,7 @@ impl Skills {
             // are served from the store and need not stay in memory for the life of the
             // process.
             let mut live = lock(&self.executions);
-            live.retain(|_, h| {
-                !h.snapshot().state.is_final()
-            });
+            live.retain(|_, h| !h.snapshot().state.is_final());
             live.insert(id.clone(), handle.clone());
         }
         let job = Job {
@@ -924,8 +922,7 @@ impl SkillsApi for LocalSkills {
     async fn delete_skill(&self, name: &str) -> Result<usize, ApiError> {
         if lock(&self.0.executions).values().any(|h| {
             let st = h.snapshot();
-            st.skill == name
-                && !st.state.is_final()
+            st.skill == name && !st.state.is_final()
         }) {
             return Err(ApiError::new(
                 ErrorCode::ArmLeased,

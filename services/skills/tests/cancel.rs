@@ -94,10 +94,7 @@ async fn a_cancelled_execution_stops_both_arms_without_running_out_the_lead() {
     // Cancel in the middle of the motion, with the lead buffered in both arms.
     for _ in 0..1000 {
         let st = within(api.execution(&id)).await.unwrap();
-        assert!(
-            !st.state.is_final(),
-            "{st:?}"
-        );
+        assert!(!st.state.is_final(), "{st:?}");
         if st.progress > 0.4 {
             break;
         }

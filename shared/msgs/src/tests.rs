@@ -647,18 +647,66 @@ fn rigid_transforms_round_trip_and_bad_ones_are_errors() {
 #[test]
 fn enums_are_indices_on_the_wire_and_names_in_json() {
     let cases: [(Vec<u8>, serde_json::Value, &str); 12] = [
-        (postcard::to_stdvec(&LearnMethod::Coupled).unwrap(), serde_json::to_value(LearnMethod::Coupled).unwrap(), "coupled"),
-        (postcard::to_stdvec(&LearnMethod::Decoupled).unwrap(), serde_json::to_value(LearnMethod::Decoupled).unwrap(), "decoupled"),
-        (postcard::to_stdvec(&ExecutionState::Pending).unwrap(), serde_json::to_value(ExecutionState::Pending).unwrap(), "pending"),
-        (postcard::to_stdvec(&ExecutionState::Running).unwrap(), serde_json::to_value(ExecutionState::Running).unwrap(), "running"),
-        (postcard::to_stdvec(&ExecutionState::Succeeded).unwrap(), serde_json::to_value(ExecutionState::Succeeded).unwrap(), "succeeded"),
-        (postcard::to_stdvec(&ExecutionState::Failed).unwrap(), serde_json::to_value(ExecutionState::Failed).unwrap(), "failed"),
-        (postcard::to_stdvec(&ExecutionState::Cancelled).unwrap(), serde_json::to_value(ExecutionState::Cancelled).unwrap(), "cancelled"),
-        (postcard::to_stdvec(&ArmStatus::Idle).unwrap(), serde_json::to_value(ArmStatus::Idle).unwrap(), "idle"),
-        (postcard::to_stdvec(&ArmStatus::Following).unwrap(), serde_json::to_value(ArmStatus::Following).unwrap(), "following"),
-        (postcard::to_stdvec(&ArmStatus::Stopping).unwrap(), serde_json::to_value(ArmStatus::Stopping).unwrap(), "stopping"),
-        (postcard::to_stdvec(&ArmStatus::MovingJoints).unwrap(), serde_json::to_value(ArmStatus::MovingJoints).unwrap(), "moving_joints"),
-        (postcard::to_stdvec(&ArmStatus::Error).unwrap(), serde_json::to_value(ArmStatus::Error).unwrap(), "error"),
+        (
+            postcard::to_stdvec(&LearnMethod::Coupled).unwrap(),
+            serde_json::to_value(LearnMethod::Coupled).unwrap(),
+            "coupled",
+        ),
+        (
+            postcard::to_stdvec(&LearnMethod::Decoupled).unwrap(),
+            serde_json::to_value(LearnMethod::Decoupled).unwrap(),
+            "decoupled",
+        ),
+        (
+            postcard::to_stdvec(&ExecutionState::Pending).unwrap(),
+            serde_json::to_value(ExecutionState::Pending).unwrap(),
+            "pending",
+        ),
+        (
+            postcard::to_stdvec(&ExecutionState::Running).unwrap(),
+            serde_json::to_value(ExecutionState::Running).unwrap(),
+            "running",
+        ),
+        (
+            postcard::to_stdvec(&ExecutionState::Succeeded).unwrap(),
+            serde_json::to_value(ExecutionState::Succeeded).unwrap(),
+            "succeeded",
+        ),
+        (
+            postcard::to_stdvec(&ExecutionState::Failed).unwrap(),
+            serde_json::to_value(ExecutionState::Failed).unwrap(),
+            "failed",
+        ),
+        (
+            postcard::to_stdvec(&ExecutionState::Cancelled).unwrap(),
+            serde_json::to_value(ExecutionState::Cancelled).unwrap(),
+            "cancelled",
+        ),
+        (
+            postcard::to_stdvec(&ArmStatus::Idle).unwrap(),
+            serde_json::to_value(ArmStatus::Idle).unwrap(),
+            "idle",
+        ),
+        (
+            postcard::to_stdvec(&ArmStatus::Following).unwrap(),
+            serde_json::to_value(ArmStatus::Following).unwrap(),
+            "following",
+        ),
+        (
+            postcard::to_stdvec(&ArmStatus::Stopping).unwrap(),
+            serde_json::to_value(ArmStatus::Stopping).unwrap(),
+            "stopping",
+        ),
+        (
+            postcard::to_stdvec(&ArmStatus::MovingJoints).unwrap(),
+            serde_json::to_value(ArmStatus::MovingJoints).unwrap(),
+            "moving_joints",
+        ),
+        (
+            postcard::to_stdvec(&ArmStatus::Error).unwrap(),
+            serde_json::to_value(ArmStatus::Error).unwrap(),
+            "error",
+        ),
     ];
     let indices = [0u8, 1, 0, 1, 2, 3, 4, 0, 1, 2, 3, 4];
     for ((bytes, json, name), index) in cases.into_iter().zip(indices) {
