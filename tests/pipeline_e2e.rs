@@ -7,10 +7,10 @@
 //! `DQDMP_REQUIRE_PYTHON=1`, so the Python part cannot be skipped there.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::io::Write;
 use dqdmp_msgs::{Keys, PoseSample, SetPoint, decode_sample};
 use dqdmp_runtime::CancellationToken;
 use dqdmp_runtime::{ConfigFile, Node, free_local_port, loopback_settings};
+use std::io::Write;
 use std::process::Command;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};

@@ -8,11 +8,11 @@
 //! `DQDMP_REQUIRE_PYTHON=1`, so the Python part cannot be skipped there.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::io::Write;
 use dqdmp_ros2::cdr::{Header, JointState, Pose, PoseStamped, RosMessage, Time};
 use dqdmp_ros2::graph::Attachment;
 use dqdmp_ros2::hash::{JOINT_STATE, POSE_STAMPED, rihs01};
 use dqdmp_runtime::{CancellationToken, ConfigFile, Node, free_local_port, loopback_settings};
+use std::io::Write;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
