@@ -7,7 +7,6 @@ use crate::limits::{self, Slots};
 use crate::plan::ApproachLimits;
 use crate::store::{
     DemoArm, DemoSource, Demonstration, DemonstrationInfo, NewDemonstration, Store, StoreError,
-    now_ms,
 };
 use dqdmp_skills_api::api::{
     ApiError, ArmView, CreateDemonstration, ErrorCode, RecordingInfo, RecordingSource, SkillsApi,
@@ -191,7 +190,7 @@ impl Skills {
             exec_counter: AtomicU64::new(last_exec),
             // Recording ids (not stored) stay distinct across restarts on the same data
             // directory, so a stale id from before a restart is not mistaken for a new one.
-            epoch: format!("{:x}", now_ms() % 0x1_0000_0000),
+            epoch: format!("{:x}", dqdmp_msgs::unix_ms() % 0x1_0000_0000),
         }))
     }
 
@@ -310,7 +309,7 @@ impl Skills {
             alpha_s: skill.alpha_s,
             duration_s: skill.duration,
             demonstration: req.demonstration.clone(),
-            created_unix_ms: now_ms(),
+            created_unix_ms: dqdmp_msgs::unix_ms(),
             training_errors: training,
         };
         let stored = self

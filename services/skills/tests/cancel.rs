@@ -94,10 +94,7 @@ async fn a_cancelled_execution_stops_both_arms_without_running_out_the_lead() {
     // Cancel in the middle of the motion, with the lead buffered in both arms.
     for _ in 0..1000 {
         let st = within(api.execution(&id)).await.unwrap();
-        assert!(
-            matches!(st.state, ExecutionState::Pending | ExecutionState::Running),
-            "{st:?}"
-        );
+        assert!(!st.state.is_final(), "{st:?}");
         if st.progress > 0.4 {
             break;
         }
@@ -106,7 +103,7 @@ async fn a_cancelled_execution_stops_both_arms_without_running_out_the_lead() {
     within(api.cancel_execution(&id)).await.unwrap();
     let done = loop {
         let st = within(api.execution(&id)).await.unwrap();
-        if !matches!(st.state, ExecutionState::Pending | ExecutionState::Running) {
+        if st.state.is_final() {
             break st;
         }
         tokio::time::sleep(Duration::from_millis(2)).await;

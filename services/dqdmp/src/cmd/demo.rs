@@ -246,7 +246,7 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<Ran> {
             last = s.progress;
             println!("   {:>3.0} %", s.progress * 100.0);
         }
-        if !matches!(s.state, ExecutionState::Pending | ExecutionState::Running) {
+        if s.state.is_final() {
             break s;
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
