@@ -49,6 +49,7 @@ mod error;
 
 pub mod basis;
 pub mod demo;
+pub mod feedback;
 pub mod filter;
 pub mod io;
 pub mod scissors;
@@ -59,5 +60,6 @@ pub mod transform;
 pub use basis::{Basis, CanonicalSystem};
 pub use demo::Demonstration;
 pub use error::DmpError;
+pub use feedback::{ClosedLoop, Feedback};
 pub use skill::{Fit, LearnConfig, Method, RolloutOptions, Runner, Skill, Trajectory};
 pub use transform::{Gains, QuaternionSystem, ScrewAttractor, TransformationSystem};

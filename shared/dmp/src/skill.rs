@@ -324,7 +324,7 @@ fn default_names(n: usize) -> Vec<String> {
 }
 
 /// The sign of `p` continuous with `reference` (same pose, nearer representative).
-fn continuous(p: Udq, reference: &Quaternion<f64>) -> Udq {
+pub(crate) fn continuous(p: Udq, reference: &Quaternion<f64>) -> Udq {
     if p.real().dot(reference) < 0.0 {
         p.negated()
     } else {
@@ -333,7 +333,7 @@ fn continuous(p: Udq, reference: &Quaternion<f64>) -> Udq {
 }
 
 /// `2 ln p` of this representative (θ in [0, 2π)); the principal log where that is undefined.
-fn twist_raw(p: &Udq) -> Vector6<f64> {
+pub(crate) fn twist_raw(p: &Udq) -> Vector6<f64> {
     p.log_raw()
         .map(|l| l.to_twist())
         .unwrap_or_else(|_| p.to_twist())
@@ -1104,7 +1104,7 @@ impl ArmState {
 
 /// The pose offset `exp(ϑ/2)` of a screw displacement (the rollout's `x = x_g exp(ϑ/2)`).
 #[inline]
-fn screw_exp(theta: &Vector6<f64>) -> Udq {
+pub(crate) fn screw_exp(theta: &Vector6<f64>) -> Udq {
     Udq::exp(&DqLog {
         a: Vector3::new(theta[0], theta[1], theta[2]) * 0.5,
         b: Vector3::new(theta[3], theta[4], theta[5]) * 0.5,
@@ -1282,5 +1282,18 @@ impl Runner {
     /// Temporal scaling τ.
     pub fn tau(&self) -> f64 {
         self.tau
+    }
+
+    /// Arm `i`'s goal and screw displacement ϑ (coupled skills; `None` for decoupled ones).
+    pub(crate) fn screw_state(&self, i: usize) -> Option<(Udq, Vector6<f64>)> {
+        match self.arms.get(i)? {
+            ArmState::Coupled { ts, goal, .. } => Some((*goal, ts.x)),
+            ArmState::Decoupled { .. } => None,
+        }
+    }
+
+    /// The stiffness and damping every arm runs with.
+    pub(crate) fn gains(&self) -> &Gains<6> {
+        &self.gains
     }
 }
