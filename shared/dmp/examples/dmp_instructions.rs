@@ -8,10 +8,15 @@
 //!     target/release/examples/dmp_instructions learn coupled 1 10
 //! /usr/bin/time -f %U target/release/examples/dmp_instructions rollout coupled 1 300
 //! ```
-//! Arguments: `setup|learn|rollout|step`, `coupled|decoupled`, arms (1 or 2), repetitions
-//! (steps for `step`). Subtract the `setup` run and divide by the repetitions.
+//! Arguments: `setup|learn|rollout|step|closed`, `coupled|decoupled`, arms (1 or 2),
+//! repetitions (steps for `step` and `closed`). Subtract the `setup` run and divide by the
+//! repetitions. `closed` is one `ClosedLoop::step` with both feedback terms on (phase stopping
+//! only for one arm) and the first arm measured 2 cm off its command, so both terms act.
 
+use dqdmp_dmp::feedback::{ClosedLoop, Feedback};
 use dqdmp_dmp::skill::{LearnConfig, Method, RolloutOptions, Skill};
+use dqdmp_dq::Udq;
+use dqdmp_dq::nalgebra::Vector3;
 use std::hint::black_box;
 
 #[path = "../benches/common/mod.rs"]
@@ -20,7 +25,8 @@ use common::demo;
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let usage = "usage: dmp_instructions setup|learn|rollout|step coupled|decoupled ARMS REPS";
+    let usage =
+        "usage: dmp_instructions setup|learn|rollout|step|closed coupled|decoupled ARMS REPS";
     let [op, method, arms, reps] = args.as_slice() else {
         eprintln!("{usage}");
         std::process::exit(2);
@@ -69,6 +75,25 @@ fn main() {
                 }
                 runner.step(black_box(1e-3));
                 acc += runner.poses()[0].real().w;
+            }
+        }
+        "closed" => {
+            let fb = Feedback {
+                relative: (arms == 2).then_some(400.0),
+                ..Feedback::both(1e7, 400.0)
+            };
+            let fresh = ClosedLoop::new(&skill, 1.0, None, None, fb).expect("closed loop");
+            let mut cl = fresh.clone();
+            let push = Udq::from_translation(&Vector3::new(0.0, 0.02, 0.0));
+            let mut measured = [Udq::identity(); 2];
+            for _ in 0..reps {
+                if cl.plan_done() || cl.time() >= 2.0 * skill.duration {
+                    cl = fresh.clone();
+                }
+                measured[..arms].copy_from_slice(cl.commands());
+                measured[0] = push * measured[0];
+                let cmd = cl.step(black_box(&measured[..arms]), 1e-3).expect("step");
+                acc += cmd[0].real().w;
             }
         }
         _ => {

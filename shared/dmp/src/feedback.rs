@@ -11,17 +11,21 @@
 //! τ ṡ = −α_s s / (1 + α_e ē²),      ē = max(0, ‖e‖ − b_s),
 //! ‖e‖² = Σ_arms ‖e_v‖² + (ρ ‖e_ω‖)²,  e = 2 ln(x_c* x_m)   (each arm's body frame),
 //! ```
-//! `e` is the tracking error twist from the last commanded pose `x_c` to the measured pose
-//! `x_m` of each arm (its linear part is the position error to first order), `ρ`
-//! ([`Tuning::rot_scale_m`], 0.1 m/rad: 0.1 rad counts as 1 cm) weighs rotation against
-//! translation, and the sum runs over all arms, so one lagging arm slows the one phase that
-//! all arms share. The same factor slows the transformation systems' time: the open-loop
-//! plan is advanced by `dt / (1 + α_e ē²)` instead of `dt`, so the whole plan (phase,
-//! forcing term and spring-damper) is exactly the open-loop plan in a slowed clock and
-//! waits for a lagging arm on its own path instead of running away. `α_e` is in 1/m².
-//! The dead band `b_s` ([`Tuning::phase_stop_band_m`], 1 cm) keeps the error an arm has
-//! while it tracks a moving command normally (velocity × its lag) from slowing the plan.
-//!
+//! `e` is the tracking error twist from the commanded pose `x_c` to the measured pose `x_m`
+//! of each arm: its linear part is the position error to first order, its angular part the
+//! rotation error. `ρ` ([`Tuning::rot_scale_m`], 0.1 m/rad: 0.1 rad counts as 1 cm) weighs
+//! rotation against translation, and the sum runs over all arms, so one lagging arm slows
+//! the one phase all arms share. `x_c` is the command issued [`Tuning::lag_s`] before the
+//! last one (the last one by default): an arm that trails its command by its usual lag (its
+//! own tracking lag plus any lead the executor streams with) then shows almost no error
+//! however fast it moves. The same factor slows the transformation systems' time: the
+//! open-loop plan is advanced by `dt / (1 + α_e ē²)` instead of `dt`, so the whole plan
+//! (phase, forcing term and spring-damper) is exactly the open-loop plan in a slowed clock,
+//! and it waits for a lagging arm on its own path instead of running away. `α_e` is in
+//! 1/m². The dead band `b_s` ([`Tuning::phase_stop_band_m`]) keeps the normal tracking error
+//! from slowing the plan: 1 cm by default, which covers an arm with a 20 ms lag at 0.5 m/s
+//! when `lag_s` is 0; with `lag_s` set to the arm's lag, 1 mm is enough (the tests).
+
 //! # Relative-pose coupling (two arms)
 //! The demonstrated relative pose at the current phase is `R_d = x_l* x_r` of the plan, the
 //! measured one `R_m = x_l* x_r` of the measured poses, and the error twist
@@ -29,6 +33,10 @@
 //! moves by `E` in its own frame, the left arm when it moves by `E_l = 2 ln(R_m R_d*)` in
 //! its own frame; each is given its share `w` ([`Feedback::weights`], ½ each by default) of
 //! that move, `x_i → x_i exp(w_i E_i / 2)`, as a coupling term on its transformation system.
+//! An arm that does not follow its commands (tracking error `e` beyond the phase-stop band
+//! `b_s`) keeps only `1/(1 + ((e − b_s)/b_s)²)` of its share and the other arm takes the
+//! rest, so the sum of the shares (the loop gain) is unchanged: a held or pushed arm cannot
+//! take its share, and a command that ran away from it would make it jump when let go.
 //!
 //! *Coupled (DQ) skills, on the screw displacement:* the share is read in the arm's
 //! goal-frame screw coordinates `ϑ = 2 ln(x_g* x)` (the state of its transformation system)
@@ -77,10 +85,20 @@
 //! - *Phase stopping* only slows the plan's clock: `dt / (1 + α_e ē²) ∈ (0, dt]`, the phase
 //!   still decreases monotonically, and the plan's integrator is A-stable for any step; the
 //!   plan finishes as long as the tracking error stays bounded.
-//! - *Sampled loop.* The tests run a sweep over gains, arm lags and disturbances at 1 kHz
-//!   with the measurement one step behind the command (`tests/feedback.rs`): the relative
-//!   error stays below the open-loop one, decays after each disturbance and every run ends
-//!   at its goals.
+//! - *Sampled loop.* `tests/feedback.rs` sweeps k_c ∈ {10, 100, 400, 800} 1/s (twice the
+//!   experiment's), arm lags of 5, 20 and 67 ms, hold, push and slow disturbances, with and
+//!   without phase stopping, at 1 kHz with the measurement one step behind the command: the
+//!   relative error stays below the open-loop one, is back inside the dead band 0.5 s after
+//!   the end, and every run ends within 1 mm of its goals.
+//!
+//! # Figures (`cargo test -p dqdmp-dmp --test feedback -- --nocapture`)
+//! A bar carried by two arms (4 s, 0.3 m and 0.8 rad), arms that trail their commands by a
+//! 20 ms lag, the left arm held for 0.6 s, pushed by up to 3.6 cm, or slowed to 15 % for
+//! 1.6 s; α_e = 1e7 /m², k_c = 400 /s, `lag_s` 20 ms, phase-stop band 1 mm. With both terms
+//! the largest relative position error falls 42× (hold), 34× (push) and 21× (slow) against
+//! the open loop, every run ends within 8 µm of its goals, and undisturbed the commands are
+//! those of the open loop bit for bit. See docs/BENCHMARKS.md for the table and the cost of a
+//! step.
 
 use crate::DmpError;
 use crate::skill::{Method, Runner, Skill, continuous, screw_exp, twist_raw};
@@ -258,7 +276,12 @@ impl Correction {
     fn advance(&mut self, c: &Vector6<f64>, coefficients: &StepCoefficients<6>) {
         self.ts.y += c - self.c;
         self.c = *c;
-        let r = self.ts.gains.d.component_mul(c).component_div(&self.ts.gains.k);
+        let r = self
+            .ts
+            .gains
+            .d
+            .component_mul(c)
+            .component_div(&self.ts.gains.k);
         self.ts.step_with(coefficients, &r, &r);
     }
 }
@@ -347,7 +370,9 @@ impl ClosedLoop {
         let dt = 1e-3;
         // Before the start the arm was at rest at it: the history starts full of starts.
         let depth = (t.lag_s / MIN_LAG_DT).ceil().min(MAX_LAG_STEPS as f64) as usize + 1;
-        let history = (0..depth).flat_map(|_| plan.poses().iter().copied()).collect();
+        let history = (0..depth)
+            .flat_map(|_| plan.poses().iter().copied())
+            .collect();
         Ok(Self {
             history,
             depth,
@@ -473,10 +498,12 @@ impl ClosedLoop {
                     let (pl, pr) = (xl.translation(), xr.translation());
                     let (ql, qr) = (xl.rotation(), xr.rotation());
                     let (nl, nr) = (plan[0].rotation(), plan[1].rotation());
-                    let rel_d = nl.inverse_transform_vector(&(plan[1].translation() - plan[0].translation()));
+                    let rel_d = nl
+                        .inverse_transform_vector(&(plan[1].translation() - plan[0].translation()));
                     let rel_m = ql.inverse_transform_vector(&(pr - pl));
                     let dp = ql.transform_vector(&(rel_d - rel_m));
-                    let mut q = ql.quaternion() * (nl.inverse() * nr).quaternion()
+                    let mut q = ql.quaternion()
+                        * (nl.inverse() * nr).quaternion()
                         * qr.quaternion().conjugate();
                     if q.w < 0.0 {
                         q = -q;
@@ -511,7 +538,10 @@ impl ClosedLoop {
                 0.0
             }
         };
-        let (l, r) = (w.left * keep(self.tracking[0]), w.right * keep(self.tracking[1]));
+        let (l, r) = (
+            w.left * keep(self.tracking[0]),
+            w.right * keep(self.tracking[1]),
+        );
         let total = w.left + w.right;
         if l + r > 0.0 {
             Weights {
@@ -593,5 +623,8 @@ pub fn relative_pose_error(plan: &[Udq], measured: &[Udq]) -> Option<(f64, f64)>
     let ([pl, pr], [ml, mr]) = (plan, measured) else {
         return None;
     };
-    Some(crate::skill::pose_error(&(ml.conj() * *mr), &(pl.conj() * *pr)))
+    Some(crate::skill::pose_error(
+        &(ml.conj() * *mr),
+        &(pl.conj() * *pr),
+    ))
 }

@@ -4,7 +4,8 @@
 //! It *is*: the canonical system and Gaussian basis ([`basis`]), Pastor-form transformation
 //! systems with allocation-free integrators ([`transform`]), the coupled DQ-DMP on the screw
 //! displacement and the decoupled position + quaternion baseline learned from demonstrations
-//! ([`skill`]), multi-arm skills driven by one canonical system, the scissors experiment
+//! ([`skill`]), multi-arm skills driven by one canonical system, closed-loop execution on the
+//! measured arm poses ([`feedback`]), the scissors experiment
 //! ([`scissors`]), trajectory file parsing ([`io`]), the online filter ([`filter`]) and the
 //! noise and blends of synthetic demonstrations ([`synth`]).
 //! It *is not*: a robot controller, a planner with obstacles, or a storage layer (skills are
@@ -18,7 +19,27 @@
 //! - [`demo`]: validated demonstrations and the derivative scheme for irregular samples.
 //! - [`skill`]: learning ([`Skill::learn`]), the serde [`Skill`], open-loop rollout and the
 //!   online [`Runner`].
+//! - [`feedback`]: [`ClosedLoop`], an execution that steps on the measured arm poses with
+//!   phase stopping and the relative-pose coupling of two arms ([`Feedback`]).
 //! - [`scissors`]: the paper's synthetic experiment (Sec. VII-B.1).
+//!
+//! # Closing the loop
+//! An open-loop [`Runner`] runs on when an arm lags, is held or is pushed, and an object held
+//! by two arms is stretched. [`ClosedLoop::step`] takes the latest measured pose of every arm
+//! and returns the next commands, allocation-free, for a 1 kHz loop:
+//! - *phase stopping* (`Feedback::phase_stop`, α_e): the plan's clock (phase and
+//!   transformation systems alike) runs at `1/(1 + α_e ē²)` of real time, `ē` the weighted
+//!   tracking error of all arms beyond a dead band, so the plan waits for a lagging arm;
+//! - *relative-pose coupling* (`Feedback::relative`, k_c; two arms): a coupling term on both
+//!   arms' transformation systems proportional to the error twist between the demonstrated
+//!   relative pose `x_l* x_r` at the current phase and the measured one, split between the
+//!   arms (`weights`, ½ each), saturated; on the screw displacement for coupled skills, on
+//!   position and quaternion separately for decoupled ones (movement_primitives' way).
+//!
+//! Both are off by default (`"feedback": {"phase_stop": α_e, "relative": k_c}` in JSON
+//! turns them on). The stability argument (a strictly positive real correction filter, a
+//! Routh–Hurwitz bound with lagging arms, a hard bound on each correction) and the measured
+//! figures are in [`feedback`]'s docs.
 //!
 //! # Units
 //! Time in seconds, lengths in metres, angles in radians. τ = 1 replays at the demonstrated

@@ -8,7 +8,7 @@
 #![allow(clippy::unwrap_used)]
 
 use dqdmp_dmp::feedback::{ClosedLoop, Feedback, Tuning, relative_pose_error};
-use dqdmp_dmp::skill::{LearnConfig, Method, Skill};
+use dqdmp_dmp::skill::{LearnConfig, Method, Skill, pose_error};
 use dqdmp_dmp::synth::min_jerk;
 use dqdmp_dmp::{Demonstration, DmpError};
 use dqdmp_dq::Udq;
@@ -267,12 +267,30 @@ fn table(method: Method) -> Vec<(Disturbance, &'static str, Run)> {
     rows
 }
 
-fn find<'a>(
-    rows: &'a [(Disturbance, &'static str, Run)],
-    d: Disturbance,
-    mode: &str,
-) -> &'a Run {
+fn find<'a>(rows: &'a [(Disturbance, &'static str, Run)], d: Disturbance, mode: &str) -> &'a Run {
     &rows.iter().find(|r| r.0 == d && r.1 == mode).unwrap().2
+}
+
+/// Undisturbed, the feedback changes no command measurably (≤ 1e-6 m, 1e-6 rad).
+fn undisturbed_commands_are_unchanged(rows: &[(Disturbance, &'static str, Run)]) {
+    let open = find(rows, Disturbance::None, "none");
+    for (mode, _) in modes() {
+        let r = find(rows, Disturbance::None, mode);
+        assert_eq!(r.commands.len(), open.commands.len(), "{mode}");
+        let (mut pos, mut rot) = (0.0f64, 0.0f64);
+        for (a, b) in r
+            .commands
+            .iter()
+            .zip(&open.commands)
+            .flat_map(|(a, b)| a.iter().zip(b))
+        {
+            let (p, q) = pose_error(a, b);
+            pos = pos.max(p);
+            rot = rot.max(q);
+        }
+        println!("undisturbed, {mode}: commands moved by at most {pos:.1e} m, {rot:.1e} rad");
+        assert!(pos <= 1e-6 && rot <= 1e-6, "{mode}: {pos} m, {rot} rad");
+    }
 }
 
 #[test]
@@ -282,7 +300,10 @@ fn both_terms_cut_the_relative_error_tenfold_and_every_run_reaches_its_goal() {
         let (open, both) = (find(&rows, d, "none"), find(&rows, d, "both"));
         let ratio = open.max_rel_pos_m / both.max_rel_pos_m;
         println!("{d:?}: relative position error {ratio:.1}x lower with both terms");
-        assert!(ratio >= 10.0, "{d:?}: only {ratio:.2}x ({open:?} vs {both:?})");
+        assert!(
+            ratio >= 10.0,
+            "{d:?}: only {ratio:.2}x ({open:?} vs {both:?})"
+        );
         // Where the disturbance turns the relative pose, the rotation error falls as much.
         if open.max_rel_rot_rad > 1e-2 {
             let rot = open.max_rel_rot_rad / both.max_rel_rot_rad;
@@ -296,20 +317,7 @@ fn both_terms_cut_the_relative_error_tenfold_and_every_run_reaches_its_goal() {
             r.final_goal_err_m
         );
     }
-    // Undisturbed, the feedback changes no command measurably.
-    let open = find(&rows, Disturbance::None, "none");
-    for (mode, _) in modes() {
-        let r = find(&rows, Disturbance::None, mode);
-        assert_eq!(r.commands.len(), open.commands.len(), "{mode}");
-        let worst = r
-            .commands
-            .iter()
-            .zip(&open.commands)
-            .flat_map(|(a, b)| a.iter().zip(b))
-            .map(|(a, b)| (a.translation() - b.translation()).norm())
-            .fold(0.0, f64::max);
-        assert!(worst <= 1e-6, "{mode}: commands moved by {worst} m");
-    }
+    undisturbed_commands_are_unchanged(&rows);
 }
 
 #[test]
@@ -329,6 +337,7 @@ fn the_decoupled_baseline_with_its_coupling_term_also_reaches_its_goals() {
             "{d:?}: {both:?} vs {open:?}"
         );
     }
+    undisturbed_commands_are_unchanged(&rows);
 }
 
 /// The stability sweep of the module docs: gains from none to far beyond the experiment's,
@@ -399,7 +408,11 @@ fn options_read_the_http_shape_and_are_checked() {
     one.arms.truncate(1);
     assert!(matches!(
         ClosedLoop::new(&one, 1.0, None, None, Feedback::both(1.0, 1.0)),
-        Err(DmpError::ArmCount { expected: 2, got: 1, .. })
+        Err(DmpError::ArmCount {
+            expected: 2,
+            got: 1,
+            ..
+        })
     ));
     let mut cl = ClosedLoop::new(&two, 1.0, None, None, Feedback::both(1.0, 1.0)).unwrap();
     let start = [two.arms[0].start, two.arms[1].start];
