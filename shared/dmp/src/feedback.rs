@@ -4,7 +4,8 @@
 //! [`ClosedLoop::step`] takes the latest measured pose of every arm and the time step and
 //! returns the next commanded poses. It allocates nothing, so a 1 kHz executor can call it
 //! in its loop. With [`Feedback::default`] (both terms off) the commands are bit for bit the
-//! open-loop [`Runner`]'s.
+//! open-loop [`Runner`]'s, and so they are with the terms on while the errors stay inside
+//! their dead bands (for decoupled skills with coupling on: to rounding, 1e-13 m).
 //!
 //! # Phase stopping (Ijspeert et al. 2013)
 //! ```text
@@ -97,8 +98,10 @@
 //! 1.6 s; α_e = 1e7 /m², k_c = 400 /s, `lag_s` 20 ms, phase-stop band 1 mm. With both terms
 //! the largest relative position error falls 42× (hold), 34× (push) and 21× (slow) against
 //! the open loop, every run ends within 8 µm of its goals, and undisturbed the commands are
-//! those of the open loop bit for bit. See docs/BENCHMARKS.md for the table and the cost of a
-//! step.
+//! those of the open loop (coupled: bit for bit; decoupled: within 5e-14 m). The decoupled
+//! baseline with its coupling gives the same figures to within 10 % on this task. See
+//! docs/BENCHMARKS.md for the table and the cost of a step (about 7200 instructions, some
+//! 1 µs, for two coupled arms with both terms acting).
 
 use crate::DmpError;
 use crate::skill::{Method, Runner, Skill, continuous, screw_exp, twist_raw};
@@ -627,4 +630,55 @@ pub fn relative_pose_error(plan: &[Udq], measured: &[Udq]) -> Option<(f64, f64)>
         &(ml.conj() * *mr),
         &(pl.conj() * *pr),
     ))
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    /// The bound of the module docs: under a constant coupling term the correction rises
+    /// monotonically (the impulse response is non-negative) to exactly `(D/K) c`, never
+    /// beyond, at τ = 1 and τ = 2.
+    #[test]
+    fn a_constant_term_moves_the_correction_monotonically_to_d_over_k() {
+        let gains = Gains::<6>::critically_damped(100.0).unwrap();
+        for tau in [1.0, 2.0] {
+            let mut corr = Correction {
+                ts: TransformationSystem::at_rest(gains, Vector6::zeros()),
+                c: Vector6::zeros(),
+            };
+            let coefficients = gains.step_coefficients(tau, 1e-3);
+            let c = Vector6::new(0.3, -0.2, 0.1, 0.5, 0.0, -1.0);
+            let limit = c * (gains.d[0] / gains.k[0]);
+            let mut last = Vector6::zeros();
+            for _ in 0..(4000.0 * tau) as usize {
+                corr.advance(&c, &coefficients);
+                for j in 0..6 {
+                    let (x, l, p) = (corr.ts.x[j], limit[j], last[j]);
+                    assert!(x.abs() <= l.abs() * (1.0 + 1e-12), "{x} beyond {l}");
+                    assert!(
+                        (x - p) * l.signum() >= -1e-15,
+                        "{x} after {p}: not monotone"
+                    );
+                }
+                last = corr.ts.x;
+            }
+            assert!(
+                (corr.ts.x - limit).norm() < 1e-6 * limit.norm(),
+                "{}",
+                corr.ts.x
+            );
+        }
+    }
+
+    #[test]
+    fn saturation_bounds_each_part_and_keeps_its_direction() {
+        let mut c = Vector6::new(3.0, 4.0, 0.0, 0.01, 0.0, 0.0);
+        assert!(saturate(&mut c, &[1.0, 1.0]));
+        assert!((c.fixed_rows::<3>(0).norm() - 1.0).abs() < 1e-15);
+        assert!((c[0] / c[1] - 0.75).abs() < 1e-15);
+        assert_eq!(c.fixed_rows::<3>(3).norm(), 0.01);
+        assert!(!saturate(&mut c, &[2.0, 2.0]));
+    }
 }
