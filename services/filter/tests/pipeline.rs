@@ -305,6 +305,8 @@ async fn fake_qtm_server_path_end_to_end_with_gaps_and_a_bad_packet() {
             port,
             reconnect_ms: 200,
             residuals: true,
+            silence_ms: 1000,
+            keepalive_ms: 2000,
         },
         bodies,
         ..Default::default()

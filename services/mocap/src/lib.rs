@@ -112,12 +112,23 @@ pub enum SourceConfig {
         /// RT port (22223: little-endian protocol).
         #[serde(default = "qtm_port")]
         port: u16,
-        /// Wait between reconnection attempts, ms.
+        /// Wait between reconnection attempts, ms. The first reconnect after a session that
+        /// streamed (a framing error, a frozen host) is immediate; repeated failures wait this.
         #[serde(default = "reconnect_ms")]
         reconnect_ms: u64,
         /// Ask for residuals (`6DRes`, the tracking quality) rather than plain `6D`.
         #[serde(default = "yes")]
         residuals: bool,
+        /// Longest silence accepted while QTM streams (and for a connect or a handshake
+        /// reply), ms (> 0): a frozen QTM host that keeps the connection open is dropped and
+        /// reconnected after this.
+        #[serde(default = "silence_ms")]
+        silence_ms: u64,
+        /// TCP keepalive idle time, ms (0: off): probes every second after it, three lost
+        /// probes end the connection, so a host that is gone while QTM sends nothing (no
+        /// capture running) is noticed.
+        #[serde(default = "keepalive_ms")]
+        keepalive_ms: u64,
     },
     /// A generated motion of two bodies, `left` and `right`.
     Synthetic {
@@ -160,6 +171,12 @@ fn yes() -> bool {
 }
 fn reconnect_ms() -> u64 {
     1000
+}
+fn silence_ms() -> u64 {
+    1000
+}
+fn keepalive_ms() -> u64 {
+    2000
 }
 fn synth_rate() -> f64 {
     100.0
@@ -303,9 +320,14 @@ impl MocapConfig {
                     ));
                 }
             }
-            SourceConfig::Qtm { host, .. } => {
+            SourceConfig::Qtm {
+                host, silence_ms, ..
+            } => {
                 if host.is_empty() {
                     return Err(MocapError::Config("qtm: empty host".into()));
+                }
+                if *silence_ms == 0 {
+                    return Err(MocapError::Config("qtm: silence_ms must be > 0".into()));
                 }
             }
         }
@@ -375,7 +397,8 @@ pub struct MocapCounters {
 }
 
 impl MocapCounters {
-    fn new(h: &dqdmp_runtime::Health) -> Self {
+    /// The counters, registered in `h`.
+    pub fn new(h: &dqdmp_runtime::Health) -> Self {
         Self {
             frames: h.counter("frames"),
             published: h.counter("published"),
@@ -497,12 +520,20 @@ pub async fn run(mut cfg: MocapConfig, ctx: ServiceContext) -> Result<(), MocapE
                 port,
                 reconnect_ms,
                 residuals,
+                silence_ms,
+                keepalive_ms,
             } => {
+                let ms = std::time::Duration::from_millis;
+                let opts = qtm::QtmOptions {
+                    residuals,
+                    retry: ms(reconnect_ms),
+                    silence: ms(silence_ms),
+                    keepalive: (keepalive_ms > 0).then(|| ms(keepalive_ms)),
+                };
                 qtm::stream(
                     &host,
                     port,
-                    residuals,
-                    std::time::Duration::from_millis(reconnect_ms),
+                    opts,
                     tx,
                     shutdown,
                     source_counters,

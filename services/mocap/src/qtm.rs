@@ -1,16 +1,26 @@
-//! A Qualisys Track Manager RT protocol client for 6DOF bodies (protocol 1.25, TCP, the
-//! little-endian port 22223), and [`FakeQtm`], a minimal server speaking the same subset.
+//! A Qualisys Track Manager RT protocol client for 6DOF bodies (protocol 1.25 down to 1.8, TCP,
+//! the little-endian port 22223), and [`FakeQtm`], a minimal server speaking the same subset.
 //!
-//! Session: read the welcome, `Version 1.25`, `GetParameters 6D` (XML with the body names in
-//! stream order), `StreamFrames AllFrames 6DRes` (or `6D` when residuals are not wanted); then
-//! data packets. Every packet is
-//! `<u32 size incl. header><u32 type>` little-endian; commands are NUL-terminated ASCII.
-//! A 6D(Res) component holds per body 3 f32 position (mm) and 9 f32 rotation (column-major),
-//! plus an f32 residual (mm) for 6DRes; a body QTM lost comes as NaN and becomes a gap.
-//! A malformed packet is counted and skipped; a broken connection is retried until shutdown.
+//! Session: read the welcome, `Version 1.25` (stepping down a minor version at a time to 1.8
+//! while QTM answers `Version NOT supported`: the 6D and 6DRes layouts read here are the same
+//! in all of them), `GetParameters 6D` (XML with the body names in stream order),
+//! `StreamFrames AllFrames 6DRes` (or `6D` when residuals are not wanted); then data packets.
+//! Every packet is `<u32 size incl. header><u32 type>` little-endian; commands are
+//! NUL-terminated ASCII. A 6D(Res) component holds per body 3 f32 position (mm) and 9 f32
+//! rotation (column-major), plus an f32 residual (mm) for 6DRes; a body QTM lost comes as NaN
+//! and becomes a gap.
+//!
+//! Faults: a malformed data packet is counted and skipped. A broken connection, a framing
+//! error, or a QTM that stays silent longer than [`QtmOptions::silence`] while it streams (a
+//! frozen host keeps the connection open) ends the session; the first reconnect after a
+//! session that streamed is immediate, later ones wait [`QtmOptions::retry`]. TCP keepalive
+//! ([`QtmOptions::keepalive`]) notices a host that is gone while QTM sends nothing (no capture
+//! running). A header that only makes sense big-endian says so ([`QtmError::ByteOrder`]).
 
 use crate::{BodyObservation, MocapCounters, SourceFrame, pose_from_rt};
 use dqdmp_dq::Udq;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use thiserror::Error;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -48,6 +58,16 @@ pub const MAX_PACKET: usize = 4 * 1024 * 1024;
 /// Orthonormality tolerance for f32 rotation matrices.
 pub const ROTATION_TOLERANCE: f64 = 1e-3;
 
+/// The newest protocol minor version asked for (1.25).
+pub const NEWEST_MINOR: u32 = 25;
+
+/// The oldest protocol minor version accepted (1.8): the first with the 6D/6DRes layouts and
+/// the `GetParameters 6D` XML this client reads.
+pub const OLDEST_MINOR: u32 = 8;
+
+/// QTM's big-endian RT port (the little-endian one is 22223).
+pub const BIG_ENDIAN_PORT: u16 = 22224;
+
 /// A protocol violation.
 #[derive(Debug, Error, PartialEq)]
 #[non_exhaustive]
@@ -55,6 +75,26 @@ pub enum QtmError {
     /// A size field that cannot be right.
     #[error("bad packet size {0}")]
     Size(u32),
+    /// A header that is wrong little-endian but a valid packet big-endian: the client is
+    /// talking to QTM's big-endian port.
+    #[error(
+        "bad packet size {size} (read little-endian); big-endian it is a {} byte packet of type {}: \
+         this looks like QTM's big-endian port ({BIG_ENDIAN_PORT}), use the little-endian port 22223",
+        .size.swap_bytes(),
+        .kind.swap_bytes()
+    )]
+    ByteOrder {
+        /// The size field as read (little-endian).
+        size: u32,
+        /// The type field as read (little-endian).
+        kind: u32,
+    },
+    /// Nothing arrived for longer than the silence timeout.
+    #[error("QTM silent for {0:?}")]
+    Silent(Duration),
+    /// QTM answered `Version NOT supported` to every version from 1.25 down to 1.8.
+    #[error("QTM supports no protocol version from 1.{NEWEST_MINOR} down to 1.{OLDEST_MINOR}")]
+    NoVersion,
     /// The data ended inside a structure.
     #[error("truncated {0}")]
     Truncated(&'static str),
@@ -107,11 +147,35 @@ pub async fn read_packet(s: &mut TcpStream) -> Result<(u32, Vec<u8>), QtmError> 
     let kind = u32::from_le_bytes([h[4], h[5], h[6], h[7]]);
     let len = size as usize;
     if !(8..=MAX_PACKET).contains(&len) {
-        return Err(QtmError::Size(size));
+        return Err(if looks_big_endian(size, kind) {
+            QtmError::ByteOrder { size, kind }
+        } else {
+            QtmError::Size(size)
+        });
     }
     let mut body = vec![0u8; len - 8];
     s.read_exact(&mut body).await?;
     Ok((kind, body))
+}
+
+/// Whether a header that is invalid little-endian is a plausible packet big-endian: a size in
+/// range and a known packet type.
+pub fn looks_big_endian(size: u32, kind: u32) -> bool {
+    (8..=MAX_PACKET).contains(&(size.swap_bytes() as usize)) && kind.swap_bytes() <= 10
+}
+
+/// Reads one packet, failing with [`QtmError::Silent`] when nothing complete arrives within
+/// `limit` (`None`: wait forever).
+async fn read_within(
+    s: &mut TcpStream,
+    limit: Option<Duration>,
+) -> Result<(u32, Vec<u8>), QtmError> {
+    match limit {
+        Some(d) => tokio::time::timeout(d, read_packet(s))
+            .await
+            .map_err(|_| QtmError::Silent(d))?,
+        None => read_packet(s).await,
+    }
 }
 
 /// The text of a string packet (up to the first NUL).
@@ -248,10 +312,14 @@ fn parse_6d(data: &[u8], with_residual: bool) -> Result<Vec<QtmBody>, QtmError> 
     Ok(out)
 }
 
-async fn command(s: &mut TcpStream, cmd: &str) -> Result<(u32, String), QtmError> {
+async fn command(
+    s: &mut TcpStream,
+    cmd: &str,
+    limit: Duration,
+) -> Result<(u32, String), QtmError> {
     s.write_all(&string_packet(kind::COMMAND, cmd)).await?;
     loop {
-        let (k, body) = read_packet(s).await?;
+        let (k, body) = read_within(s, Some(limit)).await?;
         match k {
             kind::EVENT => continue,
             kind::ERROR => return Err(QtmError::Server(packet_text(&body))),
@@ -269,29 +337,93 @@ pub fn stream_command(residuals: bool) -> &'static str {
     }
 }
 
+/// How the client talks to QTM.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QtmOptions {
+    /// Ask for residuals (`6DRes`) rather than plain `6D`.
+    pub residuals: bool,
+    /// Wait before a reconnect after a failure that followed another failure (or a session
+    /// that never streamed); the first reconnect after a session that streamed is immediate.
+    pub retry: Duration,
+    /// Longest silence accepted while QTM streams, and for a connect or a handshake reply.
+    pub silence: Duration,
+    /// TCP keepalive idle time (probes then every second, three lost probes end the
+    /// connection); `None` leaves keepalive off.
+    pub keepalive: Option<Duration>,
+}
+
+impl Default for QtmOptions {
+    fn default() -> Self {
+        Self {
+            residuals: true,
+            retry: Duration::from_secs(1),
+            silence: Duration::from_secs(1),
+            keepalive: Some(Duration::from_secs(2)),
+        }
+    }
+}
+
+/// Connects to QTM with `TCP_NODELAY` and the keepalive of `opts`, within `opts.silence`.
+pub async fn connect(addr: &str, opts: &QtmOptions) -> Result<TcpStream, QtmError> {
+    let s = tokio::time::timeout(opts.silence, TcpStream::connect(addr))
+        .await
+        .map_err(|_| QtmError::Silent(opts.silence))??;
+    s.set_nodelay(true)?;
+    if let Some(idle) = opts.keepalive {
+        let ka = socket2::TcpKeepalive::new()
+            .with_time(idle)
+            .with_interval(Duration::from_secs(1))
+            .with_retries(3);
+        socket2::SockRef::from(&s).set_tcp_keepalive(&ka)?;
+    }
+    Ok(s)
+}
+
+/// Whether a reply says QTM does not speak the version asked for.
+fn not_supported(reply: &str) -> bool {
+    reply.to_ascii_lowercase().contains("not supported")
+}
+
+/// Asks for protocol 1.25, then each older minor version down to 1.8 while QTM answers
+/// `Version NOT supported` (as a command reply or an error packet); returns the minor version
+/// QTM accepted.
+pub async fn negotiate_version(s: &mut TcpStream, limit: Duration) -> Result<u32, QtmError> {
+    for minor in (OLDEST_MINOR..=NEWEST_MINOR).rev() {
+        let cmd = format!("Version 1.{minor}");
+        match command(s, &cmd, limit).await {
+            Ok((_, reply)) if reply.starts_with("Version set to") => return Ok(minor),
+            Ok((_, reply)) if not_supported(&reply) => {}
+            Err(QtmError::Server(reply)) if not_supported(&reply) => {}
+            Ok((_, reply)) => {
+                return Err(QtmError::Unexpected {
+                    command: cmd,
+                    reply,
+                });
+            }
+            Err(e) => return Err(e),
+        }
+        tracing::debug!(minor, "QTM does not support protocol 1.{minor}; trying older");
+    }
+    Err(QtmError::NoVersion)
+}
+
 async fn session(
     addr: &str,
-    residuals: bool,
+    opts: &QtmOptions,
     tx: &mpsc::Sender<SourceFrame>,
     counters: &MocapCounters,
+    streamed: &AtomicBool,
 ) -> Result<(), QtmError> {
-    let mut s = TcpStream::connect(addr).await?;
-    s.set_nodelay(true)?;
-    let (k, welcome) = read_packet(&mut s).await?;
+    let mut s = connect(addr, opts).await?;
+    let (k, welcome) = read_within(&mut s, Some(opts.silence)).await?;
     if k != kind::COMMAND || !welcome.starts_with(b"QTM RT Interface connected") {
         return Err(QtmError::Unexpected {
             command: "<connect>".into(),
             reply: packet_text(&welcome),
         });
     }
-    let (_, v) = command(&mut s, "Version 1.25").await?;
-    if !v.starts_with("Version set to") {
-        return Err(QtmError::Unexpected {
-            command: "Version 1.25".into(),
-            reply: v,
-        });
-    }
-    let (k, xml) = command(&mut s, "GetParameters 6D").await?;
+    let minor = negotiate_version(&mut s, opts.silence).await?;
+    let (k, xml) = command(&mut s, "GetParameters 6D", opts.silence).await?;
     if k != kind::XML {
         return Err(QtmError::Unexpected {
             command: "GetParameters 6D".into(),
@@ -299,15 +431,21 @@ async fn session(
         });
     }
     let names = body_names(&xml)?;
-    tracing::info!(addr, bodies = ?names, "connected to QTM");
+    tracing::info!(addr, protocol = %format!("1.{minor}"), bodies = ?names, "connected to QTM");
     counters.connects.inc();
-    s.write_all(&string_packet(kind::COMMAND, stream_command(residuals)))
+    s.write_all(&string_packet(kind::COMMAND, stream_command(opts.residuals)))
         .await?;
+    // The silence timeout runs only while frames flow: before the first frame and after "no
+    // more data" QTM may rightly say nothing for hours (no capture running); keepalive covers
+    // a host that is gone then.
+    let mut flowing = false;
     loop {
-        let (k, body) = read_packet(&mut s).await?;
+        let (k, body) = read_within(&mut s, flowing.then_some(opts.silence)).await?;
         match k {
             kind::DATA => match parse_data(&body) {
                 Ok(f) => {
+                    flowing = true;
+                    streamed.store(true, Ordering::Relaxed);
                     let mut bodies = Vec::with_capacity(f.bodies.len());
                     for (i, b) in f.bodies.into_iter().enumerate() {
                         if b.invalid {
@@ -338,35 +476,56 @@ async fn session(
                 }
             },
             kind::ERROR => tracing::warn!(msg = packet_text(&body), "QTM error"),
-            kind::NO_MORE_DATA => tracing::info!("QTM: no more data"),
+            kind::NO_MORE_DATA => {
+                flowing = false;
+                tracing::info!("QTM: no more data");
+            }
             _ => {}
         }
     }
 }
 
-/// Streams from QTM at `host:port` into `tx`, reconnecting after `retry`, until shutdown or the
-/// receiver is gone.
+/// The wait before the next connection attempt: none after a session that streamed (a
+/// framing error or a frozen host costs one reconnect, not a retry interval), `retry` after
+/// a session that failed before streaming (QTM down, refusing, or speaking another protocol).
+pub fn reconnect_delay(session_streamed: bool, retry: Duration) -> Duration {
+    if session_streamed {
+        Duration::ZERO
+    } else {
+        retry
+    }
+}
+
+/// Streams from QTM at `host:port` into `tx`, reconnecting as [`reconnect_delay`] says, until
+/// shutdown or the receiver is gone.
 pub async fn stream(
     host: &str,
     port: u16,
-    residuals: bool,
-    retry: Duration,
+    opts: QtmOptions,
     tx: mpsc::Sender<SourceFrame>,
     shutdown: CancellationToken,
     counters: MocapCounters,
 ) {
     let addr = format!("{host}:{port}");
     while !tx.is_closed() {
-        tokio::select! {
+        let streamed = AtomicBool::new(false);
+        let wait = tokio::select! {
             () = shutdown.cancelled() => return,
-            r = session(&addr, residuals, &tx, &counters) => match r {
+            r = session(&addr, &opts, &tx, &counters, &streamed) => match r {
                 Ok(()) => return,
-                Err(e) => tracing::warn!(addr, error = %e, ?retry, "QTM connection lost; retrying"),
+                Err(e) => {
+                    let wait = reconnect_delay(streamed.load(Ordering::Relaxed), opts.retry);
+                    tracing::warn!(addr, error = %e, ?wait, "QTM connection lost; reconnecting");
+                    wait
+                }
             },
+        };
+        if wait.is_zero() {
+            continue;
         }
         tokio::select! {
             () = shutdown.cancelled() => return,
-            () = tokio::time::sleep(retry) => {}
+            () = tokio::time::sleep(wait) => {}
         }
     }
 }
@@ -435,11 +594,75 @@ pub struct FakeQtm {
     pub garbage_after: Option<(usize, Vec<u8>)>,
 }
 
+/// Faults a [`FakeQtm`] injects on its **first** connection only (later connections are
+/// served cleanly, so a client that recovers gets the whole stream again).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FakeFaults {
+    /// After this many frames, send nothing more but keep the connection open (a frozen QTM
+    /// host).
+    pub freeze_after: Option<usize>,
+    /// After this many frames, write a header whose size is below the header's own (a framing
+    /// error: the stream cannot be resynchronised), then keep streaming.
+    pub break_framing_after: Option<usize>,
+}
+
+/// How a [`FakeQtm`] differs from a current QTM on every connection.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FakeServer {
+    /// The newest protocol minor version it speaks (`Version 1.x` above it: `Version NOT
+    /// supported`); `None`: every version.
+    pub newest_minor: Option<u32>,
+    /// Writes every packet header big-endian (QTM's port 22224).
+    pub big_endian: bool,
+    /// Faults of the first connection.
+    pub faults: FakeFaults,
+}
+
+/// What a running [`FakeQtm`] saw.
+#[derive(Debug, Clone)]
+pub struct FakeHandle {
+    /// The bound port on 127.0.0.1.
+    pub port: u16,
+    /// Every command received, in order, over all connections.
+    pub commands: Arc<Mutex<Vec<String>>>,
+    /// Connections accepted.
+    pub connections: Arc<AtomicUsize>,
+}
+
+impl FakeHandle {
+    /// A copy of the commands received so far.
+    pub fn commands(&self) -> Vec<String> {
+        self.commands
+            .lock()
+            .map(|c| c.clone())
+            .unwrap_or_else(|e| e.into_inner().clone())
+    }
+
+    /// Connections accepted so far.
+    pub fn connections(&self) -> usize {
+        self.connections.load(Ordering::Relaxed)
+    }
+}
+
 impl FakeQtm {
     /// Binds `127.0.0.1:0` and serves until `shutdown`; returns the bound port.
     pub async fn spawn(self, shutdown: CancellationToken) -> std::io::Result<u16> {
+        Ok(self.spawn_with(FakeServer::default(), shutdown).await?.port)
+    }
+
+    /// As [`FakeQtm::spawn`], behaving as `server` says; returns what it sees.
+    pub async fn spawn_with(
+        self,
+        server: FakeServer,
+        shutdown: CancellationToken,
+    ) -> std::io::Result<FakeHandle> {
         let listener = TcpListener::bind("127.0.0.1:0").await?;
-        let port = listener.local_addr()?.port();
+        let handle = FakeHandle {
+            port: listener.local_addr()?.port(),
+            commands: Arc::default(),
+            connections: Arc::default(),
+        };
+        let seen = handle.clone();
         tokio::spawn(async move {
             loop {
                 let conn = tokio::select! {
@@ -447,34 +670,64 @@ impl FakeQtm {
                     c = listener.accept() => c,
                 };
                 let Ok((sock, _)) = conn else { continue };
+                let first = seen.connections.fetch_add(1, Ordering::Relaxed) == 0;
                 let me = self.clone();
+                let mut server = server.clone();
+                if !first {
+                    server.faults = FakeFaults::default();
+                }
                 let stop = shutdown.clone();
+                let seen = seen.clone();
                 tokio::spawn(async move {
                     tokio::select! {
                         () = stop.cancelled() => {}
-                        r = me.serve(sock) => if let Err(e) = r {
+                        r = me.serve(sock, &server, &seen) => if let Err(e) = r {
                             tracing::debug!(error = %e, "fake QTM client gone");
                         },
                     }
                 });
             }
         });
-        Ok(port)
+        Ok(handle)
     }
 
-    async fn serve(&self, mut s: TcpStream) -> Result<(), QtmError> {
+    async fn serve(
+        &self,
+        mut s: TcpStream,
+        server: &FakeServer,
+        seen: &FakeHandle,
+    ) -> Result<(), QtmError> {
         s.set_nodelay(true)?;
-        s.write_all(&string_packet(kind::COMMAND, "QTM RT Interface connected"))
-            .await?;
+        let order = |mut p: Vec<u8>| {
+            if server.big_endian {
+                p[0..4].reverse();
+                p[4..8].reverse();
+            }
+            p
+        };
+        s.write_all(&order(string_packet(
+            kind::COMMAND,
+            "QTM RT Interface connected",
+        )))
+        .await?;
         loop {
             let (_, body) = read_packet(&mut s).await?;
             let cmd = packet_text(&body);
+            if let Ok(mut c) = seen.commands.lock() {
+                c.push(cmd.clone());
+            }
             if let Some(v) = cmd.strip_prefix("Version ") {
-                s.write_all(&string_packet(
-                    kind::COMMAND,
-                    &format!("Version set to {v}"),
-                ))
-                .await?;
+                let minor = v
+                    .strip_prefix("1.")
+                    .and_then(|m| m.parse::<u32>().ok())
+                    .unwrap_or(u32::MAX);
+                let reply = if server.newest_minor.is_some_and(|n| minor > n) {
+                    "Version NOT supported".to_owned()
+                } else {
+                    format!("Version set to {v}")
+                };
+                s.write_all(&order(string_packet(kind::COMMAND, &reply)))
+                    .await?;
             } else if cmd == "GetParameters 6D" {
                 let bodies: String = self
                     .names
@@ -485,16 +738,25 @@ impl FakeQtm {
                     "<QTM_Parameters_Ver_1.25><The_6D><Bodies>{}</Bodies>{bodies}</The_6D></QTM_Parameters_Ver_1.25>",
                     self.names.len()
                 );
-                s.write_all(&string_packet(kind::XML, &xml)).await?;
+                s.write_all(&order(string_packet(kind::XML, &xml))).await?;
             } else if cmd.starts_with("StreamFrames") {
                 // Answer in the component the client asked for (6DRes or 6D).
                 let residuals = cmd.split_whitespace().any(|w| w == "6DRes");
                 let start = tokio::time::Instant::now();
                 for (k, f) in self.frames.iter().enumerate() {
+                    if server.faults.freeze_after == Some(k) {
+                        // Frozen: the connection stays open, nothing more comes; wait for the
+                        // client to give up (its close ends the read).
+                        while read_packet(&mut s).await.is_ok() {}
+                        return Ok(());
+                    }
+                    if server.faults.break_framing_after == Some(k) {
+                        s.write_all(&[3, 0, 0, 0, 3, 0, 0, 0]).await?;
+                    }
                     let due = Duration::from_secs_f64(k as f64 / self.rate_hz);
                     tokio::time::sleep_until(start + due).await;
                     let ts = (k as f64 / self.rate_hz * 1e6) as i64;
-                    s.write_all(&data_packet_with(ts, k as u32, f, residuals))
+                    s.write_all(&order(data_packet_with(ts, k as u32, f, residuals)))
                         .await?;
                     if let Some((n, g)) = &self.garbage_after
                         && *n == k + 1
@@ -502,9 +764,9 @@ impl FakeQtm {
                         s.write_all(g).await?;
                     }
                 }
-                s.write_all(&packet(kind::NO_MORE_DATA, &[])).await?;
+                s.write_all(&order(packet(kind::NO_MORE_DATA, &[]))).await?;
             } else {
-                s.write_all(&string_packet(kind::ERROR, "Parse error"))
+                s.write_all(&order(string_packet(kind::ERROR, "Parse error")))
                     .await?;
             }
         }
