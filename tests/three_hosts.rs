@@ -1,0 +1,899 @@
+//! Three hosts in network namespaces, the layout of `deploy/README.md`: `tracker` runs
+//! `dqdmp mocap`, `robot` runs `dqdmp arm` and `dqdmp filter`, `server` runs `dqdmp router`,
+//! `dqdmp skills` and `dqdmp gateway`. Each host is a namespace with one veth onto a bridge
+//! that lives in a namespace of its own; addresses come only from the documentation range
+//! 198.51.100.0/24 and exist only inside those namespaces. Everything made here is removed by
+//! a guard's `Drop`, also when an assertion fails (names carry the test's pid, so runs never
+//! collide; namespaces of runs that died by a signal are removed by the next run).
+//!
+//! Over HTTP from the server host (curl inside its namespace) a bimanual skill is uploaded,
+//! learned and executed; a teleoperation run streams mocap → filter → arm across the hosts.
+//! Faults, each printing its figures: kill -9 of the router mid-execution then a restart, and
+//! the robot host's link down for 2 s. A probe (this test binary again, run inside the robot
+//! namespace, see [`netns_probe`]) records every arm state the arm publishes, straight from
+//! the arm's own listener so the router's death does not blind it.
+//!
+//! Needs root (namespaces); where `ip netns add` is not permitted every test here prints one
+//! line saying so and passes. `three_hosts_secure_layout` runs the skill and teleoperation
+//! part over the TLS + access control files of `deploy/secure/make-certs.sh` (`Layout::Secure`:
+//! the one parameter that switches the hosts' Zenoh flags to their roles' files).
+
+#![allow(clippy::unwrap_used)]
+
+use serde_json::{Value, json};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const BIN: &str = env!("CARGO_BIN_EXE_dqdmp");
+/// Bound on any wait; the runs below take seconds.
+const LONG: Duration = Duration::from_secs(90);
+const ROUTER_PORT: u16 = 7447;
+/// The arm's own Zenoh listener on the robot host's loopback (the probe's way in).
+const ARM_PORT: u16 = 7450;
+const HTTP: &str = "127.0.0.1:8080";
+const HOSTS: [(&str, u8); 3] = [("tracker", 11), ("robot", 12), ("server", 13)];
+const PREFIX: &str = "dqdmp-h";
+
+/// Which Zenoh layout the hosts use.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Layout {
+    /// Plain TCP endpoints, no authentication.
+    Plain,
+    /// `deploy/secure/`: mutual TLS and access control by certificate.
+    Secure,
+}
+
+fn addr(host: &str) -> String {
+    let last = HOSTS.iter().find(|h| h.0 == host).unwrap().1;
+    format!("198.51.100.{last}")
+}
+
+fn run(cmd: &mut Command) -> Result<String, String> {
+    let o = cmd.output().map_err(|e| format!("{cmd:?}: {e}"))?;
+    if o.status.success() {
+        Ok(String::from_utf8_lossy(&o.stdout).into_owned())
+    } else {
+        Err(format!(
+            "{cmd:?}: {}",
+            String::from_utf8_lossy(&o.stderr).trim()
+        ))
+    }
+}
+
+fn ip(args: &[&str]) -> Result<String, String> {
+    run(Command::new("ip").args(args))
+}
+
+fn pid_alive(pid: &str) -> bool {
+    Path::new("/proc").join(pid).exists()
+}
+
+/// The namespaces of one run; deleting them deletes every link and address made inside.
+struct Net {
+    tag: String,
+    made: Vec<String>,
+    dir: tempfile::TempDir,
+    layout: Layout,
+}
+
+impl Drop for Net {
+    fn drop(&mut self) {
+        for ns in self.made.iter().rev() {
+            if let Err(e) = ip(&["netns", "del", ns]) {
+                eprintln!("cleanup: {e}");
+            }
+        }
+    }
+}
+
+impl Net {
+    /// Makes the bridge and the three hosts, or `Ok(None)` where namespaces are not permitted.
+    fn create(test: &str, layout: Layout) -> Result<Option<Net>, String> {
+        // Namespaces of earlier runs that were killed (no Drop ran): their pid is gone.
+        if let Ok(list) = ip(&["netns", "list"]) {
+            for name in list.lines().filter_map(|l| l.split_whitespace().next()) {
+                if let Some(rest) = name.strip_prefix(PREFIX)
+                    && let Some(pid) = rest.split('-').next()
+                    && !pid_alive(pid)
+                {
+                    let _ = ip(&["netns", "del", name]);
+                }
+            }
+        }
+        let tag = format!("{PREFIX}{}-{test}", std::process::id());
+        let mut net = Net {
+            tag,
+            made: Vec::new(),
+            dir: tempfile::tempdir().map_err(|e| e.to_string())?,
+            layout,
+        };
+        let bridge = net.ns("br");
+        if let Err(e) = ip(&["netns", "add", &bridge]) {
+            println!("skipped {test}: network namespaces not permitted here ({e})");
+            return Ok(None);
+        }
+        net.made.push(bridge.clone());
+        ip(&["-n", &bridge, "link", "set", "lo", "up"])?;
+        ip(&["-n", &bridge, "link", "add", "br0", "type", "bridge"])?;
+        ip(&["-n", &bridge, "link", "set", "br0", "up"])?;
+        for (host, _) in HOSTS {
+            let ns = net.ns(host);
+            ip(&["netns", "add", &ns])?;
+            net.made.push(ns.clone());
+            let side = format!("v-{host}");
+            ip(&[
+                "-n", &bridge, "link", "add", &side, "type", "veth", "peer", "name", "eth0",
+                "netns", &ns,
+            ])?;
+            ip(&["-n", &bridge, "link", "set", &side, "master", "br0", "up"])?;
+            ip(&["-n", &ns, "link", "set", "lo", "up"])?;
+            ip(&[
+                "-n",
+                &ns,
+                "addr",
+                "add",
+                &format!("{}/24", addr(host)),
+                "dev",
+                "eth0",
+            ])?;
+            ip(&["-n", &ns, "link", "set", "eth0", "up"])?;
+        }
+        if layout == Layout::Secure {
+            let script = concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../../deploy/secure/make-certs.sh"
+            );
+            let ep = format!("tls/{}:{ROUTER_PORT}", addr("server"));
+            run(Command::new("bash").arg(script).arg(net.certs()).args([
+                "--listen", &ep, "--connect", &ep,
+            ]))?;
+        }
+        Ok(Some(net))
+    }
+
+    fn ns(&self, host: &str) -> String {
+        format!("{}-{host}", self.tag)
+    }
+
+    fn certs(&self) -> PathBuf {
+        self.dir.path().join("certs")
+    }
+
+    /// The robot host's link to the bridge, down or up.
+    fn link(&self, host: &str, up: bool) {
+        let side = format!("v-{host}");
+        let state = if up { "up" } else { "down" };
+        ip(&["-n", &self.ns("br"), "link", "set", &side, state]).unwrap();
+    }
+
+    /// The Zenoh flags of a service of `role` (`router`, `mocap`, `robot`, `server`).
+    fn zenoh_args(&self, role: &str) -> Vec<String> {
+        let router = format!("{}:{ROUTER_PORT}", addr("server"));
+        match self.layout {
+            Layout::Plain if role == "router" => vec!["--listen".into(), format!("tcp/{router}")],
+            // The files of deploy/hosts/ name the router already.
+            Layout::Plain => Vec::new(),
+            Layout::Secure => {
+                let file = self.certs().join(format!("{role}.json5"));
+                let mut v = vec!["--zenoh-config".into(), file.display().to_string()];
+                if role != "router" {
+                    v.extend(["--connect".into(), format!("tls/{router}")]);
+                }
+                v
+            }
+        }
+    }
+
+    /// `dqdmp ARGS` inside `host`'s namespace, its log beside the others.
+    fn spawn(&self, host: &str, name: &str, args: &[String]) -> Proc {
+        let log = self.dir.path().join(format!("{name}.log"));
+        let mut cmd = Command::new("ip");
+        cmd.args(["netns", "exec", &self.ns(host), BIN])
+            .args(args)
+            .env("RUST_LOG", "warn")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(
+                std::fs::OpenOptions::new()
+                    .create(true)
+                    .append(true)
+                    .open(&log)
+                    .unwrap(),
+            );
+        let child = cmd.spawn().unwrap();
+        Proc {
+            child: Some(child),
+            log,
+            cmd,
+        }
+    }
+
+    /// One HTTP request from the server host (curl in its namespace): status and JSON body.
+    fn http(&self, method: &str, path: &str, body: Option<&Value>) -> (u16, Value) {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", &self.ns("server"), "curl", "-sS", "-m", "60"])
+            .args(["-X", method, "-H", "Content-Type: application/json"])
+            .args(["-w", "\n%{http_code}"]);
+        if body.is_some() {
+            c.args(["--data-binary", "@-"]);
+        }
+        c.arg(format!("http://{HTTP}{path}"))
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null());
+        let mut child = c.spawn().unwrap();
+        let mut stdin = child.stdin.take().unwrap();
+        if let Some(b) = body {
+            stdin.write_all(b.to_string().as_bytes()).unwrap();
+        }
+        drop(stdin);
+        let out = child.wait_with_output().unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        let (json, code) = text.rsplit_once('\n').unwrap_or(("", &text));
+        (
+            code.trim().parse().unwrap_or(0),
+            serde_json::from_str(json).unwrap_or(Value::Null),
+        )
+    }
+
+    /// Waits until the gateway's health lists every service of the three hosts.
+    fn wait_services(&self) {
+        let want = ["mocap", "arm", "filter", "skills", "gateway"];
+        let t0 = Instant::now();
+        loop {
+            let (s, v) = self.http("GET", "/v1/health", None);
+            let seen: Vec<&str> = v["services"]
+                .as_array()
+                .map(|a| a.iter().filter_map(|x| x["service"].as_str()).collect())
+                .unwrap_or_default();
+            if s == 200 && want.iter().all(|w| seen.contains(w)) {
+                return;
+            }
+            assert!(t0.elapsed() < LONG, "services seen through the gateway: {seen:?}");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+
+    /// Waits until the arms answer through the gateway with a state each.
+    fn wait_arms(&self) -> Value {
+        let t0 = Instant::now();
+        loop {
+            let (s, v) = self.http("GET", "/v1/arms", None);
+            if s == 200
+                && v["arms"].as_array().is_some_and(|a| {
+                    a.len() == 2 && a.iter().all(|x| !x["state"].is_null())
+                })
+            {
+                return v;
+            }
+            assert!(t0.elapsed() < LONG, "arms not seen through the gateway: {s} {v}");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+
+    /// Where the probe connects: the arm's own listener (plain), else through the router
+    /// with the viewer's certificate (which may read arm states).
+    fn probe_connect(&self) -> String {
+        match self.layout {
+            Layout::Plain => format!("tcp/127.0.0.1:{ARM_PORT}"),
+            Layout::Secure => format!("file:{}", self.certs().join("viewer.json5").display()),
+        }
+    }
+
+    /// Starts the probe inside the robot namespace for `seconds`, recording arm states.
+    fn probe(&self, seconds: f64) -> Probe {
+        let out = self.dir.path().join("probe.tsv");
+        let exe = std::env::current_exe().unwrap();
+        let child = Command::new("ip")
+            .args(["netns", "exec", &self.ns("robot")])
+            .arg(exe)
+            .args(["--exact", "netns_probe", "--nocapture", "--test-threads", "1"])
+            .env("DQDMP_NETNS_PROBE", self.probe_connect())
+            .env("DQDMP_NETNS_PROBE_OUT", &out)
+            .env("DQDMP_NETNS_PROBE_SECONDS", seconds.to_string())
+            .stdout(Stdio::null())
+            .spawn()
+            .unwrap();
+        let t0 = Instant::now();
+        // The probe writes a first line once it is subscribed.
+        while std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0) == 0 {
+            assert!(t0.elapsed() < LONG, "probe did not start");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        Probe { child, out }
+    }
+}
+
+/// A `dqdmp` process in a namespace (`ip netns exec` execs it, so its pid is the service's).
+struct Proc {
+    child: Option<Child>,
+    log: PathBuf,
+    cmd: Command,
+}
+
+impl Proc {
+    /// SIGKILL: no shutdown handler runs.
+    fn kill9(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+
+    /// Starts the same command again.
+    fn restart(&mut self) {
+        self.kill9();
+        self.child = Some(self.cmd.spawn().unwrap());
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        self.kill9();
+        if std::thread::panicking() {
+            let text = std::fs::read_to_string(&self.log).unwrap_or_default();
+            eprintln!("--- {} (last lines)", self.log.display());
+            let tail: Vec<&str> = text.lines().rev().take(20).collect();
+            for l in tail.iter().rev() {
+                eprintln!("{l}");
+            }
+        }
+    }
+}
+
+struct Probe {
+    child: Child,
+    out: PathBuf,
+}
+
+/// One arm state as the probe wrote it.
+#[derive(Debug, Clone)]
+struct Sample {
+    arm: String,
+    sequence: u64,
+    time_ns: u64,
+    status: String,
+    owner: String,
+    stream_sequence: Option<u64>,
+    received: u64,
+    refused: u64,
+    dq: [f64; 7],
+}
+
+impl Probe {
+    fn finish(mut self) -> Vec<Sample> {
+        let t0 = Instant::now();
+        while self.child.try_wait().unwrap().is_none() {
+            assert!(t0.elapsed() < LONG, "probe did not end");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        std::fs::read_to_string(&self.out)
+            .unwrap()
+            .lines()
+            .skip(1)
+            .filter_map(|l| {
+                let f: Vec<&str> = l.split('\t').collect();
+                (f.len() == 15).then(|| Sample {
+                    arm: f[0].into(),
+                    sequence: f[1].parse().unwrap(),
+                    time_ns: f[2].parse().unwrap(),
+                    status: f[3].into(),
+                    owner: f[4].into(),
+                    stream_sequence: f[5].parse().ok(),
+                    received: f[6].parse().unwrap(),
+                    refused: f[7].parse().unwrap(),
+                    dq: std::array::from_fn(|i| f[8 + i].parse().unwrap()),
+                })
+            })
+            .collect()
+    }
+}
+
+/// How `arm` came to rest after `after_ns`: the largest per-tick change of any joint
+/// velocity (rad/s) between consecutive states up to rest (states the probe missed are not
+/// bridged: only neighbours count), the ticks from the first state after `after_ns` to the
+/// first at rest (every |dq| < 1e-3 rad/s), the statuses seen on the way.
+fn braking(samples: &[Sample], arm: &str, after_ns: u64) -> (f64, u64, Vec<String>) {
+    let mine: Vec<&Sample> = samples
+        .iter()
+        .filter(|s| s.arm == arm && s.time_ns >= after_ns)
+        .collect();
+    let rest = mine
+        .iter()
+        .position(|s| s.dq.iter().all(|v| v.abs() < 1e-3))
+        .unwrap_or_else(|| panic!("{arm} never came to rest ({} states)", mine.len()));
+    let stop = &mine[..=rest];
+    let mut worst = 0f64;
+    for w in stop.windows(2) {
+        if w[1].sequence == w[0].sequence + 1 {
+            for j in 0..7 {
+                worst = worst.max((w[1].dq[j] - w[0].dq[j]).abs());
+            }
+        }
+    }
+    let mut statuses: Vec<String> = stop.iter().map(|s| s.status.clone()).collect();
+    statuses.dedup();
+    (worst, stop[rest].sequence - stop[0].sequence, statuses)
+}
+
+/// How much a counter grew over a series, across resets (a stream's statistics start again
+/// with each lease).
+fn grown(values: impl Iterator<Item = u64>) -> u64 {
+    let mut prev: Option<u64> = None;
+    let mut sum = 0;
+    for v in values {
+        if let Some(p) = prev {
+            sum += if v >= p { v - p } else { v };
+        }
+        prev = Some(v);
+    }
+    sum
+}
+
+fn unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64
+}
+
+/// The whole system on three hosts.
+struct System {
+    router: Proc,
+    _arm: Proc,
+    filter: Proc,
+    _mocap: Proc,
+    _skills: Proc,
+    _gateway: Proc,
+}
+
+fn deploy(name: &str) -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../deploy/hosts")).join(name)
+}
+
+/// The tracker's file of `deploy/hosts/` with the synthetic two-hand motion in place of QTM
+/// (bodies `left` and `right` under the same wire names).
+fn tracker_config(net: &Net) -> PathBuf {
+    let text = std::fs::read_to_string(deploy("tracker.toml")).unwrap();
+    let source = text
+        .lines()
+        .find(|l| l.starts_with("source = "))
+        .unwrap()
+        .to_owned();
+    let text = text
+        .replace(&source, r#"source = { kind = "synthetic", motion = "scissors" }"#)
+        .replace(r#""Right Wrist""#, "right")
+        .replace(r#""Left Wrist""#, "left");
+    let path = net.dir.path().join("tracker.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// Starts the system on the three hosts with the files of `deploy/hosts/` (in the secure
+/// layout, the role's Zenoh file and its `tls/` endpoint override their `[session]`).
+fn start(net: &Net) -> System {
+    let mut router_args = vec!["router".to_owned()];
+    router_args.extend(net.zenoh_args("router"));
+    let router = net.spawn("server", "router", &router_args);
+    let t0 = Instant::now();
+    // Services that find no router at start give up on it; wait until it listens.
+    while Command::new("ip")
+        .args(["netns", "exec", &net.ns("server"), "bash", "-c"])
+        .arg(format!("exec 3<>/dev/tcp/{}/{ROUTER_PORT}", addr("server")))
+        .stderr(Stdio::null())
+        .status()
+        .map(|s| !s.success())
+        .unwrap_or(true)
+    {
+        assert!(t0.elapsed() < LONG, "router did not listen");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let args = |cmd: &str, role: &str, file: &Path, extra: &[&str]| {
+        let mut v = vec![cmd.to_owned(), "--config".into(), file.display().to_string()];
+        v.extend(net.zenoh_args(role));
+        v.extend(extra.iter().map(|s| (*s).to_owned()));
+        v
+    };
+    let robot = deploy("robot.toml");
+    let server = deploy("server.toml");
+    // Plain layout: the arm also listens on its host's loopback for the probe (as a peer it
+    // keeps its router link as the clients do).
+    let arm_listen = format!("tcp/127.0.0.1:{ARM_PORT}");
+    let arm_extra: &[&str] = match net.layout {
+        Layout::Plain => &["--mode", "peer", "--listen", &arm_listen],
+        Layout::Secure => &[],
+    };
+    let arm = net.spawn("robot", "arm", &args("arm", "robot", &robot, arm_extra));
+    let filter = net.spawn("robot", "filter", &args("filter", "robot", &robot, &[]));
+    let mocap = net.spawn(
+        "tracker",
+        "mocap",
+        &args("mocap", "mocap", &tracker_config(net), &[]),
+    );
+    let data = net.dir.path().join("data");
+    let skills = net.spawn(
+        "server",
+        "skills",
+        &args("skills", "server", &server, &["--data-dir", data.to_str().unwrap()]),
+    );
+    let gateway = net.spawn(
+        "server",
+        "gateway",
+        &args("gateway", "server", &server, &["--http-addr", HTTP]),
+    );
+    System {
+        router,
+        _arm: arm,
+        filter,
+        _mocap: mocap,
+        _skills: skills,
+        _gateway: gateway,
+    }
+}
+
+fn csv(samples: &[dqdmp_dmp::io::Sample]) -> String {
+    let mut buf = Vec::new();
+    dqdmp_dmp::io::write_csv(&mut buf, samples).unwrap();
+    String::from_utf8(buf).unwrap()
+}
+
+fn translation(arms: &Value, arm: &str) -> dqdmp_dq::nalgebra::Vector3<f64> {
+    let a = arms["arms"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|a| a["arm"] == arm)
+        .unwrap();
+    let t: Vec<f64> = serde_json::from_value(a["state"]["pose"]["translation"].clone()).unwrap();
+    dqdmp_dq::nalgebra::Vector3::new(t[0], t[1], t[2])
+}
+
+/// Uploads a bimanual foam demonstration of `seconds` starting at the arms and learns it as
+/// `foam`.
+fn learn_foam(net: &Net, seconds: f64) {
+    net.wait_services();
+    let arms = net.wait_arms();
+    let (l, r) = (translation(&arms, "left"), translation(&arms, "right"));
+    let foam = dqdmp_skills::synthetic::Foam {
+        centre: 0.5 * (l + r),
+        width: (l - r).norm(),
+        duration: seconds,
+        ..Default::default()
+    };
+    let (left, right) = foam.sample(100.0, 0.0, 0.0, 1);
+    let body = json!({"name": "foam", "arms": {"left": {"format": "csv", "data": csv(&left)}, "right": {"format": "csv", "data": csv(&right)}}});
+    let (s, d) = net.http("POST", "/v1/demonstrations", Some(&body));
+    assert_eq!(s, 201, "{d}");
+    let (s, k) = net.http(
+        "POST",
+        "/v1/skills",
+        Some(&json!({"name": "foam", "demonstration": d["id"], "method": "coupled", "basis": 40})),
+    );
+    assert_eq!(s, 201, "{k}");
+}
+
+/// Posts an execution of `foam`; its id once accepted (202), or the refusal.
+fn execute(net: &Net) -> Result<String, (u16, Value)> {
+    let (s, e) = net.http(
+        "POST",
+        "/v1/skills/foam/executions",
+        Some(&json!({"tau": "auto", "start": "current"})),
+    );
+    if s == 202 {
+        Ok(e["id"].as_str().unwrap().to_owned())
+    } else {
+        Err((s, e))
+    }
+}
+
+fn execution(net: &Net, id: &str) -> Value {
+    net.http("GET", &format!("/v1/executions/{id}"), None).1
+}
+
+fn wait_done(net: &Net, id: &str) -> Value {
+    let t0 = Instant::now();
+    loop {
+        let st = execution(net, id);
+        if st["state"]
+            .as_str()
+            .is_some_and(|s| !["pending", "running"].contains(&s))
+        {
+            return st;
+        }
+        assert!(t0.elapsed() < LONG, "execution {id} did not finish: {st}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+fn wait_running(net: &Net, id: &str, progress: f64) {
+    let t0 = Instant::now();
+    loop {
+        let st = execution(net, id);
+        if st["state"] == "running" && st["progress"].as_f64().unwrap_or(0.0) >= progress {
+            return;
+        }
+        assert!(
+            st["state"] == "pending" || st["state"] == "running",
+            "execution {id} ended early: {st}"
+        );
+        assert!(t0.elapsed() < LONG, "execution {id} not running: {st}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// A finished execution succeeded and its planned commands reached each arm across the hosts
+/// (counts of the arm's own stream statistics, in the report): all but a few, which the arm
+/// bridged; returns `(commands, [(arm, received, late, bridged)])`.
+fn assert_delivered(done: &Value) -> (u64, Vec<(String, u64, u64, u64)>) {
+    assert_eq!(done["state"], "succeeded", "{done}");
+    let report = &done["report"];
+    let n = report["commands"].as_u64().unwrap();
+    assert!(n > 1000, "{report}");
+    let mut out = Vec::new();
+    for arm in ["left", "right"] {
+        let stream = &report["arms"][arm]["stream"];
+        let count = |k: &str| stream[k].as_u64().unwrap();
+        let (received, late, bridged) = (count("received"), count("late"), count("bridged_ticks"));
+        assert!(received + late <= n, "{arm}: {stream}");
+        assert!(20 * (received + late) >= 19 * n, "{arm}: {stream}");
+        assert!(count("executed") + bridged <= n, "{arm}: {stream}");
+        assert!(report["arms"][arm]["error"].is_null(), "{report}");
+        out.push((arm.to_owned(), received, late, bridged));
+    }
+    (n, out)
+}
+
+/// Retries an execution until one is accepted; the time from `since`.
+fn accepted_after(net: &Net, since: Instant) -> (String, Duration, usize) {
+    let mut refused = 0;
+    loop {
+        match execute(net) {
+            Ok(id) => return (id, since.elapsed(), refused),
+            Err(_) => refused += 1,
+        }
+        assert!(since.elapsed() < LONG, "no execution accepted");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// One three-host system at a time: the machine has few cores and 1 kHz streams to keep.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+#[test]
+fn three_hosts_bimanual_skill_over_http_and_teleoperation() {
+    let _one = serial();
+    if let Some(net) = Net::create("plain", Layout::Plain).unwrap() {
+        skill_and_teleoperation(&net);
+    }
+}
+
+/// The same over the secure layout (`make-certs.sh` needs openssl).
+#[test]
+fn three_hosts_secure_layout() {
+    if !Command::new("openssl")
+        .arg("version")
+        .output()
+        .is_ok_and(|o| o.status.success())
+    {
+        println!("skipped three_hosts_secure_layout: openssl not found (make-certs.sh needs it)");
+        return;
+    }
+    let _one = serial();
+    if let Some(net) = Net::create("tls", Layout::Secure).unwrap() {
+        skill_and_teleoperation(&net);
+    }
+}
+
+fn skill_and_teleoperation(net: &Net) {
+    let mut sys = start(net);
+    learn_foam(net, 3.0);
+    let id = execute(net).unwrap();
+    let (n, arms) = assert_delivered(&wait_done(net, &id));
+    println!(
+        "three hosts ({:?}): bimanual execution {id} succeeded, {n} commands per arm over the router; \
+         (arm, received, late, bridged ticks): {arms:?}",
+        net.layout
+    );
+
+    // Teleoperation: the filter on the robot host takes both leases and streams what the
+    // tracker sends. It anchors at the arms' poses when it takes the leases, so it starts once
+    // the arms have run out the execution and rest (an arm still braking moves away from the
+    // anchor and refuses the first command as `start_pose_invalid`).
+    let t0 = Instant::now();
+    while !net.wait_arms()["arms"].as_array().unwrap().iter().all(|a| {
+        let st = &a["state"];
+        st["status"] == "idle"
+            && st["owner"].is_null()
+            && st["dq"]
+                .as_array()
+                .is_some_and(|dq| dq.iter().all(|v| v.as_f64().is_some_and(|v| v.abs() < 1e-4)))
+    }) {
+        assert!(t0.elapsed() < LONG, "the arms did not come to rest after the execution");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    sys.filter.kill9();
+    let mut cmd_args = vec![
+        "filter".to_owned(),
+        "--config".into(),
+        deploy("robot.toml").display().to_string(),
+    ];
+    cmd_args.extend(net.zenoh_args("robot"));
+    cmd_args.push("--teleop".into());
+    sys.filter = net.spawn("robot", "filter-teleop", &cmd_args);
+    let t0 = Instant::now();
+    while !net.wait_arms()["arms"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|a| a["state"]["owner"].as_str().is_some_and(|o| o.starts_with("teleop/")))
+    {
+        assert!(t0.elapsed() < LONG, "teleoperation did not take the leases");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let probe = net.probe(3.0);
+    let samples = probe.finish();
+    for arm in ["left", "right"] {
+        let mine: Vec<&Sample> = samples.iter().filter(|s| s.arm == arm).collect();
+        assert!(mine.len() > 1000, "{arm}: {} states in 3 s", mine.len());
+        let (first, last) = (mine[0], mine[mine.len() - 1]);
+        let leased = mine.iter().filter(|s| s.owner.starts_with("teleop/")).count();
+        assert!(leased > 0, "{arm}: teleoperation never held the lease");
+        let stream_max = mine.iter().filter_map(|s| s.stream_sequence).max();
+        // Every command that reaches the arm is counted, accepted (`received`) or refused:
+        // what arrives is the tracker's motion through the filter, across the three hosts.
+        let received = grown(mine.iter().map(|s| s.received));
+        let refused = grown(mine.iter().map(|s| s.refused));
+        let ticks = last.sequence - first.sequence;
+        assert!(
+            received + refused > ticks / 2,
+            "{arm}: {received} + {refused} commands reached the arm in {ticks} ticks"
+        );
+        let following = mine.iter().filter(|s| s.status == "following").count();
+        let mut statuses: Vec<&str> = mine.iter().map(|s| s.status.as_str()).collect();
+        statuses.dedup();
+        println!(
+            "teleoperation {arm}: {received} commands accepted and {refused} refused by the arm in {ticks} ticks; \
+             {following} of {} states following, {leased} under the teleoperation lease, last stream sequence {stream_max:?}; \
+             statuses {statuses:?}",
+            mine.len()
+        );
+    }
+}
+
+#[test]
+fn three_hosts_router_kill_and_link_cut() {
+    let _one = serial();
+    // Plain TCP: the probe reads the arm at its own listener while the router is down.
+    let Some(net) = Net::create("fault", Layout::Plain).unwrap() else {
+        return;
+    };
+    let mut sys = start(&net);
+    learn_foam(&net, 6.0);
+
+    // kill -9 of the router mid-execution, restart after 1 s.
+    let id = execute(&net).unwrap();
+    wait_running(&net, &id, 0.2);
+    let probe = net.probe(4.0);
+    let killed_ns = unix_ns();
+    sys.router.kill9();
+    std::thread::sleep(Duration::from_secs(1));
+    sys.router.restart();
+    let restarted = Instant::now();
+    let (next, reconnect, refused) = accepted_after(&net, restarted);
+    let samples = probe.finish();
+    let old = wait_done(&net, &id);
+    assert_eq!(old["state"], "failed", "{old}");
+    let reason = old["message"].as_str().unwrap_or("");
+    assert!(!reason.is_empty(), "{old}");
+    for arm in ["left", "right"] {
+        let (step, ticks, statuses) = braking(&samples, arm, killed_ns);
+        println!(
+            "router kill -9, {arm}: at rest {ticks} ticks after the kill, largest per-tick joint velocity change {step:.5} rad/s; statuses {statuses:?}"
+        );
+    }
+    println!(
+        "router kill -9: restart -> next execution accepted {:.0} ms ({refused} refused); the interrupted one failed: {reason}",
+        reconnect.as_secs_f64() * 1e3
+    );
+    assert_delivered(&wait_done(&net, &next));
+
+    // The robot host cut off for 2 s mid-execution.
+    let id = execute(&net).unwrap();
+    wait_running(&net, &id, 0.2);
+    let probe = net.probe(4.0);
+    let cut_ns = unix_ns();
+    net.link("robot", false);
+    std::thread::sleep(Duration::from_secs(2));
+    net.link("robot", true);
+    let up = Instant::now();
+    let (next, reconnect, refused) = accepted_after(&net, up);
+    let samples = probe.finish();
+    let old = wait_done(&net, &id);
+    assert_eq!(old["state"], "failed", "{old}");
+    let reason = old["message"].as_str().unwrap_or("");
+    assert!(!reason.is_empty(), "{old}");
+    for arm in ["left", "right"] {
+        let (step, ticks, statuses) = braking(&samples, arm, cut_ns);
+        println!(
+            "robot link down 2 s, {arm}: at rest {ticks} ticks after the cut, largest per-tick joint velocity change {step:.5} rad/s; statuses {statuses:?}"
+        );
+    }
+    println!(
+        "robot link down 2 s: link up -> next execution accepted {:.0} ms ({refused} refused); the interrupted one failed: {reason}",
+        reconnect.as_secs_f64() * 1e3
+    );
+    assert_delivered(&wait_done(&net, &next));
+}
+
+/// Not a test of its own: [`Net::probe`] runs this binary with `--exact netns_probe` inside
+/// the robot namespace. It subscribes to both arms' states at the arm's own listener and
+/// writes one line per state until its time is up.
+#[test]
+fn netns_probe() {
+    let Ok(connect) = std::env::var("DQDMP_NETNS_PROBE") else {
+        println!("netns_probe: nothing to do on its own (three_hosts runs it inside a namespace)");
+        return;
+    };
+    let out = PathBuf::from(std::env::var("DQDMP_NETNS_PROBE_OUT").unwrap());
+    let seconds: f64 = std::env::var("DQDMP_NETNS_PROBE_SECONDS")
+        .unwrap()
+        .parse()
+        .unwrap();
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    rt.block_on(async {
+        let config = match connect.strip_prefix("file:") {
+            Some(file) => zenoh::Config::from_file(file).unwrap(),
+            None => {
+                let mut c = zenoh::Config::default();
+                c.insert_json5("mode", "\"client\"").unwrap();
+                c.insert_json5("connect/endpoints", &format!("[\"{connect}\"]"))
+                    .unwrap();
+                c.insert_json5("scouting/multicast/enabled", "false").unwrap();
+                c
+            }
+        };
+        let session = zenoh::open(config).await.unwrap();
+        let (tx, rx) = std::sync::mpsc::channel::<(String, dqdmp_msgs::ArmState)>();
+        let _sub = session
+            .declare_subscriber("dqdmp/arm/*/state")
+            .callback(move |s| {
+                if let Ok(st) = dqdmp_msgs::decode_sample::<dqdmp_msgs::ArmState>(&s) {
+                    let arm = s.key_expr().as_str().split('/').nth(2).unwrap_or("").to_owned();
+                    let _ = tx.send((arm, st));
+                }
+            })
+            .await
+            .unwrap();
+        let mut file = std::io::BufWriter::new(std::fs::File::create(&out).unwrap());
+        writeln!(file, "# arm sequence time_ns status owner stream_sequence received refused dq1..dq7").unwrap();
+        file.flush().unwrap();
+        let t0 = Instant::now();
+        while t0.elapsed().as_secs_f64() < seconds {
+            let Ok((arm, st)) = rx.recv_timeout(Duration::from_millis(100)) else {
+                continue;
+            };
+            let dq: Vec<String> = st.dq.iter().map(|v| format!("{v:e}")).collect();
+            writeln!(
+                file,
+                "{arm}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\t{}",
+                st.sequence,
+                st.time_ns,
+                format!("{:?}", st.status).to_lowercase(),
+                st.owner.clone().unwrap_or_default(),
+                st.stream_sequence.map(|s| s.to_string()).unwrap_or_default(),
+                st.stream.as_ref().map_or(0, |s| s.received),
+                st.refused_commands,
+                dq.join("\t")
+            )
+            .unwrap();
+        }
+        file.flush().unwrap();
+        let _ = session.close().await;
+    });
+}
