@@ -645,15 +645,38 @@ fn assert_delivered(done: &Value) -> (u64, Vec<(String, u64, u64, u64)>) {
     (n, out)
 }
 
+/// After a fault: the first execution accepted may still meet the tail of the fault (a
+/// reconnecting link delivering late); it ends either way, and if it failed (with a reason)
+/// the next one must succeed, with no manual step between.
+fn settles(net: &Net, first: &str, fault: &str) {
+    let done = wait_done(net, first);
+    if done["state"] == "succeeded" {
+        assert_delivered(&done);
+        println!("{fault}: the first execution accepted after it succeeded");
+        return;
+    }
+    let reason = done["message"].as_str().unwrap_or("");
+    assert!(done["state"] == "failed" && !reason.is_empty(), "{done}");
+    println!("{fault}: the first execution accepted after it failed: {reason}");
+    let (again, _, _) = accepted_after(net, Instant::now());
+    assert_delivered(&wait_done(net, &again));
+    println!("{fault}: the next one succeeded");
+}
+
 /// Retries an execution until one is accepted; the time from `since`.
 fn accepted_after(net: &Net, since: Instant) -> (String, Duration, usize) {
     let mut refused = 0;
     loop {
-        match execute(net) {
+        let last = match execute(net) {
             Ok(id) => return (id, since.elapsed(), refused),
-            Err(_) => refused += 1,
-        }
-        assert!(since.elapsed() < LONG, "no execution accepted");
+            Err(e) => e,
+        };
+        refused += 1;
+        assert!(
+            since.elapsed() < LONG,
+            "no execution accepted; the last refusal: {last:?}; arms {}",
+            net.wait_arms()
+        );
         std::thread::sleep(Duration::from_millis(100));
     }
 }
@@ -801,7 +824,7 @@ fn three_hosts_router_kill_and_link_cut() {
         "router kill -9: restart -> next execution accepted {:.0} ms ({refused} refused); the interrupted one failed: {reason}",
         reconnect.as_secs_f64() * 1e3
     );
-    assert_delivered(&wait_done(&net, &next));
+    settles(&net, &next, "router kill -9");
 
     // The robot host cut off for 2 s mid-execution.
     let id = execute(&net).unwrap();
@@ -828,7 +851,7 @@ fn three_hosts_router_kill_and_link_cut() {
         "robot link down 2 s: link up -> next execution accepted {:.0} ms ({refused} refused); the interrupted one failed: {reason}",
         reconnect.as_secs_f64() * 1e3
     );
-    assert_delivered(&wait_done(&net, &next));
+    settles(&net, &next, "robot link down 2 s");
 }
 
 /// Not a test of its own: [`Net::probe`] runs this binary with `--exact netns_probe` inside
