@@ -530,15 +530,7 @@ pub async fn run(mut cfg: MocapConfig, ctx: ServiceContext) -> Result<(), MocapE
                     silence: ms(silence_ms),
                     keepalive: (keepalive_ms > 0).then(|| ms(keepalive_ms)),
                 };
-                qtm::stream(
-                    &host,
-                    port,
-                    opts,
-                    tx,
-                    shutdown,
-                    source_counters,
-                )
-                .await;
+                qtm::stream(&host, port, opts, tx, shutdown, source_counters).await;
                 Ok(())
             }
             SourceConfig::Synthetic {

@@ -312,11 +312,7 @@ fn parse_6d(data: &[u8], with_residual: bool) -> Result<Vec<QtmBody>, QtmError> 
     Ok(out)
 }
 
-async fn command(
-    s: &mut TcpStream,
-    cmd: &str,
-    limit: Duration,
-) -> Result<(u32, String), QtmError> {
+async fn command(s: &mut TcpStream, cmd: &str, limit: Duration) -> Result<(u32, String), QtmError> {
     s.write_all(&string_packet(kind::COMMAND, cmd)).await?;
     loop {
         let (k, body) = read_within(s, Some(limit)).await?;
@@ -402,7 +398,10 @@ pub async fn negotiate_version(s: &mut TcpStream, limit: Duration) -> Result<u32
             }
             Err(e) => return Err(e),
         }
-        tracing::debug!(minor, "QTM does not support protocol 1.{minor}; trying older");
+        tracing::debug!(
+            minor,
+            "QTM does not support protocol 1.{minor}; trying older"
+        );
     }
     Err(QtmError::NoVersion)
 }
@@ -433,8 +432,11 @@ async fn session(
     let names = body_names(&xml)?;
     tracing::info!(addr, protocol = %format!("1.{minor}"), bodies = ?names, "connected to QTM");
     counters.connects.inc();
-    s.write_all(&string_packet(kind::COMMAND, stream_command(opts.residuals)))
-        .await?;
+    s.write_all(&string_packet(
+        kind::COMMAND,
+        stream_command(opts.residuals),
+    ))
+    .await?;
     // The silence timeout runs only while frames flow: before the first frame and after "no
     // more data" QTM may rightly say nothing for hours (no capture running); keepalive covers
     // a host that is gone then.

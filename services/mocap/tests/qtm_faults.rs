@@ -119,7 +119,10 @@ async fn a_frozen_host_is_dropped_after_the_silence_timeout_and_reconnected_at_o
     };
     let r = run(fake(60), server, opts(silence, NEVER), 80).await;
     assert_eq!(r.sequence(), twice(20, 60));
-    assert!(r.got.iter().all(|g| g.1 == g.2), "timestamps and poses agree");
+    assert!(
+        r.got.iter().all(|g| g.1 == g.2),
+        "timestamps and poses agree"
+    );
     assert_eq!(r.counters.connects.get(), 2);
     assert_eq!(r.fake.connections(), 2);
     println!(
@@ -143,7 +146,11 @@ async fn a_framing_error_costs_one_immediate_reconnect() {
     let r = run(fake(60), server, opts(Duration::from_secs(1), NEVER), 80).await;
     assert_eq!(r.sequence(), twice(20, 60));
     assert_eq!(r.counters.connects.get(), 2);
-    assert_eq!(r.counters.invalid.get(), 0, "a framing error is not a bad packet");
+    assert_eq!(
+        r.counters.invalid.get(),
+        0,
+        "a framing error is not a bad packet"
+    );
     println!(
         "outage, framing error: {:.1} ms (last pose -> first pose; retry interval {} s not waited)",
         r.outage().as_secs_f64() * 1e3,
@@ -195,9 +202,16 @@ async fn a_qtm_older_than_1_8_is_refused_and_retried_with_backoff() {
     assert_eq!(counters.connects.get(), 0);
     let commands = fake.commands();
     let one: Vec<String> = (8..=25).rev().map(|m| format!("Version 1.{m}")).collect();
-    assert_eq!(commands[..one.len()], one[..], "1.25 down to 1.8, nothing older");
+    assert_eq!(
+        commands[..one.len()],
+        one[..],
+        "1.25 down to 1.8, nothing older"
+    );
     assert!(commands.iter().all(|c| c.starts_with("Version 1.")));
-    assert_eq!(qtm::QtmError::NoVersion.to_string(), "QTM supports no protocol version from 1.25 down to 1.8");
+    assert_eq!(
+        qtm::QtmError::NoVersion.to_string(),
+        "QTM supports no protocol version from 1.25 down to 1.8"
+    );
 }
 
 #[tokio::test]
@@ -221,7 +235,10 @@ async fn the_big_endian_port_is_named_in_the_error() {
         }
     );
     let text = e.to_string();
-    assert!(text.contains("big-endian it is a 35 byte packet of type 1"), "{text}");
+    assert!(
+        text.contains("big-endian it is a 35 byte packet of type 1"),
+        "{text}"
+    );
     assert!(text.contains("use the little-endian port 22223"), "{text}");
     // A size that is wrong either way stays a plain size error.
     assert!(!qtm::looks_big_endian(3, 1));
@@ -232,7 +249,10 @@ async fn the_big_endian_port_is_named_in_the_error() {
 #[tokio::test]
 async fn keepalive_is_set_as_configured() {
     let stop = CancellationToken::new();
-    let fake = fake(1).spawn_with(FakeServer::default(), stop.clone()).await.unwrap();
+    let fake = fake(1)
+        .spawn_with(FakeServer::default(), stop.clone())
+        .await
+        .unwrap();
     let addr = format!("127.0.0.1:{}", fake.port);
     let on = QtmOptions {
         keepalive: Some(Duration::from_secs(3)),
@@ -242,7 +262,10 @@ async fn keepalive_is_set_as_configured() {
     let sock = socket2::SockRef::from(&s);
     assert!(sock.keepalive().unwrap());
     assert_eq!(sock.tcp_keepalive_time().unwrap(), Duration::from_secs(3));
-    assert_eq!(sock.tcp_keepalive_interval().unwrap(), Duration::from_secs(1));
+    assert_eq!(
+        sock.tcp_keepalive_interval().unwrap(),
+        Duration::from_secs(1)
+    );
     assert_eq!(sock.tcp_keepalive_retries().unwrap(), 3);
     let off = QtmOptions {
         keepalive: None,

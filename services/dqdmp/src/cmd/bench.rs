@@ -20,11 +20,16 @@ use std::process::{Child, Command, ExitCode, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+mod soak;
+
 /// `dqdmp bench ...`.
 #[derive(Debug, Subcommand)]
 pub enum BenchCmd {
     /// Mocap → filter latency, jitter, loss, CPU and RSS, two processes on loopback.
     Pipeline(PipelineArgs),
+    /// The whole system under load for a long window: 1 kHz set-points for 2 arms, mocap at
+    /// 140 Hz for 10 bodies, a skill every 30 s; losses, latency, CPU and RSS at start and end.
+    Soak(soak::SoakArgs),
     /// The echo process of the pipeline bench's cross-process ping-pong (started by it).
     #[command(hide = true)]
     Pong(PongArgs),
@@ -59,6 +64,7 @@ pub struct PipelineArgs {
 pub fn run(cmd: BenchCmd) -> anyhow::Result<ExitCode> {
     match cmd {
         BenchCmd::Pipeline(a) => pipeline(&a),
+        BenchCmd::Soak(a) => soak::soak(&a),
         BenchCmd::Pong(a) => pong(&a),
     }
 }
@@ -180,6 +186,15 @@ struct Prev {
     on_arrival: bool,
 }
 
+/// A set-point sample: its arm and the set-point.
+fn setpoint_of(keys: &Keys, sample: &zenoh::sample::Sample) -> Option<(String, SetPoint)> {
+    let sp = decode_sample::<SetPoint>(sample).ok()?;
+    match keys.parse(sample.key_expr().as_str()) {
+        Some(dqdmp_msgs::Key::TeleopSetPoint { arm }) => Some((arm, sp)),
+        _ => None,
+    }
+}
+
 fn pipeline(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
     if !(a.duration.is_finite() && a.duration > 0.0) {
         bail!("--duration must be > 0");
@@ -245,12 +260,7 @@ fn pipeline(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
                 if !rec2.load(std::sync::atomic::Ordering::Relaxed) {
                     return;
                 }
-                let Ok(sp) = decode_sample::<SetPoint>(&sample) else {
-                    return;
-                };
-                let Some(dqdmp_msgs::Key::TeleopSetPoint { arm }) =
-                    keys2.parse(sample.key_expr().as_str())
-                else {
+                let Some((arm, sp)) = setpoint_of(&keys2, &sample) else {
                     return;
                 };
                 let Ok(mut g) = acc2.lock() else { return };
