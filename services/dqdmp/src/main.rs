@@ -3,6 +3,7 @@
 //! and exit codes; the work lives in the library crates.
 
 mod cmd;
+mod progress;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -14,6 +15,10 @@ use std::process::ExitCode;
     about = "Dual quaternion DMPs: learn from demonstration, replay safely"
 )]
 struct Cli {
+    /// More log lines on stderr: -v INFO, -vv DEBUG (interactive commands log only warnings
+    /// by default, services INFO; RUST_LOG overrides both).
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
     #[command(subcommand)]
     command: Command,
 }
@@ -62,9 +67,31 @@ enum Command {
     Demo(cmd::demo::DemoArgs),
 }
 
+impl Command {
+    /// Long-running services log at INFO; commands a person runs and watches log warnings
+    /// only, so their own output (progress, tables) stays readable.
+    fn is_service(&self) -> bool {
+        matches!(
+            self,
+            Self::Arm(_)
+                | Self::Mocap(_)
+                | Self::Filter(_)
+                | Self::Router(_)
+                | Self::Up(_)
+                | Self::Skills(_)
+                | Self::Gateway(_)
+        )
+    }
+}
+
 fn main() -> ExitCode {
-    init_tracing();
     let cli = Cli::parse();
+    let level = match (cli.verbose, cli.command.is_service()) {
+        (0, false) => "warn",
+        (0, true) | (1, _) => "info",
+        _ => "debug",
+    };
+    init_tracing(level);
     let result = match cli.command {
         Command::Dq(c) => cmd::dq::run(c),
         Command::Skill(c) => cmd::skill::run(c),
@@ -89,9 +116,9 @@ fn main() -> ExitCode {
 }
 
 /// Logs go to stderr so that `--json` output on stdout stays machine-readable.
-fn init_tracing() {
+fn init_tracing(level: &str) {
     use tracing_subscriber::EnvFilter;
-    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(level));
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)

@@ -11,6 +11,7 @@
 //! [`app`] builds the router without a socket (tests drive it with `tower::ServiceExt::oneshot`);
 //! [`run`] binds it (127.0.0.1:8080 by default) and serves until shutdown.
 
+pub mod dashboard;
 pub mod json;
 pub mod openapi;
 
@@ -348,6 +349,7 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/v1/executions/{id}/events"),
     ("post", "/v1/executions/{id}/cancel"),
     ("get", "/v1/arms"),
+    ("get", "/v1/arms/events"),
     ("get", "/openapi.json"),
 ];
 
@@ -379,6 +381,8 @@ pub fn app(state: AppState) -> Router {
         .route("/v1/executions/{id}/events", get(execution_events))
         .route("/v1/executions/{id}/cancel", post(cancel_execution))
         .route("/v1/arms", get(arms))
+        .route("/v1/arms/events", get(dashboard::arm_events))
+        .merge(dashboard::routes())
         .route("/openapi.json", get(openapi_doc))
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
@@ -430,7 +434,7 @@ async fn auth(
     let Some(token) = &state.token else {
         return next.run(req).await;
     };
-    if req.uri().path() == "/v1/health" {
+    if req.uri().path() == "/v1/health" || dashboard::is_public(req.uri().path()) {
         return next.run(req).await;
     }
     // RFC 9110: the scheme is case-insensitive, one or more spaces before the credentials.

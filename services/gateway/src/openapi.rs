@@ -38,6 +38,15 @@ fn sref(name: &str) -> Value {
 /// The document.
 pub fn document() -> Value {
     let e = err_ref();
+    let mut arm_events = op(
+        "Both arms' latest state as Server-Sent Events: one `arms` event (the body of GET /v1/arms) at 20 Hz while a state changes, \
+        an `error` event and the end when the skills service stops answering (the dashboard draws from it)",
+        &[],
+        None,
+        json!({"200": {"description": "event stream", "content": {"text/event-stream": {"schema": {"type": "string"}}}}, "400": e, "503": e}),
+    );
+    arm_events["parameters"] = json!([{"name": "count", "in": "query", "required": false,
+        "description": "end the stream after this many events", "schema": {"type": "integer", "minimum": 1}}]);
     let paths = json!({
         "/v1/health": {"get": op("Services seen (liveliness) and version; never needs a token", &[], None,
             json!({"200": ok("health", sref("Health"))}))},
@@ -78,6 +87,7 @@ pub fn document() -> Value {
             json!({"200": ok("status", sref("Execution")), "404": e}))},
         "/v1/arms": {"get": op("Both arms' latest state", &[], None,
             json!({"200": ok("arms", json!({"type": "object", "properties": {"arms": {"type": "array", "items": sref("Arm")}}}))}))},
+        "/v1/arms/events": {"get": arm_events},
         "/openapi.json": {"get": op("This document", &[], None, json!({"200": ok("OpenAPI 3.1", json!({"type": "object"}))}))}
     });
     let pose = json!({"type": "object", "additionalProperties": false, "properties": {

@@ -266,7 +266,11 @@ async fn openapi_lists_exactly_the_routes_and_every_route_is_routed() {
             doc["paths"][p][m].is_object(),
             "{m} {p} missing from openapi"
         );
-        let uri = p.replace("{id}", "nope").replace("{name}", "nope");
+        let mut uri = p.replace("{id}", "nope").replace("{name}", "nope");
+        if *p == "/v1/arms/events" {
+            // The one stream with no end of its own: one event is enough here.
+            uri.push_str("?count=1");
+        }
         let (s, v) = call(&f, &m.to_uppercase(), &uri, None).await;
         // A routed path answers with its own error (e.g. unknown skill), never "no such route".
         assert_ne!(v["error"]["message"], "no such route", "{m} {p} -> {s}");

@@ -12,6 +12,7 @@
 //! 4. A summary is printed; `report.json` and SVG plots are written to `--out`.
 
 use crate::cmd::up::Embedded;
+use crate::progress::Progress;
 use anyhow::{Context, bail};
 use clap::Args;
 use dqdmp_dmp::skill::{RolloutOptions, Skill, pose_error};
@@ -131,7 +132,9 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
         })
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    publish_mocap(sys, &left, &right).await?;
+    let mut bar = Progress::new("demonstrating", None);
+    publish_mocap(sys, &left, &right, &mut bar).await?;
+    bar.finish();
     // Let the filter finish the last segment and settle.
     tokio::time::sleep(Duration::from_millis(600)).await;
     let demo = api
@@ -200,21 +203,19 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
             "streamed at 1 kHz over Zenoh to the arm service"
         }
     );
-    let mut last = -1.0;
+    let mut bar = Progress::new("executing", Some(0.2));
     let status = loop {
         let s = api
             .execution(&st.id)
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?;
-        if s.progress - last >= 0.2 {
-            last = s.progress;
-            println!("   {:>3.0} %", s.progress * 100.0);
-        }
+        bar.set(s.progress);
         if !matches!(s.state, ExecutionState::Pending | ExecutionState::Running) {
             break s;
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     };
+    bar.finish();
     let report: serde_json::Value = status
         .report_json
         .as_deref()
@@ -306,11 +307,59 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<ExitCode> {
         args.out.join("relative_pose.svg"),
         relative_plot(&learned, &stored_demo, &transform)?,
     )?;
+    let pass = |b: bool| if b { "ok" } else { "FAILED" }.to_owned();
+    let mut rows = vec![
+        vec![
+            "relative pose, position (max)".into(),
+            format!("{:.3} mm", rel_m * 1e3),
+            "1 mm".into(),
+            pass(rel_m <= 1e-3),
+        ],
+        vec![
+            "relative pose, rotation (max)".into(),
+            format!("{rel_rad:.4} rad"),
+            "0.01 rad".into(),
+            pass(rel_rad <= 0.01),
+        ],
+        vec![
+            "tracking, both arms (max)".into(),
+            format!("{:.2} µm", track * 1e6),
+            "1 mm".into(),
+            pass(track < 1e-3),
+        ],
+    ];
+    for e in &skill.training_errors {
+        rows.push(vec![
+            format!("training error, {} (max)", e.arm),
+            format!("{:.3} mm", e.position_max_m * 1e3),
+            String::new(),
+            String::new(),
+        ]);
+    }
+    rows.push(vec![
+        "tau, real / planned time".into(),
+        format!(
+            "{}, {:.2} / {planned:.2} s",
+            f(&report["tau"]),
+            f(&report["duration_s"])
+        ),
+        String::new(),
+        String::new(),
+    ]);
     println!(
-        "   wrote {}, {}, {}",
-        rp.display(),
+        "\n{}\n",
+        crate::progress::table(&["summary", "value", "limit", ""], &rows)
+    );
+    println!("   report: {}", rp.display());
+    println!(
+        "   plots:  {}, {}",
         args.out.join("skill.svg").display(),
         args.out.join("relative_pose.svg").display()
+    );
+    println!(
+        "   open the dashboard on this data: dqdmp up --data-dir {}   then http://{}/",
+        args.out.join("dqdmp-data").display(),
+        dqdmp_gateway::DEFAULT_HTTP_ADDR
     );
     if !ok {
         bail!("the demo did not meet its expectations: {}", status.message);
@@ -327,6 +376,7 @@ async fn publish_mocap(
     sys: &Embedded,
     left: &[dqdmp_dmp::io::Sample],
     right: &[dqdmp_dmp::io::Sample],
+    bar: &mut Progress,
 ) -> anyhow::Result<()> {
     let mut pubs = BTreeMap::new();
     for (_, body) in BODIES {
@@ -343,6 +393,7 @@ async fn publish_mocap(
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
     for (k, (l, r)) in left.iter().zip(right).enumerate() {
         tick.tick().await;
+        bar.set(k as f64 / left.len().max(1) as f64);
         for ((_, body), s) in BODIES.iter().zip([l, r]) {
             let sample = PoseSample {
                 sequence: k as u64,
