@@ -49,6 +49,7 @@ pub struct ErrorResponse(pub ErrorBody);
         crate::execution_events,
         crate::cancel_execution,
         crate::arms,
+        crate::dashboard::arm_events,
         crate::openapi_doc,
     ),
     components(
