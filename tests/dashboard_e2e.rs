@@ -21,7 +21,8 @@ use std::time::{Duration, Instant};
 
 mod common;
 
-use common::{Proc, free_port, tum};
+use common::{Proc, tum};
+use dqdmp_testkit::{Http, free_addr};
 
 fn which(names: &[&str]) -> Option<PathBuf> {
     let path = std::env::var_os("PATH")?;
@@ -67,7 +68,7 @@ fn start_up(data: &Path, addr: SocketAddr) -> Proc {
     let up = Proc(Some(child));
     let t0 = Instant::now();
     loop {
-        if let Ok((200, v)) = common::request(addr, "GET", "/v1/arms", None, b"")
+        if let Ok((200, v)) = Http::new(addr).get("/v1/arms")
             && v["arms"]
                 .as_array()
                 .is_some_and(|a| !a.is_empty() && a.iter().all(|x| !x["state"].is_null()))
@@ -83,7 +84,7 @@ fn start_up(data: &Path, addr: SocketAddr) -> Proc {
 }
 
 fn get(addr: SocketAddr, path: &str) -> Value {
-    let (s, v) = common::request(addr, "GET", path, None, b"").unwrap();
+    let (s, v) = Http::new(addr).get(path).unwrap();
     assert_eq!(s, 200, "{path}: {v}");
     v
 }
@@ -105,7 +106,7 @@ fn dashboard_uploads_learns_executes_and_cancels_in_a_real_browser() {
     let shots = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("dashboard-screenshots");
     let _ = std::fs::remove_dir_all(&shots);
     std::fs::create_dir_all(&shots).unwrap();
-    let addr: SocketAddr = format!("127.0.0.1:{}", free_port()).parse().unwrap();
+    let addr = free_addr();
     let _up = start_up(&dir.path().join("data"), addr);
 
     // The first 4 s of the real TUM recording, for the right arm.
@@ -163,7 +164,10 @@ fn dashboard_uploads_learns_executes_and_cancels_in_a_real_browser() {
         (&50.into(), &100.0.into(), &2.0.into())
     );
     assert_eq!(skill["demonstration"], demo_id);
-    let err_mm = skill["training_errors"][0]["position_max_m"].as_f64().unwrap() * 1e3;
+    let err_mm = skill["training_errors"][0]["position_max_m"]
+        .as_f64()
+        .unwrap()
+        * 1e3;
     assert_eq!(
         seen["learn_msg"],
         format!("learned xyz v1: right {err_mm:.3} mm max")
@@ -209,6 +213,9 @@ fn dashboard_uploads_learns_executes_and_cancels_in_a_real_browser() {
         listed.contains(&format!("{first} xyz: succeeded 100 %")),
         "{listed}"
     );
-    assert!(listed.contains(&format!("{second} xyz: cancelled")), "{listed}");
+    assert!(
+        listed.contains(&format!("{second} xyz: cancelled")),
+        "{listed}"
+    );
     println!("dashboard screenshots in {}", shots.display());
 }

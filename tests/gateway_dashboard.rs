@@ -6,8 +6,8 @@
 
 use axum::body::Body;
 use axum::http::{Request, StatusCode, header};
-use dqdmp_panda::DualArmConfig;
 use dqdmp_gateway::{AppState, GatewayConfig, app, dashboard};
+use dqdmp_panda::DualArmConfig;
 use dqdmp_skills::arms::SimArms;
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
 use serde_json::Value;

@@ -10,8 +10,8 @@
 
 use axum::body::Body;
 use axum::http::{Request, header};
-use dqdmp_panda::DualArmConfig;
 use dqdmp_gateway::{AppState, GatewayConfig, ROUTES, app, openapi};
+use dqdmp_panda::DualArmConfig;
 use dqdmp_skills::arms::{ArmLink, SimArms};
 use dqdmp_skills::synthetic::Foam;
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};

@@ -10,6 +10,7 @@ use axum::http::{Request, StatusCode, header};
 use dqdmp_gateway::{AppState, GatewayConfig, app};
 use dqdmp_msgs::Keys;
 use dqdmp_panda::DualArmConfig;
+use dqdmp_runtime::CancellationToken;
 use dqdmp_runtime::{ConfigFile, Node, free_local_port, loopback_settings};
 use dqdmp_skills::arms::{ArmLink, SimArms};
 use dqdmp_skills::synthetic::Foam;
@@ -18,7 +19,6 @@ use dqdmp_skills_api::ZenohSkills;
 use serde_json::{Value, json};
 use std::sync::Arc;
 use std::time::Duration;
-use dqdmp_runtime::CancellationToken;
 use tower::ServiceExt;
 
 const T: Duration = Duration::from_secs(60);

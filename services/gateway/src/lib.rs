@@ -600,6 +600,7 @@ async fn get_skill(
         (status = 404, response = openapi::ErrorResponse), (status = 409, response = openapi::ErrorResponse)))]
 async fn delete_skill(State(s): State<AppState>, Path(name): Path<String>) -> HttpResult<Response> {
     let versions = s.api.delete_skill(&name).await?;
+    let versions = u64::try_from(versions).unwrap_or(u64::MAX);
     Ok(axum::Json(SkillDeleted { name, versions }).into_response())
 }
 

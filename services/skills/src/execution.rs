@@ -239,9 +239,9 @@ fn write_all(
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use dqdmp_dq::Udq;
     use dqdmp_dmp::demo::Demonstration;
     use dqdmp_dmp::skill::LearnConfig;
+    use dqdmp_dq::Udq;
     use dqdmp_msgs::ArmGoal;
 
     fn arms(names: &[&str]) -> Vec<String> {
@@ -256,13 +256,19 @@ mod tests {
         assert_eq!(e.code, ErrorCode::ArmLeased);
         assert_eq!(e.message, "arm right is leased by execution exec-1");
         // A refused claim takes nothing.
-        assert_eq!(lock(&claims).get("right").map(String::as_str), Some("exec-1"));
+        assert_eq!(
+            lock(&claims).get("right").map(String::as_str),
+            Some("exec-1")
+        );
         first.release();
         assert!(lock(&claims).is_empty());
         let second = Claim::take(&claims, &arms(&["right"]), "exec-2").unwrap();
         // The first execution's late release (its drop) leaves the second's arm alone.
         drop(first);
-        assert_eq!(lock(&claims).get("right").map(String::as_str), Some("exec-2"));
+        assert_eq!(
+            lock(&claims).get("right").map(String::as_str),
+            Some("exec-2")
+        );
         drop(second);
         assert!(lock(&claims).is_empty());
     }
@@ -276,7 +282,11 @@ mod tests {
         });
         assert_eq!(r.code, ErrorCode::PlanRejected);
         assert_eq!(r.min_tau, Some(1.5));
-        assert!(r.message.contains("the smallest tau that passes is 1.5"), "{}", r.message);
+        assert!(
+            r.message.contains("the smallest tau that passes is 1.5"),
+            "{}",
+            r.message
+        );
         let r = plan_refusal(PlanError::NoTau(crate::plan::NoTau::Empty {
             from: 60.0,
             max: 50.0,
@@ -357,6 +367,7 @@ mod tests {
             tracking_error_rad: 0.0,
             status: dqdmp_msgs::ArmStatus::Idle,
             error: None,
+            error_sequence: None,
             owner: None,
             refused_commands: 0,
             stream_sequence: None,
@@ -387,7 +398,11 @@ mod tests {
         // A state change is written at once, whatever the period.
         writer.progress(&status("exec-1", ExecutionState::Running, 0.1));
         for k in 2..50 {
-            writer.progress(&status("exec-1", ExecutionState::Running, f64::from(k) / 100.0));
+            writer.progress(&status(
+                "exec-1",
+                ExecutionState::Running,
+                f64::from(k) / 100.0,
+            ));
         }
         let fin = ExecutionStatus {
             report_json: Some("{}".into()),

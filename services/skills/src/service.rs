@@ -8,16 +8,16 @@ use crate::plan::ApproachLimits;
 use crate::store::{
     DemoArm, DemoSource, Demonstration, DemonstrationInfo, NewDemonstration, Store, StoreError,
 };
-use dqdmp_skills_api::api::{
-    ApiError, ArmView, CreateDemonstration, ErrorCode, RecordingInfo, RecordingSource, SkillsApi,
-    StartRecording,
-};
 use dqdmp_dmp::demo::Demonstration as DmpDemo;
 use dqdmp_dmp::io::{self, Format, Sample};
 use dqdmp_dmp::skill::{LearnConfig, Method, RolloutOptions, Skill};
 use dqdmp_msgs::{
     ExecuteRequest, ExecutionState, ExecutionStatus, Keys, LearnMethod, LearnRequest, SkillSummary,
     Start, TrainingError, validate_name,
+};
+use dqdmp_skills_api::api::{
+    ApiError, ArmView, CreateDemonstration, ErrorCode, RecordingInfo, RecordingSource, SkillsApi,
+    StartRecording,
 };
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -481,9 +481,16 @@ impl Skills {
                     .ok_or_else(|| ApiError::internal(format!("no model of arm {a}")))
             })
             .collect::<Result<Vec<_>, _>>()?;
-        plan_input(skill, &summary.arms, req, &states, models, self.cfg.approach)
-            .plan(tau_of(req))
-            .map_err(plan_refusal)
+        plan_input(
+            skill,
+            &summary.arms,
+            req,
+            &states,
+            models,
+            self.cfg.approach,
+        )
+        .plan(tau_of(req))
+        .map_err(plan_refusal)
     }
 
     /// The demonstration per arm of the skill (times from 0), for the relative-pose report;

@@ -8,10 +8,10 @@ mod common;
 
 use dqdmp_msgs::{ExecuteRequest, ExecutionState, ExecutionStatus, Start, Tau};
 use dqdmp_panda::DualArmConfig;
-use dqdmp_skills_api::api::{ErrorCode, SkillsApi};
 use dqdmp_skills::arms::{ArmLink, SimArms};
 use dqdmp_skills::store::{INTERRUPTED, Store};
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
+use dqdmp_skills_api::api::{ErrorCode, SkillsApi};
 use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;

@@ -12,9 +12,9 @@ use dqdmp_msgs::{
     ArmState, ExecuteRequest, ExecutionState, SkillsError, Start, Tau, decode, encode, encoding,
 };
 use dqdmp_runtime::{CommonArgs, Health, Node};
-use dqdmp_skills_api::api::SkillsApi;
 use dqdmp_skills::arms::{ArmLink, ZenohArms};
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
+use dqdmp_skills_api::api::SkillsApi;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;

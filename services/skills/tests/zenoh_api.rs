@@ -14,14 +14,14 @@ use dqdmp_msgs::{
 };
 use dqdmp_panda::DualArmConfig;
 use dqdmp_runtime::{ConfigFile, Node, free_local_port, loopback_settings};
-use dqdmp_skills_api::api::{
-    ApiError, ArmFile, CreateDemonstration, ErrorCode, RecordingSource, SkillsApi, StartRecording,
-};
 use dqdmp_skills::arms::{ArmLink, SimArms};
-use dqdmp_skills_api::ZenohSkills;
 use dqdmp_skills::store::NewDemonstration;
 use dqdmp_skills::synthetic::Foam;
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
+use dqdmp_skills_api::ZenohSkills;
+use dqdmp_skills_api::api::{
+    ApiError, ArmFile, CreateDemonstration, ErrorCode, RecordingSource, SkillsApi, StartRecording,
+};
 use std::future::IntoFuture;
 use std::sync::Arc;
 use std::time::Duration;
@@ -422,12 +422,18 @@ async fn skill_delete_plot_and_refusals_over_zenoh_match_in_process() {
     // Zenoh): the same arms and states over Zenoh as in process.
     let remote_arms = within(s.remote.arms()).await.unwrap();
     let local_arms = within(s.local.arms()).await.unwrap();
-    let names = |v: &[dqdmp_skills_api::ArmView]| v.iter().map(|a| a.arm.clone()).collect::<Vec<_>>();
+    let names =
+        |v: &[dqdmp_skills_api::ArmView]| v.iter().map(|a| a.arm.clone()).collect::<Vec<_>>();
     assert_eq!(names(&remote_arms), vec!["left", "right"]);
     assert_eq!(names(&remote_arms), names(&local_arms));
     for (r, l) in remote_arms.iter().zip(&local_arms) {
         let (rs, ls) = (r.state.as_ref().unwrap(), l.state.as_ref().unwrap());
-        assert_eq!((rs.pose, rs.q, rs.status), (ls.pose, ls.q, ls.status), "{}", r.arm);
+        assert_eq!(
+            (rs.pose, rs.q, rs.status),
+            (ls.pose, ls.q, ls.status),
+            "{}",
+            r.arm
+        );
         assert!(r.age_s.unwrap() >= 0.0);
     }
     let (left, right) = s.foam(3.0);

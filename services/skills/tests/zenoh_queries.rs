@@ -6,12 +6,12 @@
 
 use dqdmp_msgs::{ExecuteRequest, ExecutionState, Keys, LearnMethod, LearnRequest, Start, Tau};
 use dqdmp_panda::DualArmConfig;
-use dqdmp_skills_api::api::{ErrorCode, SkillsApi};
 use dqdmp_skills::arms::{ArmLink, SimArms};
-use dqdmp_skills_api::ZenohSkills;
 use dqdmp_skills::store::NewDemonstration;
 use dqdmp_skills::synthetic::Foam;
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
+use dqdmp_skills_api::ZenohSkills;
+use dqdmp_skills_api::api::{ErrorCode, SkillsApi};
 use std::sync::Arc;
 use std::time::Duration;
 

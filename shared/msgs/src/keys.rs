@@ -731,7 +731,11 @@ mod tests {
                 .intersects(&k.health("filter", "x").unwrap())
         );
         // Nor do the skills listings reach the arms view.
-        assert!(!k.skills_queryable().unwrap().intersects(&k.skills_arms().unwrap()));
+        assert!(
+            !k.skills_queryable()
+                .unwrap()
+                .intersects(&k.skills_arms().unwrap())
+        );
         assert!(!all.intersects(&k.skills_arms().unwrap()));
     }
 

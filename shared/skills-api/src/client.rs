@@ -8,8 +8,8 @@
 //! client answers exactly as the service would in process.
 
 use crate::api::{
-    ApiError, ArmView, CreateDemonstration, DemonstrationInfo, ErrorCode, RecordingInfo,
-    SkillsApi, StartRecording,
+    ApiError, ArmView, CreateDemonstration, DemonstrationInfo, ErrorCode, RecordingInfo, SkillsApi,
+    StartRecording,
 };
 use dqdmp_msgs::{
     ArmViews, ErrorReply, ExecuteRequest, ExecutionStatus, Keys, LearnRequest, Payload,

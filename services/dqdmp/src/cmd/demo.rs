@@ -184,9 +184,7 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<Ran> {
     bar.finish();
     // Let the filter finish the last segment and settle.
     tokio::time::sleep(Duration::from_millis(600)).await;
-    let demo = api
-        .stop_recording(&rec.id)
-        .await?;
+    let demo = api.stop_recording(&rec.id).await?;
     println!(
         "   recorded {} through mocap -> filter (1 kHz set-points, kept every 10th): {} samples per arm",
         demo.id,

@@ -59,7 +59,10 @@ impl std::fmt::Debug for Embedded {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Embedded")
             .field("data_dir", &self.data_dir)
-            .field("services", &self.tasks.iter().map(|t| t.0).collect::<Vec<_>>())
+            .field(
+                "services",
+                &self.tasks.iter().map(|t| t.0).collect::<Vec<_>>(),
+            )
             .finish_non_exhaustive()
     }
 }
@@ -105,7 +108,8 @@ impl Embedded {
             .section("mocap")
             .context("reading the [mocap] section")?;
         if let Some(mcfg) = mocap {
-            sys.spawn("mocap", |ctx| dqdmp_mocap::run(mcfg, ctx)).await?;
+            sys.spawn("mocap", |ctx| dqdmp_mocap::run(mcfg, ctx))
+                .await?;
         }
         let filter = match filter {
             Some(f) => Some(f),
@@ -136,7 +140,8 @@ impl Embedded {
                 None => ArmsLink::Zenoh,
             },
         };
-        sys.spawn("skills", |ctx| dqdmp_skills::run(cfg, ctx)).await?;
+        sys.spawn("skills", |ctx| dqdmp_skills::run(cfg, ctx))
+            .await?;
         sys.wait_for_skills(Duration::from_secs(30)).await?;
         Ok(sys)
     }

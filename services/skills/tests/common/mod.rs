@@ -5,9 +5,9 @@
 use dqdmp_dq::Udq;
 use dqdmp_msgs::{LearnMethod, LearnRequest};
 use dqdmp_skills::LocalSkills;
-use dqdmp_skills_api::api::SkillsApi;
 use dqdmp_skills::store::NewDemonstration;
 use dqdmp_skills::synthetic::Foam;
+use dqdmp_skills_api::api::SkillsApi;
 use std::time::Duration;
 
 /// Stores a noise-free foam demonstration of `duration` s with the hands starting at `left`
