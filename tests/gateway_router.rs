@@ -3,6 +3,8 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use axum::body::Body;
 use axum::http::{Request, StatusCode, header};
 use dqdmp_gateway::{AppState, GatewayConfig, ROUTES, app};
@@ -73,27 +75,6 @@ async fn raw(
         .await
         .unwrap();
     (status, bytes.to_vec())
-}
-
-fn tum_prefix(lines: usize) -> String {
-    let path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../shared/dmp/tests/data/freiburg1_xyz-groundtruth.txt"
-    );
-    let text = std::fs::read_to_string(path).unwrap();
-    let mut out = String::new();
-    let mut n = 0;
-    for l in text.lines() {
-        if !l.starts_with('#') {
-            n += 1;
-            if n > lines {
-                break;
-            }
-        }
-        out.push_str(l);
-        out.push('\n');
-    }
-    out
 }
 
 fn csv(samples: &[dqdmp_dmp::io::Sample]) -> String {
@@ -283,7 +264,7 @@ async fn openapi_lists_exactly_the_routes_and_every_route_is_routed() {
 #[tokio::test]
 async fn demonstrations_upload_list_get_and_bad_input_changes_nothing() {
     let f = fixture(None, false);
-    let tum = tum_prefix(200);
+    let tum = common::tum(200);
     let (s, d) = call(
         &f,
         "POST",
@@ -346,7 +327,9 @@ async fn skills_learn_version_get_plot_delete() {
         &f,
         "POST",
         "/v1/demonstrations",
-        Some(json!({"name": "xyz", "arms": {"right": {"format": "tum", "data": tum_prefix(300)}}})),
+        Some(
+            json!({"name": "xyz", "arms": {"right": {"format": "tum", "data": common::tum(300)}}}),
+        ),
     )
     .await;
     let demo = d["id"].as_str().unwrap();

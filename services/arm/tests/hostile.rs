@@ -208,6 +208,7 @@ async fn hostile_commands_and_control_queries_leave_the_holders_stream_alone() {
             let r = b.control("right", op, p.clone()).await;
             match (op, &r) {
                 (ArmControlOp::State, Ok(ArmControlReply::State(_)))
+                | (ArmControlOp::Info, Ok(ArmControlReply::Info(_)))
                 | (ArmControlOp::Reset, Ok(ArmControlReply::Accepted { .. })) => {}
                 (_, Err(e)) => {
                     control_refused += 1;

@@ -218,9 +218,11 @@ async fn control_queryable_moves_resets_and_refuses_bad_requests() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_broken_pose_in_a_leased_stream_latches_invalid_frame_on_its_tick() {
     // A long jitter buffer, so that all six commands are there before the first one runs
-    // whatever the machine's load: the broken one still waits for its own tick.
+    // whatever the machine's load: the broken one still waits for its own tick. A long lease,
+    // so that the stop below still finds it however late this test gets to send it.
     let b = Bench::start(ArmServiceConfig {
         jitter_buffer_ms: 300,
+        lease_timeout_ms: 10_000,
         ..ArmServiceConfig::default()
     })
     .await;

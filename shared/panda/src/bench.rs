@@ -434,6 +434,18 @@ mod tests {
             "stopped the running stream at sequence 12 after 3 executed commands; 40 buffered commands dropped"
         );
 
+        // A stop brakes the arm; the next stream starts once it is at rest.
+        let settle = |b: &mut LeasedBench| {
+            for _ in 0..2000 {
+                if b.arms().arm(side).status() != SimStatus::Stopping {
+                    return;
+                }
+                b.step();
+            }
+            panic!("the arm is still braking after 2 s");
+        };
+        settle(&mut b);
+
         // A stream the watchdog ended before the stop.
         let (g, _) = b.grant(side, &req("t/c"), 600).unwrap();
         b.execute(side, 0, &rest, false).unwrap();
@@ -445,6 +457,8 @@ mod tests {
             m,
             "the stream had already ended (no command for the watchdog time) after 1 executed commands; lease freed"
         );
+
+        settle(&mut b);
 
         // A stream that failed: the command 5 tick jumps by 1 cm.
         let (g, _) = b.grant(side, &req("t/d"), 900).unwrap();

@@ -157,24 +157,27 @@ fn the_first_command_is_judged_against_rest_like_any_other_tick() {
 }
 
 #[test]
-fn ik_error_decays_first_order_after_a_small_accepted_step() {
+fn a_small_accepted_first_step_is_followed_by_its_feed_forward() {
     let mut a = arm();
     let x0 = a.pose();
-    // A 3 µm step, then held: 3 m/s² and 6000 m/s³ at most, inside every Cartesian limit.
-    let target = Udq::from_translation(&Vector3::new(3e-6, 0.0, 0.0)) * x0;
+    // A 0.3 µm step, then held: 0.3 m/s² and 600 m/s³ at most, inside every Cartesian limit,
+    // and inside the joint limits once the first command is judged against rest (about
+    // 1 rad/s² and 1900 rad/s³ on joint 2; a 1 µm step there needs 6300 rad/s³, over 3750).
+    // The first command is differenced against rest, so its step is the feed-forward of
+    // that tick: the arm is on the target after one tick, and the IK correction has nothing
+    // left to decay: what stays is the rounding of the null-space motion, far below a
+    // nanometre.
+    let target = Udq::from_translation(&Vector3::new(3e-7, 0.0, 0.0)) * x0;
     let mut errs = Vec::new();
     for _ in 0..40 {
         a.command_pose(&target.to_array(), DT).expect("accepted");
         a.step();
         errs.push(a.snapshot().tracking_error_translation);
     }
-    // Without feed-forward the loop is the documented first-order decay
-    // e_{k+1} = (1 − K Δt) e_k with K Δt = 0.3.
-    for k in 2..20 {
-        let ratio = errs[k + 1] / errs[k];
-        assert!((ratio - 0.7).abs() < 0.02, "tick {k}: ratio {ratio}");
-    }
-    assert!(errs[39] < 1e-11, "{}", errs[39]);
+    let worst = errs.iter().copied().fold(0.0, f64::max);
+    assert!(worst < 1e-10, "tracking error up to {worst:e} m");
+    let moved = (a.pose().translation() - x0.translation()).norm();
+    assert!((moved - 3e-7).abs() < 1e-10, "moved {moved:e} m");
 }
 
 fn start_stream(a: &mut SimArm) -> Udq {

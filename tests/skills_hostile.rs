@@ -5,6 +5,7 @@
 
 #![allow(clippy::unwrap_used)]
 
+#[path = "../services/skills/tests/common/mod.rs"]
 mod common;
 
 use dqdmp_arm::{ArmServiceConfig, DualArmConfig};
