@@ -19,13 +19,21 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
+/// The arm's state from its control queryable, asked again until the arm service (started
+/// with the test) has declared it.
 async fn state(node: &Node, arm: &str) -> ArmState {
     let key = node.keys.arm_control(arm, ArmControlOp::State).unwrap();
-    let replies = within(node.session.get(key).timeout(T)).await.unwrap();
-    let r = within(replies.recv_async()).await.unwrap();
-    match decode::<ArmControlReply>(&r.result().unwrap().payload().to_bytes()).unwrap() {
-        ArmControlReply::State(s) => *s,
-        other => panic!("{other:?}"),
+    let t0 = Instant::now();
+    loop {
+        let replies = within(node.session.get(&key).timeout(T)).await.unwrap();
+        if let Ok(r) = within(replies.recv_async()).await {
+            match decode::<ArmControlReply>(&r.result().unwrap().payload().to_bytes()).unwrap() {
+                ArmControlReply::State(s) => return *s,
+                other => panic!("{other:?}"),
+            }
+        }
+        assert!(t0.elapsed() < LONG, "no state of {arm}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }
 

@@ -336,11 +336,17 @@ async fn every_documented_response_validates_what_the_router_answers() {
 
     // The event stream: its one permit held by an open stream, a second is refused; each
     // event's data is an Execution.
+    let arms = "/v1/arms/events";
+    f.check("GET", arms, "/v1/arms/events?count=1", None, 200)
+        .await;
+    f.check("GET", arms, "/v1/arms/events?count=many", None, 400)
+        .await;
     let p = "/v1/executions/{id}/events";
     let events = format!("/v1/executions/{id}/events");
     let open = f.send("GET", &events, None).await;
     assert_eq!(open.status().as_u16(), 200);
     f.check("GET", p, &events, None, 503).await;
+    f.check("GET", arms, arms, None, 503).await;
     f.check("GET", p, "/v1/executions/nope/events", None, 404)
         .await;
     let cancel = format!("/v1/executions/{id}/cancel");

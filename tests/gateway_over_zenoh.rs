@@ -84,9 +84,13 @@ fn normalise(v: &mut Value) {
     match v {
         Value::Object(m) => {
             for (k, x) in m.iter_mut() {
+                // Arm states are read at different moments by the two gateways: their counter
+                // and stamps differ, and the pose is rebuilt from the joints each time (to the
+                // last bit only up to rounding).
                 if k == "created_unix_ms"
                     || k == "age_s"
                     || k == "time_ns"
+                    || k == "sequence"
                     || (k == "id" && x.as_str().is_some_and(|s| s.starts_with("rec-")))
                 {
                     *x = Value::Null;
@@ -96,6 +100,12 @@ fn normalise(v: &mut Value) {
             }
         }
         Value::Array(a) => a.iter_mut().for_each(normalise),
+        Value::Number(n) if n.is_f64() => {
+            let x = n.as_f64().unwrap_or(f64::NAN);
+            let x = if x.abs() < 1e-12 { 0.0 } else { x };
+            let rounded: f64 = format!("{x:.10e}").parse().unwrap_or(x);
+            *v = json!(rounded);
+        }
         _ => {}
     }
 }

@@ -154,16 +154,25 @@ fn fixture_with(gw: GatewayConfig, realtime: bool) -> Fixture {
 
 #[tokio::test]
 async fn a_request_over_the_timeout_is_408_and_the_service_stays_up() {
-    let f = fixture_with(
-        GatewayConfig {
+    // Upload with the default timeout; then the same service behind a gateway whose requests
+    // may take 1 ns (in effect one tick of the runtime's timer, 1 ms): learning from a 20 s
+    // demonstration takes far longer than that.
+    let mut f = fixture(None, false);
+    let (left, right, _) = foam_at_arms(&f.link, 20.0);
+    let body = json!({"name": "foam", "arms": {"left": {"format": "csv", "data": left}, "right": {"format": "csv", "data": right}}});
+    let (s, d) = call(&f, "POST", "/v1/demonstrations", Some(body)).await;
+    assert_eq!(s, StatusCode::CREATED, "{d}");
+    let api = f.state.api.clone();
+    f.state = AppState::new(
+        api,
+        &GatewayConfig {
             request_timeout_s: 1e-9,
             ..GatewayConfig::default()
         },
-        false,
     );
-    let (left, right, _) = foam_at_arms(&f.link, 2.0);
-    let body = json!({"name": "foam", "arms": {"left": {"format": "csv", "data": left}, "right": {"format": "csv", "data": right}}});
-    let (s, v) = call(&f, "POST", "/v1/demonstrations", Some(body)).await;
+    let learn =
+        json!({"name": "foam", "demonstration": d["id"], "basis": 100, "k": 25.0, "alpha_s": 0.1});
+    let (s, v) = call(&f, "POST", "/v1/skills", Some(learn)).await;
     assert_eq!(
         (s, code(&v)),
         (StatusCode::REQUEST_TIMEOUT, "timeout"),

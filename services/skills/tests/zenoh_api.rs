@@ -428,12 +428,10 @@ async fn skill_delete_plot_and_refusals_over_zenoh_match_in_process() {
     assert_eq!(names(&remote_arms), names(&local_arms));
     for (r, l) in remote_arms.iter().zip(&local_arms) {
         let (rs, ls) = (r.state.as_ref().unwrap(), l.state.as_ref().unwrap());
-        assert_eq!(
-            (rs.pose, rs.q, rs.status),
-            (ls.pose, ls.q, ls.status),
-            "{}",
-            r.arm
-        );
+        // Read at two moments: the same joints and status, the pose rebuilt from them (equal
+        // up to rounding).
+        assert_eq!((rs.q, rs.status), (ls.q, ls.status), "{}", r.arm);
+        assert!(rs.pose.dist_up_to_sign(&ls.pose) < 1e-12, "{}", r.arm);
         assert!(r.age_s.unwrap() >= 0.0);
     }
     let (left, right) = s.foam(3.0);

@@ -188,7 +188,20 @@ impl Http {
             req = req.header("authorization", a);
         }
         let req = req.body(body.to_vec())?;
-        let mut resp = self.agent.run(req)?;
+        let mut resp = match self.agent.run(req) {
+            Ok(r) => r,
+            // A server that refuses a body (413) answers and closes before reading it all, so
+            // the client's write fails; the answer was sent all the same.
+            Err(ureq::Error::Io(e))
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::BrokenPipe | std::io::ErrorKind::ConnectionReset
+                ) =>
+            {
+                return early_answer(self.addr, method, path, auth, body).map_err(ureq::Error::Io);
+            }
+            Err(e) => return Err(e),
+        };
         let status = resp.status().as_u16();
         // An error answer may be sent before the whole request was read; its body still counts.
         let text = resp
@@ -209,6 +222,40 @@ impl Http {
     pub fn post(&self, path: &str, body: &Value) -> Result<(u16, Value), HttpError> {
         self.request("POST", path, None, body.to_string().as_bytes())
     }
+}
+
+/// The request over a plain socket that keeps reading after its write failed: the answer of
+/// a server that closed before taking the whole body.
+fn early_answer(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    auth: Option<&str>,
+    body: &[u8],
+) -> std::io::Result<(u16, String)> {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect_timeout(&addr, Duration::from_secs(2))?;
+    s.set_read_timeout(Some(Duration::from_secs(120)))?;
+    let auth = auth
+        .map(|a| format!("Authorization: {a}\r\n"))
+        .unwrap_or_default();
+    let head = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n{auth}Content-Type: application/json\r\nContent-Length: {}\r\n\r\n",
+        body.len()
+    );
+    s.write_all(head.as_bytes())?;
+    // The write fails once the server has closed: what it answered is still to be read.
+    let _ = s.write_all(body);
+    let mut resp = Vec::new();
+    let _ = s.read_to_end(&mut resp);
+    let text = String::from_utf8_lossy(&resp);
+    let (head, rest) = text.split_once("\r\n\r\n").unwrap_or((&text, ""));
+    let status = head
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .ok_or_else(|| std::io::Error::other(format!("no HTTP answer: {head:?}")))?;
+    Ok((status, rest.to_owned()))
 }
 
 #[cfg(test)]
