@@ -321,6 +321,26 @@ async fn every_documented_response_validates_what_the_router_answers() {
     .await;
     f.check("POST", p, run, body(json!({"tau": 0.05})), 422)
         .await;
+    // Closed-loop options: a negative gain or an unknown option is refused before planning.
+    let bad = f
+        .check(
+            "POST",
+            p,
+            run,
+            body(json!({"feedback": {"phase_stop": -1.0}})),
+            400,
+        )
+        .await;
+    let msg = bad["error"]["message"].as_str().unwrap();
+    assert!(msg.contains("feedback.phase_stop"), "{bad}");
+    f.check(
+        "POST",
+        p,
+        run,
+        body(json!({"feedback": {"gain": 1.0}})),
+        400,
+    )
+    .await;
     let e = f
         .check("POST", p, run, body(json!({"tau": "auto"})), 202)
         .await;

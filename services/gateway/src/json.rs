@@ -7,8 +7,9 @@
 
 use dqdmp_dq::Udq;
 use dqdmp_msgs::{
-    ArmGoal, ArmState, ArmStatus, DemonstrationInfo, ExecuteRequest, ExecutionState,
-    ExecutionStatus, LearnMethod, LearnRequest, SkillSummary, Start, StreamStats, Tau,
+    ArmGoal, ArmState, ArmStatus, DemonstrationInfo, ExecuteFeedback, ExecuteRequest,
+    ExecutionState, ExecutionStatus, LearnMethod, LearnRequest, SkillSummary, Start, StreamStats,
+    Tau,
 };
 use dqdmp_skills_api::api::{ApiError, ArmView};
 use dqdmp_skills_api::limits;
@@ -142,6 +143,38 @@ pub enum GoalJson {
     PerArm(BTreeMap<String, PoseJson>),
 }
 
+/// `"feedback"`: the closed-loop options of an execution (absent: open loop).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Default, ToSchema)]
+#[schema(as = Feedback)]
+#[serde(deny_unknown_fields)]
+pub struct FeedbackJson {
+    /// Phase stopping gain α_e (1/m²): the plan slows while the arms trail their commands.
+    /// Absent: off.
+    #[serde(default)]
+    #[schema(nullable = false, minimum = 0)]
+    pub phase_stop: Option<f64>,
+    /// Relative-pose coupling gain k_c (1/s), two-arm skills only. Absent: off.
+    #[serde(default)]
+    #[schema(nullable = false, minimum = 0)]
+    pub relative: Option<f64>,
+}
+
+impl FeedbackJson {
+    /// The wire options, each gain a finite number ≥ 0.
+    pub fn to_wire(self) -> Result<ExecuteFeedback, ApiError> {
+        let gain = |name: &str, v: Option<f64>| match v {
+            Some(g) if !(g.is_finite() && g >= 0.0) => Err(ApiError::invalid(format!(
+                "feedback.{name} {g} must be a finite number >= 0"
+            ))),
+            v => Ok(v),
+        };
+        Ok(ExecuteFeedback {
+            phase_stop: gain("phase_stop", self.phase_stop)?,
+            relative: gain("relative", self.relative)?,
+        })
+    }
+}
+
 /// `POST /v1/skills/{name}/executions`: the wire's `ExecuteRequest` with poses as people
 /// write them.
 #[derive(Debug, Clone, PartialEq, Deserialize, Default, ToSchema)]
@@ -164,6 +197,10 @@ pub struct ExecuteBody {
     #[serde(default)]
     #[schema(nullable = false, minimum = 1)]
     pub version: Option<u32>,
+    /// Closed-loop options (default: none, open loop).
+    #[serde(default)]
+    #[schema(nullable = false)]
+    pub feedback: Option<FeedbackJson>,
 }
 
 impl ExecuteBody {
@@ -219,6 +256,7 @@ impl ExecuteBody {
             tau,
             start,
             goals,
+            feedback: self.feedback.unwrap_or_default().to_wire()?,
         })
     }
 }

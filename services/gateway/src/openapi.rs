@@ -7,8 +7,8 @@
 
 use crate::json::{
     ArmJson, ArmStateJson, Arms, Demonstrations, ErrorBody, ErrorCodeJson, ErrorDetail,
-    ExecuteBody, ExecutionJson, GoalJson, Health, LearnBody, Skills, StartJson, StartWord, Started,
-    TauJson, TauWord, TransformStart,
+    ExecuteBody, ExecutionJson, FeedbackJson, GoalJson, Health, LearnBody, Skills, StartJson,
+    StartWord, Started, TauJson, TauWord, TransformStart,
 };
 use dqdmp_msgs::{
     ArmFile, ArmStatus, CreateDemonstration, DemoArmInfo, DemoSource, DemonstrationInfo,
@@ -57,7 +57,7 @@ pub struct ErrorResponse(pub ErrorBody);
             RigidTransform, ErrorBody, ErrorDetail, ErrorCodeJson, Health, crate::ServiceSeen,
             CreateDemonstration, ArmFile, DemonstrationInfo, DemoArmInfo, DemoSource,
             Demonstrations, StartRecording, RecordingSource, RecordingInfo, LearnBody,
-            LearnMethod, SkillSummary, TrainingError, Skills, SkillDeleted, ExecuteBody, TauJson,
+            LearnMethod, SkillSummary, TrainingError, Skills, SkillDeleted, ExecuteBody, FeedbackJson, TauJson,
             TauWord, StartJson, StartWord, TransformStart, GoalJson, Started, ExecutionJson,
             ExecutionState, ArmJson, ArmStateJson, ArmStatus, StreamStats, Arms,
         ),

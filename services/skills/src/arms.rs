@@ -241,6 +241,22 @@ impl SimArms {
     fn lock(&self) -> std::sync::MutexGuard<'_, SimInner> {
         self.inner.lock().unwrap_or_else(|p| p.into_inner())
     }
+
+    /// Disturbs arm `arm` over the ticks `[from, from + ticks)` counted from now, i.e. while
+    /// it executes the commands `from..from + ticks` of a stream that starts next (each
+    /// command is one tick here). A push's offset is in the world frame. Tests and
+    /// experiments only: nothing else reaches it.
+    pub fn disturb(
+        &self,
+        arm: &str,
+        what: dqdmp_panda::Disturbance,
+        from: u64,
+        ticks: u64,
+    ) -> Result<(), ArmLinkError> {
+        let s = side_of(arm)?;
+        self.lock().bench.disturb(s, Some((what, from, ticks)));
+        Ok(())
+    }
 }
 
 impl SimInner {

@@ -25,13 +25,29 @@
 //! ([`ArmLink::confirm`]): one the arm contradicts, or one claiming a command not sent yet, is
 //! not the arm's and is dropped, so a forged state cannot fail an execution. The report compares what the arms did with what was planned and with the
 //! demonstration, and shows the command stream's timing as the arm saw it.
+//!
+//! *Closed loop* ([`Job::closed`], the request's `feedback`): the rollout is not streamed
+//! from the plan but computed tick by tick by a [`ClosedLoop`] on the arms' latest measured
+//! poses (phase stopping, relative-pose coupling), so it lasts as long as the slowed phase
+//! needs. The lead stays, shortened to at most [`FEEDBACK_LEAD_SAMPLES`]: the newest state
+//! names the sequence `j` it executed, older than the command being computed by the lead,
+//! so the loop is given the pose predicted from it, `x_m = c_last c_j* m_j` (the arm's
+//! deviation from what it was told, carried to the latest command: a Smith predictor). The
+//! loop then sees its own corrections at once and only the disturbance late, by the lead:
+//! stable at any lead, but a disturbance is corrected only a lead after it set in. Every
+//! command passes the planner's per-command Cartesian check first (the arm's limits, from
+//! the arm's own model); a refusal is counted and fails the execution with the stop that
+//! keeps the path (every arm brakes from its current tick).
 
 use crate::arms::ArmLink;
 use crate::plan::{DT, Plan};
+use dqdmp_dmp::feedback::{ClosedLoop, Feedback, Tuning};
 use dqdmp_dmp::io::Sample;
 use dqdmp_dmp::skill::pose_error;
 use dqdmp_dq::Udq;
+use dqdmp_dq::nalgebra::Vector3;
 use dqdmp_msgs::{ArmCommand, ArmState, ExecutionState, ExecutionStatus, LeaseToken, StreamStats};
+use dqdmp_panda::checks::{CartesianChecker, StartTolerance};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -76,6 +92,41 @@ pub struct RelativeReport {
     pub planned_max_position_error_m: f64,
     /// Same for the commanded relative pose, rad.
     pub planned_max_rotation_error_rad: f64,
+    /// Largest position error of the measured relative pose against the skill's own (the
+    /// plan's relative pose at the phase of the executed sample), m.
+    pub skill_max_position_error_m: f64,
+    /// Same, rad.
+    pub skill_max_rotation_error_rad: f64,
+}
+
+/// What the closed loop did (executions with `feedback`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct FeedbackReport {
+    /// Phase stopping gain α_e, 1/m² (`None`: off).
+    pub phase_stop: Option<f64>,
+    /// Relative coupling gain k_c, 1/s (`None`: off).
+    pub relative: Option<f64>,
+    /// Largest factor the plan's clock was slowed by (1: never).
+    pub max_slowdown: f64,
+    /// Time the plan advanced (its own, slowed clock) over the rollout, s.
+    pub plan_time_s: f64,
+    /// Corrected commands refused by the limit pre-check (the first one ends the execution).
+    pub limit_refusals: u64,
+    /// Largest relative error the loop saw (weighted, m: 1 rad counts as 0.1 m).
+    pub max_relative_error_m: f64,
+    /// Steps whose coupling term was saturated.
+    pub saturated_steps: u64,
+}
+
+/// One point of the relative pose error over an execution ([`Job::trace`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RelativePoint {
+    /// Command sequence executed (ms from the start of the stream).
+    pub sequence: u64,
+    /// Position error of the measured relative pose against the skill's, m.
+    pub position_m: f64,
+    /// Rotation error, rad.
+    pub rotation_rad: f64,
 }
 
 /// The report of a finished execution.
@@ -110,6 +161,53 @@ pub struct Report {
     pub relative_pose: Option<RelativeReport>,
     /// Arm errors, as `arm: error`.
     pub arm_errors: Vec<String>,
+    /// The closed loop, when the execution ran with feedback.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub feedback: Option<FeedbackReport>,
+    /// The relative pose error per executed sample of the rollout, when [`Job::trace`] asked
+    /// for it (experiments; not stored).
+    #[serde(skip)]
+    pub relative_trace: Vec<RelativePoint>,
+}
+
+/// Lead of a closed-loop execution at most, samples (100 ms): a disturbance is seen only a
+/// lead after it set in (see the module docs and the README), so the lead is shorter than
+/// [`crate::arms::DEFAULT_LEAD_SAMPLES`]; still with the arm's 5 ms buffer and 20 ms of
+/// bridging a sender stall of 125 ms, most of what a loaded 2-core machine shows, is absorbed.
+pub const FEEDBACK_LEAD_SAMPLES: usize = 100;
+
+/// Dead bands and bounds of the executor's closed loop: [`Tuning::default`] with a 2 mm
+/// phase-stop band, since the loop is given the tracking error against the very command the
+/// arm executed (the lead and transport are taken out, [`Tuning::lag_s`] is 0) and the
+/// simulated and real arms follow within a millimetre at the skills' speeds; and a 1 mm
+/// relative band: the loop compares the plan's new step with a pose measured one step
+/// earlier, which at the foam's peak relative speed already differ by 0.5 mm.
+pub const FEEDBACK_TUNING: Tuning = Tuning {
+    rot_scale_m: 0.1,
+    lag_s: 0.0,
+    phase_stop_band_m: 2e-3,
+    relative_band_m: 1e-3,
+    max_offset_m: 0.05,
+    max_offset_rad: 0.3,
+};
+
+/// The library's options for the request's gains, with the executor's tuning.
+pub fn feedback_of(phase_stop: Option<f64>, relative: Option<f64>) -> Feedback {
+    Feedback {
+        phase_stop,
+        relative,
+        tuning: FEEDBACK_TUNING,
+        ..Feedback::default()
+    }
+}
+
+/// A closed-loop rollout, for [`Job::closed`].
+#[derive(Debug, Clone)]
+pub struct ClosedPlan {
+    /// The loop, at rest at the rollout's start (the plan's sample `approach_len`).
+    pub closed: ClosedLoop,
+    /// Per arm, the loop's frame in the world (its poses are left-multiplied by it).
+    pub frames: Vec<Udq>,
 }
 
 /// Linear-in-screw interpolation of a sample list at time `t` (clamped to its ends).
@@ -189,6 +287,317 @@ pub struct Job {
     pub plan: Plan,
     /// Demonstration samples per arm (skill order), times from 0, for the relative-pose report.
     pub demo: Vec<Vec<Sample>>,
+    /// The rollout computed on the measured arm poses instead of the plan's (`None`: open
+    /// loop, the plan's streams as they are).
+    pub closed: Option<ClosedPlan>,
+    /// Record [`Report::relative_trace`].
+    pub trace: bool,
+}
+
+/// Where the commands of each sequence come from: the plan, or the closed loop's record.
+#[derive(Clone, Copy)]
+enum Streams<'a> {
+    Planned(&'a Plan),
+    Closed(&'a ClosedRun),
+}
+
+impl Streams<'_> {
+    /// The command sent (or planned) as sequence `k` of arm `a`.
+    fn command(&self, a: usize, k: usize) -> Option<Udq> {
+        match self {
+            Self::Planned(p) => p.streams.get(a)?.get(k).copied(),
+            Self::Closed(c) => c.sent.get(a)?.get(k).copied(),
+        }
+    }
+
+    /// Time of the demonstration that sequence `k` stands for (`None`: the approach).
+    fn demo_time(&self, k: usize, plan: &Plan) -> Option<f64> {
+        if k < plan.approach_len {
+            return None;
+        }
+        match self {
+            Self::Planned(_) => Some((k - plan.approach_len) as f64 * DT / plan.tau),
+            Self::Closed(c) => c.plan_t.get(k).map(|t| t / plan.tau),
+        }
+    }
+
+    /// The skill's relative pose of two arms at the phase of sequence `k`.
+    fn skill_relative(&self, k: usize) -> Option<Udq> {
+        match self {
+            Self::Planned(p) => Some(relative(
+                p.streams.first()?.get(k)?,
+                p.streams.get(1)?.get(k)?,
+            )),
+            Self::Closed(c) => c.skill_rel.get(k).copied(),
+        }
+    }
+}
+
+/// How a closed-loop command's correction (its deviation from the plan at the loop's phase)
+/// may change: at most
+/// [`DEVIATION_LIMITS`] of acceleration and jerk, translation (m/s², m/s³) and rotation
+/// (rad/s², rad/s³), on top of the plan's own motion (which passed the full check).
+///
+/// The loop's commands can change their velocity within a step (the phase stops; the
+/// coupling, at a gain of hundreds per second, passes on every kink of the other arm's
+/// motion), and the Panda refuses a joint acceleration above 7.5-20 rad/s² and a jerk above
+/// 3750-10 000 rad/s³. The deviation is followed exactly while it stays within these limits
+/// (no lag: a smooth correction goes out as computed) and within them otherwise, catching up
+/// critically damped at [`DEVIATION_CATCH_UP_RAD_S`]. The loop is closed on its own commands
+/// before this stage (the Smith prediction carries the arm's deviation from what it was
+/// sent), so a limited deviation does not enter the loop's stability, only how soon a
+/// correction arrives.
+pub const DEVIATION_LIMITS: [f64; 4] = [2.0, 1000.0, 4.0, 2000.0];
+
+/// Rate at which a limited deviation catches up with the loop's, rad/s.
+pub const DEVIATION_CATCH_UP_RAD_S: f64 = 60.0;
+
+/// The deviation `(rotation vector, translation)` in the world of a command from the plan's
+/// pose at the loop's phase (the coupling's correction), followed within [`DEVIATION_LIMITS`].
+#[derive(Debug, Clone, Copy, Default)]
+struct Smoother {
+    x: [Vector3<f64>; 2],
+    v: [Vector3<f64>; 2],
+    a: [Vector3<f64>; 2],
+    /// The input's last two values, for its velocity and acceleration.
+    last: [[Vector3<f64>; 2]; 2],
+    active: bool,
+}
+
+impl Smoother {
+    fn apply(&mut self, command: &Udq, open: &Udq) -> Udq {
+        let (qc, qo) = (command.rotation(), open.rotation());
+        let mut dq = (qc * qo.inverse()).into_inner();
+        if dq.w < 0.0 {
+            dq = -dq;
+        }
+        let input = [
+            dqdmp_dmp::transform::quat_log2(&dq),
+            command.translation() - open.translation(),
+        ];
+        if !self.active && input == [Vector3::zeros(); 2] {
+            // The open loop, bit for bit.
+            return *open;
+        }
+        self.active = true;
+        let w = DEVIATION_CATCH_UP_RAD_S;
+        for part in 0..2 {
+            let (i0, i1, i2) = (input[part], self.last[0][part], self.last[1][part]);
+            let v_prev = (i1 - i2) / DT;
+            let a_in = (i0 - 2.0 * i1 + i2) / (DT * DT);
+            // The input's own step (exact while on track), plus a critically damped catch-up
+            // of what it is behind.
+            let mut a = a_in + w * w * (i1 - self.x[part]) + 2.0 * w * (v_prev - self.v[part]);
+            let (a_max, j_max) = (
+                DEVIATION_LIMITS[2 * (1 - part)],
+                DEVIATION_LIMITS[2 * (1 - part) + 1],
+            );
+            let da = a - self.a[part];
+            let dn = da.norm();
+            if dn > j_max * DT {
+                a = self.a[part] + da * (j_max * DT / dn);
+            }
+            let an = a.norm();
+            if an > a_max {
+                a *= a_max / an;
+            }
+            self.a[part] = a;
+            self.v[part] += a * DT;
+            self.x[part] += self.v[part] * DT;
+        }
+        self.last[1] = self.last[0];
+        self.last[0] = input;
+        let rot = dqdmp_dmp::transform::quat_exp2(&self.x[0]) * qo;
+        Udq::from_rt(&rot, &(open.translation() + self.x[1]))
+    }
+}
+
+/// Most samples a closed-loop stream of a plan of `n` samples may send.
+fn closed_limit(n: usize) -> usize {
+    2 * n + 10_000
+}
+
+/// A closed-loop rollout while it runs: the loop, the limit checkers, and the record of what
+/// was sent.
+struct ClosedRun {
+    closed: ClosedLoop,
+    frames: Vec<Udq>,
+    /// Per arm: the planner's Cartesian check, the world-to-base transform, the start
+    /// tolerance, and the pose the first command is judged against.
+    checks: Vec<(CartesianChecker, Udq, StartTolerance, Udq)>,
+    /// Commands sent, per arm, by sequence (world).
+    sent: Vec<Vec<Udq>>,
+    /// Plan time (slowed clock) per sequence, s (0 through the approach).
+    plan_t: Vec<f64>,
+    /// The skill's relative pose per sequence (two arms).
+    skill_rel: Vec<Udq>,
+    /// Scratch: measured poses in the loop's frames, and this tick's commands.
+    measured: Vec<Udq>,
+    next: Vec<Udq>,
+    /// The loop's own commands (world) by sequence, before the smoothing: what the loop
+    /// believes the arms were told.
+    raw: Vec<Vec<Udq>>,
+    /// Per arm, the smoothing of the deviation from the open-loop plan.
+    smooth: Vec<Smoother>,
+    report: FeedbackReport,
+    /// Plan time at which the rollout may end (the planner's nominal length), and by which
+    /// it ends (with the planner's settling tail), s.
+    end_from: f64,
+    end_by: f64,
+}
+
+impl ClosedRun {
+    fn new(c: ClosedPlan, job: &Job, link: &dyn ArmLink) -> Result<Self, String> {
+        let n_arms = job.arms.len();
+        let mut checks = Vec::with_capacity(n_arms);
+        for (a, arm) in job.arms.iter().enumerate() {
+            let m = link
+                .model(arm)
+                .ok_or_else(|| format!("no model of arm {arm} for the limit check"))?;
+            let first = job.plan.streams[a]
+                .first()
+                .copied()
+                .ok_or_else(|| "empty plan".to_owned())?;
+            checks.push((
+                CartesianChecker::new(m.config.cartesian_limits),
+                m.base.conj(),
+                m.config.start_tolerance,
+                first,
+            ));
+        }
+        let planned = job.plan.streams.first().map_or(0, Vec::len);
+        // No client number sizes this: the plan's own length, already bounded.
+        let cap = planned + planned / 2;
+        let tau = job.plan.tau;
+        let feedback = *c.closed.feedback();
+        Ok(Self {
+            end_from: job.plan.rollout_len as f64 * DT,
+            end_by: job.plan.rollout_len as f64 * DT + 3.0 * tau,
+            closed: c.closed,
+            frames: c.frames,
+            checks,
+            sent: (0..n_arms).map(|_| Vec::with_capacity(cap)).collect(),
+            raw: (0..n_arms).map(|_| Vec::with_capacity(cap)).collect(),
+            smooth: vec![Smoother::default(); n_arms],
+            plan_t: Vec::with_capacity(cap),
+            skill_rel: Vec::with_capacity(if n_arms == 2 { cap } else { 0 }),
+            measured: vec![Udq::identity(); n_arms],
+            next: vec![Udq::identity(); n_arms],
+            report: FeedbackReport {
+                phase_stop: feedback.phase_stop,
+                relative: feedback.relative,
+                max_slowdown: 1.0,
+                ..FeedbackReport::default()
+            },
+        })
+    }
+
+    /// Computes the commands of sequence `k` into `self.next` from the latest measured
+    /// `(sequence, pose)` of every arm; `Ok(false)` once the rollout has ended (nothing to
+    /// send), `Err` with the refusal when a command breaks the limits.
+    fn advance(
+        &mut self,
+        k: usize,
+        plan: &Plan,
+        latest: &[Option<(u64, Udq)>],
+        arms: &[String],
+    ) -> Result<bool, String> {
+        let ap = plan.approach_len;
+        if k < ap {
+            for (a, next) in self.next.iter_mut().enumerate() {
+                *next = plan.streams[a][k];
+            }
+        } else {
+            if k > ap {
+                if self.closed.plan_time() >= self.end_by - 0.5 * DT
+                    || (self.closed.plan_time() >= self.end_from - 0.5 * DT && self.settled(k))
+                {
+                    return Ok(false);
+                }
+                for (a, m) in self.measured.iter_mut().enumerate() {
+                    let last = self.raw[a][k - 1];
+                    let x = match latest[a] {
+                        // The arm's deviation from the command it executed, carried to the
+                        // loop's latest command.
+                        Some((j, pose)) if (j as usize) < k => {
+                            last * (self.sent[a][j as usize].conj() * pose)
+                        }
+                        _ => last,
+                    };
+                    *m = self.frames[a].conj() * x;
+                }
+                self.closed
+                    .step(&self.measured, DT)
+                    .map_err(|e| format!("closed loop: {e}"))?;
+                let info = self.closed.info();
+                self.report.max_slowdown = self.report.max_slowdown.max(info.slowdown);
+                let e = &info.relative_err;
+                let rho = FEEDBACK_TUNING.rot_scale_m;
+                self.report.max_relative_error_m = self
+                    .report
+                    .max_relative_error_m
+                    .max((e.v.norm_squared() + rho * rho * e.w.norm_squared()).sqrt());
+                self.report.saturated_steps += u64::from(info.saturated);
+            }
+            for ((next, c), f) in self
+                .next
+                .iter_mut()
+                .zip(self.closed.commands())
+                .zip(&self.frames)
+            {
+                *next = *f * *c;
+            }
+        }
+        for (a, (next, raw)) in self.next.iter_mut().zip(&mut self.raw).enumerate() {
+            raw.push(*next);
+            if k >= ap {
+                let base = self.frames[a] * self.closed.plan()[a];
+                *next = self.smooth[a].apply(next, &base);
+            }
+        }
+        for (a, ((checker, base_inv, tol, first), next)) in
+            self.checks.iter_mut().zip(&self.next).enumerate()
+        {
+            if let Err(v) = checker.check(&(*base_inv * *next), &(*base_inv * *first), DT, tol) {
+                self.report.limit_refusals += 1;
+                tracing::warn!(arm = %arms[a], sequence = k, error = %v, "corrected command refused by the limit check");
+                return Err(format!(
+                    "the corrected command {k} of arm {} breaks the arm limits ({}): {}; stopped",
+                    arms[a],
+                    v.error.name(),
+                    v.detail
+                ));
+            }
+        }
+        let plan_t = if k < ap { 0.0 } else { self.closed.plan_time() };
+        self.report.plan_time_s = plan_t;
+        self.plan_t.push(plan_t);
+        for (s, next) in self.sent.iter_mut().zip(&self.next) {
+            s.push(*next);
+        }
+        if self.next.len() == 2 {
+            let reference = if k < ap {
+                relative(&self.next[0], &self.next[1])
+            } else {
+                let p = self.closed.plan();
+                relative(&(self.frames[0] * p[0]), &(self.frames[1] * p[1]))
+            };
+            self.skill_rel.push(reference);
+        }
+        Ok(true)
+    }
+
+    /// The planner's end of the settling tail (every arm below 2 mm/s and 5 mrad/s), and every
+    /// correction (and its smoothing) back within 0.1 mm and 1 mrad of the plan.
+    fn settled(&self, k: usize) -> bool {
+        k >= 2
+            && self.sent.iter().enumerate().all(|(a, s)| {
+                let (dp, dr) = pose_error(&s[k - 1], &s[k - 2]);
+                let (cp, cr) = pose_error(&self.closed.commands()[a], &self.closed.plan()[a]);
+                let (fp, fr) = pose_error(&s[k - 1], &self.raw[a][k - 1]);
+                dp / DT < 2e-3 && dr / DT < 5e-3 && cp.max(fp) < 1e-4 && cr.max(fr) < 1e-3
+            })
+    }
 }
 
 /// What the execution learns from the arms' states.
@@ -210,6 +619,11 @@ struct Monitor<'a> {
     /// States that would have ended the execution but that the arm itself contradicted, or
     /// that claim a command not sent yet: not the arm's (forged or misrouted), dropped.
     forged: u64,
+    /// Length of the stream: the plan's, or (closed loop) unknown until it has ended.
+    n: u64,
+    /// Per arm: the newest executed sequence of ours and the pose measured on its tick.
+    latest: Vec<Option<(u64, Udq)>>,
+    trace: Vec<RelativePoint>,
 }
 
 impl<'a> Monitor<'a> {
@@ -237,6 +651,13 @@ impl<'a> Monitor<'a> {
             rel_sum: 0.0,
             rel_n: 0,
             forged: 0,
+            n: if job.closed.is_some() {
+                u64::MAX
+            } else {
+                job.plan.streams.first().map_or(0, Vec::len) as u64
+            },
+            latest: vec![None; n_arms],
+            trace: Vec::new(),
         }
     }
 
@@ -246,8 +667,13 @@ impl<'a> Monitor<'a> {
     }
 
     /// Takes the arms' new states (`sent`: commands sent so far); `Err` ends the execution.
-    fn absorb(&mut self, link: &dyn ArmLink, sent: u64) -> Result<(), (ExecutionState, String)> {
-        let n = self.job.plan.streams.first().map_or(0, Vec::len) as u64;
+    fn absorb(
+        &mut self,
+        link: &dyn ArmLink,
+        sent: u64,
+        streams: Streams<'_>,
+    ) -> Result<(), (ExecutionState, String)> {
+        let n = self.n;
         for a in 0..self.job.arms.len() {
             for st in link.take_states(&self.job.arms[a]) {
                 // No arm executes a command before it was sent.
@@ -271,7 +697,7 @@ impl<'a> Monitor<'a> {
             }
         }
         if self.two {
-            self.pair();
+            self.pair(streams);
         }
         Ok(())
     }
@@ -320,6 +746,9 @@ impl<'a> Monitor<'a> {
                 r.tracking_error_max_m = r.tracking_error_max_m.max(st.tracking_error_m);
                 r.tracking_error_max_rad = r.tracking_error_max_rad.max(st.tracking_error_rad);
                 self.position[a] = Some(self.position[a].map_or(q, |p| p.max(q)));
+                if self.latest[a].is_none_or(|(l, _)| q >= l) {
+                    self.latest[a] = Some((q, st.pose));
+                }
                 if self.two {
                     self.pending[a].insert(q, st.pose);
                 }
@@ -345,9 +774,8 @@ impl<'a> Monitor<'a> {
     }
 
     /// Relative pose of states of one tick (same sequence) against the demonstration.
-    fn pair(&mut self) {
+    fn pair(&mut self, streams: Streams<'_>) {
         let job = self.job;
-        let ap = job.plan.approach_len as u64;
         let common: Vec<u64> = self.pending[0]
             .keys()
             .filter(|q| self.pending[1].contains_key(q))
@@ -358,21 +786,37 @@ impl<'a> Monitor<'a> {
             else {
                 continue;
             };
-            if q < ap {
-                continue;
-            }
             let k = q as usize;
-            let td = (q - ap) as f64 * DT / job.plan.tau;
-            if let (Some(d0), Some(d1)) =
-                (interpolate(&job.demo[0], td), interpolate(&job.demo[1], td))
-            {
+            let Some(td) = streams.demo_time(k, &job.plan) else {
+                continue;
+            };
+            let measured = relative(&m0, &m1);
+            if let Some(skill) = streams.skill_relative(k) {
+                let (sp, sr) = pose_error(&measured, &skill);
+                let rel = &mut self.rel;
+                rel.skill_max_position_error_m = rel.skill_max_position_error_m.max(sp);
+                rel.skill_max_rotation_error_rad = rel.skill_max_rotation_error_rad.max(sr);
+                if job.trace {
+                    self.trace.push(RelativePoint {
+                        sequence: q,
+                        position_m: sp,
+                        rotation_rad: sr,
+                    });
+                }
+            }
+            if let (Some(d0), Some(d1), Some(c0), Some(c1)) = (
+                interpolate(&job.demo[0], td),
+                interpolate(&job.demo[1], td),
+                streams.command(0, k),
+                streams.command(1, k),
+            ) {
                 let want = relative(&d0, &d1);
-                let planned = relative(&job.plan.streams[0][k], &job.plan.streams[1][k]);
+                let planned = relative(&c0, &c1);
                 let (pp, pr) = pose_error(&planned, &want);
                 let rel = &mut self.rel;
                 rel.planned_max_position_error_m = rel.planned_max_position_error_m.max(pp);
                 rel.planned_max_rotation_error_rad = rel.planned_max_rotation_error_rad.max(pr);
-                let (mp, mr) = pose_error(&relative(&m0, &m1), &want);
+                let (mp, mr) = pose_error(&measured, &want);
                 rel.max_position_error_m = rel.max_position_error_m.max(mp);
                 rel.max_rotation_error_rad = rel.max_rotation_error_rad.max(mr);
                 self.rel_sum += mp * mp;
@@ -427,7 +871,7 @@ fn lease_arms(
 /// Runs `job` to its end on the calling thread; `on_progress` is called about 10 times a
 /// second and once with the final status, before the handle shows it.
 pub fn run(
-    job: Job,
+    mut job: Job,
     link: Arc<dyn ArmLink>,
     handle: Arc<ExecHandle>,
     on_progress: &dyn Fn(&ExecutionStatus),
@@ -435,7 +879,26 @@ pub fn run(
     let owner = format!("skill/{}", job.id);
     let n = job.plan.streams.first().map_or(0, Vec::len);
     let realtime = link.realtime();
-    let lead = if realtime { link.lead_samples() } else { 0 };
+    let closed_plan = job.closed.take();
+    let is_closed = closed_plan.is_some();
+    let lead = match (realtime, is_closed) {
+        (false, _) => 0,
+        (true, false) => link.lead_samples(),
+        (true, true) => link.lead_samples().min(FEEDBACK_LEAD_SAMPLES),
+    };
+    // Put back (without the loop) so the monitor knows the stream's length is open.
+    let mut closed: Option<ClosedRun> = None;
+    let mut closed_err = None;
+    if let Some(c) = closed_plan {
+        job.closed = Some(ClosedPlan {
+            closed: c.closed.clone(),
+            frames: c.frames.clone(),
+        });
+        match ClosedRun::new(c, &job, link.as_ref()) {
+            Ok(r) => closed = Some(r),
+            Err(e) => closed_err = Some(e),
+        }
+    }
     for arm in &job.arms {
         // States from before this execution.
         drop(link.take_states(arm));
@@ -458,12 +921,18 @@ pub fn run(
     let mut mon = Monitor::new(&job, &owner);
     let t0 = Instant::now();
     let mut outcome: Result<(), (ExecutionState, String)> = Ok(());
-    let tokens = match lease_arms(&job, link.as_ref(), &owner) {
-        Ok(t) => t,
-        Err(e) => {
+    let tokens = match closed_err {
+        Some(e) => {
             outcome = Err((ExecutionState::Failed, e));
             vec![None; job.arms.len()]
         }
+        None => match lease_arms(&job, link.as_ref(), &owner) {
+            Ok(t) => t,
+            Err(e) => {
+                outcome = Err((ExecutionState::Failed, e));
+                vec![None; job.arms.len()]
+            }
+        },
     };
     let mut sent = 0usize;
     let mut last_progress = Instant::now();
@@ -477,7 +946,14 @@ pub fn run(
             on_progress(&handle.snapshot());
         }
     };
-    let streaming = if outcome.is_ok() { n } else { 0 };
+    let streaming = match (&outcome, is_closed) {
+        (Err(_), _) => 0,
+        (Ok(()), false) => n,
+        // Open ended, the loop stops it: the plan's clock may be slowed, for at most as long
+        // again as planned and 10 s (the record of what was sent grows with it).
+        (Ok(()), true) => closed_limit(n),
+    };
+    let mut closed_done = false;
     'ticks: for k in 0..streaming {
         if handle.cancel.load(Ordering::SeqCst) {
             outcome = Err((ExecutionState::Cancelled, "cancelled".into()));
@@ -494,13 +970,30 @@ pub fn run(
                     .max((now - deadline).as_secs_f64() * 1e3);
             }
         }
+        if let Some(c) = closed.as_mut() {
+            match c.advance(k, &job.plan, &mon.latest, &job.arms) {
+                Ok(true) => {}
+                Ok(false) => {
+                    closed_done = true;
+                    break;
+                }
+                Err(e) => {
+                    outcome = Err((ExecutionState::Failed, e));
+                    break;
+                }
+            }
+        }
         for (a, arm) in job.arms.iter().enumerate() {
             let Some(token) = tokens[a] else { break 'ticks };
+            let pose = match &closed {
+                Some(c) => c.next[a],
+                None => job.plan.streams[a][k],
+            };
             let cmd = ArmCommand {
                 token,
                 sequence: k as u64,
                 time_ns: dqdmp_msgs::unix_ns(),
-                pose: job.plan.streams[a][k],
+                pose,
                 velocity: None,
             };
             if let Err(e) = link.command(arm, &cmd) {
@@ -514,7 +1007,10 @@ pub fn run(
         }
         link.tick();
         sent = k + 1;
-        if let Err(e) = mon.absorb(link.as_ref(), sent as u64) {
+        let streams = closed
+            .as_ref()
+            .map_or(Streams::Planned(&job.plan), Streams::Closed);
+        if let Err(e) = mon.absorb(link.as_ref(), sent as u64, streams) {
             outcome = Err(e);
             break;
         }
@@ -539,6 +1035,24 @@ pub fn run(
         }
         progress(&mon, false);
     }
+    if is_closed && outcome.is_ok() {
+        if closed_done {
+            mon.n = sent as u64;
+        } else {
+            outcome = Err((
+                ExecutionState::Failed,
+                format!(
+                    "the closed-loop rollout did not end within {:.1} s, twice the plan and 10 s \
+                     (the phase was held back: the arms did not follow)",
+                    closed_limit(n) as f64 * DT
+                ),
+            ));
+        }
+    }
+    let n = if is_closed { sent } else { n };
+    let streams = closed
+        .as_ref()
+        .map_or(Streams::Planned(&job.plan), Streams::Closed);
     // The arms still have the buffered samples to run: follow them to the last one.
     if outcome.is_ok() && n > 0 {
         let sent_at = Instant::now();
@@ -559,7 +1073,7 @@ pub fn run(
                 break;
             }
             std::thread::sleep(Duration::from_millis(1));
-            if let Err(e) = mon.absorb(link.as_ref(), sent as u64) {
+            if let Err(e) = mon.absorb(link.as_ref(), sent as u64, streams) {
                 outcome = Err(e);
                 break;
             }
@@ -577,9 +1091,9 @@ pub fn run(
             .or_else(|| link.latest(arm).map(|(s, _)| s));
         let executed = mon.position[a].map_or(sent, |q| q as usize + 1);
         if let Some(st) = last
-            && let Some(planned) = job.plan.streams[a].get(executed.saturating_sub(1))
+            && let Some(planned) = streams.command(a, executed.saturating_sub(1))
         {
-            arm_reports[a].final_error_m = pose_error(&st.pose, planned).0;
+            arm_reports[a].final_error_m = pose_error(&st.pose, &planned).0;
             arm_reports[a].refused_commands =
                 arm_reports[a].refused_commands.max(st.refused_commands);
         }
@@ -612,6 +1126,8 @@ pub fn run(
         rel.rms_position_error_m = (rel_sum / rel_n as f64).sqrt();
     }
     report.relative_pose = two.then_some(rel);
+    report.relative_trace = std::mem::take(&mut mon.trace);
+    report.feedback = closed.as_ref().map(|c| c.report.clone());
     report.commands = sent;
     report.duration_s = t0.elapsed().as_secs_f64();
     report.arms = job.arms.iter().cloned().zip(arm_reports).collect();
@@ -662,6 +1178,8 @@ mod tests {
                 transforms: vec![Udq::identity(); arms.len()],
             },
             demo: Vec::new(),
+            closed: None,
+            trace: false,
         }
     }
 

@@ -323,6 +323,7 @@ mod tests {
                 arm: "right".into(),
                 pose: goal,
             }],
+            feedback: Default::default(),
         };
         let mut left = test_state();
         left.q[0] = 0.25;

@@ -18,6 +18,7 @@
 pub mod arms;
 pub mod exec;
 pub mod execution;
+pub mod experiment;
 pub mod limits;
 pub mod plan;
 pub mod plot;

@@ -10,6 +10,7 @@
 
 use crate::arms::ArmModel;
 use crate::limits;
+use dqdmp_dmp::feedback::{ClosedLoop, Feedback};
 use dqdmp_dmp::skill::{RolloutOptions, Skill};
 use dqdmp_dq::Udq;
 use dqdmp_panda::checks::CartesianChecker;
@@ -414,6 +415,40 @@ impl PlanInput {
             }
         }
         Ok((streams, approach_len, nominal.min(end)))
+    }
+
+    /// The closed-loop execution of the rollout that [`PlanInput::streams`] plans at `tau`,
+    /// with `feedback`, and the frame of each arm's loop in the world: the loop runs in each
+    /// arm's own placement frame (the transforms) as the planned rollout does, or in the world
+    /// with goal overrides. With both terms off (or inside their dead bands) its commands are
+    /// the planned rollout's samples.
+    pub fn closed_loop(
+        &self,
+        tau: f64,
+        feedback: Feedback,
+    ) -> Result<(ClosedLoop, Vec<Udq>), PlanError> {
+        let skill = &self.skill;
+        let ts = self.transforms();
+        let invalid = |e: dqdmp_dmp::DmpError| PlanError::Invalid(format!("feedback: {e}"));
+        if self.goals.iter().any(Option::is_some) {
+            let starts: Vec<Udq> = ts
+                .iter()
+                .zip(&skill.arms)
+                .map(|(t, a)| *t * a.start)
+                .collect();
+            let goals: Vec<Udq> = ts
+                .iter()
+                .zip(&skill.arms)
+                .zip(&self.goals)
+                .map(|((t, a), g)| g.unwrap_or(*t * a.goal))
+                .collect();
+            let cl = ClosedLoop::new(skill, tau, Some(&starts), Some(&goals), feedback)
+                .map_err(invalid)?;
+            Ok((cl, vec![Udq::identity(); ts.len()]))
+        } else {
+            let cl = ClosedLoop::new(skill, tau, None, None, feedback).map_err(invalid)?;
+            Ok((cl, ts))
+        }
     }
 
     /// The first Cartesian violation of the streams (finite differences only, no IK).

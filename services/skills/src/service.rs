@@ -412,7 +412,7 @@ impl Skills {
         // Claimed first, so a concurrent request for the same arm is refused; every early
         // return below frees the arms with the claim.
         let claim = Claim::take(&self.claims, &summary.arms, &id)?;
-        let plan = self.plan(&summary, skill, req)?;
+        let (plan, closed) = self.plan(&summary, skill, req)?;
         let job = Job {
             id: id.clone(),
             skill: summary.name.clone(),
@@ -424,6 +424,8 @@ impl Skills {
             demo: self.demo_samples(&summary),
             arms: summary.arms.clone(),
             plan,
+            closed,
+            trace: false,
         };
         let handle = self.record(seq, &job)?;
         tracing::info!(%id, skill = %summary.name, tau = job.plan.tau, "execution starting");
@@ -454,6 +456,17 @@ impl Skills {
         for g in &req.goals {
             limits::check_translation(&format!("the goal of arm {}", g.arm), &g.pose)?;
         }
+        let fb = &req.feedback;
+        exec::feedback_of(fb.phase_stop, fb.relative)
+            .validate()
+            .map_err(|e| ApiError::invalid(format!("feedback: {e}")))?;
+        if fb.relative.is_some() && summary.arms.len() != 2 {
+            return Err(ApiError::invalid(format!(
+                "feedback.relative couples the relative pose of two arms; skill {:?} moves {}",
+                summary.name,
+                summary.arms.len()
+            )));
+        }
         if let Start::Transform(t) = &req.start {
             limits::check_translation("the start transform", t)?;
         }
@@ -466,7 +479,7 @@ impl Skills {
         summary: &SkillSummary,
         skill: Skill,
         req: &ExecuteRequest,
-    ) -> Result<crate::plan::Plan, ApiError> {
+    ) -> Result<(crate::plan::Plan, Option<exec::ClosedPlan>), ApiError> {
         let states = summary
             .arms
             .iter()
@@ -481,16 +494,25 @@ impl Skills {
                     .ok_or_else(|| ApiError::internal(format!("no model of arm {a}")))
             })
             .collect::<Result<Vec<_>, _>>()?;
-        plan_input(
+        let input = plan_input(
             skill,
             &summary.arms,
             req,
             &states,
             models,
             self.cfg.approach,
-        )
-        .plan(tau_of(req))
-        .map_err(plan_refusal)
+        );
+        let plan = input.plan(tau_of(req)).map_err(plan_refusal)?;
+        let fb = &req.feedback;
+        let closed = if fb.is_on() {
+            let (closed, frames) = input
+                .closed_loop(plan.tau, exec::feedback_of(fb.phase_stop, fb.relative))
+                .map_err(plan_refusal)?;
+            Some(exec::ClosedPlan { closed, frames })
+        } else {
+            None
+        };
+        Ok((plan, closed))
     }
 
     /// The demonstration per arm of the skill (times from 0), for the relative-pose report;

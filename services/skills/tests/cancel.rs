@@ -86,6 +86,7 @@ async fn a_cancelled_execution_stops_both_arms_without_running_out_the_lead() {
             tau: Tau::Default,
             start: Start::Current,
             goals: vec![],
+            feedback: Default::default(),
         },
     ))
     .await

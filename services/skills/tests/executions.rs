@@ -50,6 +50,7 @@ fn request(tau: Tau) -> ExecuteRequest {
         tau,
         start: Start::Current,
         goals: vec![],
+        feedback: Default::default(),
     }
 }
 

@@ -114,6 +114,7 @@ async fn forged_states_and_made_up_arms_neither_grow_memory_nor_fail_an_executio
             tau: Tau::Default,
             start: Start::Current,
             goals: vec![],
+            feedback: Default::default(),
         },
     ))
     .await

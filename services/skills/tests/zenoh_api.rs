@@ -486,6 +486,7 @@ async fn skill_delete_plot_and_refusals_over_zenoh_match_in_process() {
         tau: Tau::Value(0.05),
         start: Start::Current,
         goals: vec![],
+        feedback: Default::default(),
     };
     let remote = within(s.remote.execute("foam", too_fast.clone()))
         .await
@@ -534,6 +535,7 @@ async fn skill_delete_plot_and_refusals_over_zenoh_match_in_process() {
             tau: Tau::Value(tau),
             start: Start::Current,
             goals: vec![],
+            feedback: Default::default(),
         };
         let r = within(s.remote.execute("foam", req.clone()))
             .await
@@ -556,6 +558,7 @@ async fn skill_delete_plot_and_refusals_over_zenoh_match_in_process() {
                     tau: Tau::Auto,
                     start: Start::Current,
                     goals: vec![],
+                    feedback: Default::default(),
                 }
             ))
             .await

@@ -130,6 +130,7 @@ async fn learn_list_execute_and_errors_over_zenoh() {
                 tau: Tau::Auto,
                 start: Start::Current,
                 goals: vec![],
+                feedback: Default::default(),
             },
         )
         .await

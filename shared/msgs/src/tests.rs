@@ -196,6 +196,17 @@ fn every_type_round_trips() {
             arm: "right".into(),
             pose: pose(),
         }],
+        feedback: ExecuteFeedback::default(),
+    });
+    roundtrip(&ExecuteRequest {
+        version: Some(3),
+        tau: Tau::Auto,
+        start: Start::Current,
+        goals: vec![],
+        feedback: ExecuteFeedback {
+            phase_stop: Some(1e7),
+            relative: Some(400.0),
+        },
     });
     roundtrip(&ExecutionStatus {
         id: "e-1".into(),
@@ -789,4 +800,50 @@ fn rigid_transforms_round_trip_and_bad_ones_are_errors() {
     };
     assert!(matches!(nan.to_udq(), Err(DqError::NonFinite)));
     assert!(serde_json::from_str::<RigidTransform>(r#"{"rotaton": [1, 0, 0, 0]}"#).is_err());
+}
+
+#[test]
+fn execute_feedback_is_appended_and_checked() {
+    assert_eq!(schema::<ExecuteRequest>(), "dqdmp/ExecuteRequest/2");
+    let req = |feedback| ExecuteRequest {
+        version: None,
+        tau: Tau::Default,
+        start: Start::Current,
+        goals: vec![],
+        feedback,
+    };
+    // Version, version None, tau Default, start Current, no goals, then the two options.
+    let off = encode(&req(ExecuteFeedback::default())).unwrap();
+    assert_eq!(off, [2, 0, 0, 0, 0, 0, 0]);
+    let on = encode(&req(ExecuteFeedback {
+        phase_stop: Some(0.0),
+        relative: Some(400.0),
+    }))
+    .unwrap();
+    let mut want = vec![2, 0, 0, 0, 0, 1];
+    want.extend_from_slice(&0.0f64.to_le_bytes());
+    want.push(1);
+    want.extend_from_slice(&400.0f64.to_le_bytes());
+    assert_eq!(on, want);
+    // The layout before `feedback` is refused by its version byte, not misread.
+    let mut v1 = off.clone();
+    v1[0] = 1;
+    v1.truncate(5);
+    assert!(matches!(
+        decode::<ExecuteRequest>(&v1),
+        Err(DecodeError::Version { .. })
+    ));
+    for (phase_stop, relative, field) in [
+        (Some(-1.0), None, "feedback.phase_stop"),
+        (None, Some(f64::NAN), "feedback.relative"),
+        (None, Some(f64::INFINITY), "feedback.relative"),
+    ] {
+        let bad = req(ExecuteFeedback {
+            phase_stop,
+            relative,
+        });
+        let e = bad.validate().unwrap_err();
+        assert!(e.to_string().contains(field), "{e}");
+        assert!(matches!(encode(&bad), Err(EncodeError::Invalid(_))));
+    }
 }

@@ -641,6 +641,24 @@ pub struct ArmGoal {
     pub pose: Udq,
 }
 
+/// Closed-loop options of an execution, on the measured arm states: both terms off (`None`)
+/// by default. Gains are finite and ≥ 0.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct ExecuteFeedback {
+    /// Phase stopping gain α_e (1/m²): the plan slows while the arms trail their commands.
+    pub phase_stop: Option<f64>,
+    /// Relative-pose coupling gain k_c (1/s), two-arm skills only: both arms correct the
+    /// relative pose between them towards the skill's.
+    pub relative: Option<f64>,
+}
+
+impl ExecuteFeedback {
+    /// Whether any term is on.
+    pub fn is_on(&self) -> bool {
+        self.phase_stop.is_some() || self.relative.is_some()
+    }
+}
+
 /// Request payload of `<root>/skills/<name>/execute`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ExecuteRequest {
@@ -652,17 +670,26 @@ pub struct ExecuteRequest {
     pub start: Start,
     /// Goal overrides (empty = the demonstrated goals, moved with the start).
     pub goals: Vec<ArmGoal>,
+    /// Closed-loop options (default: open loop).
+    pub feedback: ExecuteFeedback,
 }
 
 impl Payload for ExecuteRequest {
     const NAME: &'static str = "ExecuteRequest";
-    const VERSION: u8 = 1;
+    // 2: `feedback` appended.
+    const VERSION: u8 = 2;
     fn validate(&self) -> Result<(), ValidationError> {
         if let Tau::Value(t) = self.tau {
             positive("tau", t)?;
         }
         for g in &self.goals {
             name("goals.arm", &g.arm)?;
+        }
+        if let Some(a) = self.feedback.phase_stop {
+            non_negative("feedback.phase_stop", a)?;
+        }
+        if let Some(k) = self.feedback.relative {
+            non_negative("feedback.relative", k)?;
         }
         Ok(())
     }

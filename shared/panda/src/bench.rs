@@ -97,6 +97,25 @@ impl LeasedBench {
         })
     }
 
+    /// Injects a disturbance into arm `side` over its next ticks `[from, from + ticks)`,
+    /// a push's offset given in the world frame (tests and experiments only; `None` removes
+    /// it).
+    pub fn disturb(&mut self, side: ArmSide, d: Option<(crate::sim::Disturbance, u64, u64)>) {
+        let base = *self.arms.base(side);
+        let arm = self.arms.arm_mut(side);
+        let now = arm.tick();
+        arm.disturb(d.map(|(what, from, ticks)| crate::sim::Disturbed {
+            what: match what {
+                crate::sim::Disturbance::Push { offset } => crate::sim::Disturbance::Push {
+                    offset: base.rotation().inverse_transform_vector(&offset),
+                },
+                other => other,
+            },
+            from: now + from,
+            to: now + from + ticks,
+        }));
+    }
+
     /// The arms.
     pub fn arms(&self) -> &DualArm<SimArm> {
         &self.arms

@@ -45,4 +45,6 @@ pub use checks::{FrankaError, Violation};
 pub use dual::{ArmMount, ArmSide, DualArm, DualArmConfig};
 pub use error::ArmError;
 pub use rollout::{RolloutOptions, RolloutReport, check_cartesian_rollout};
-pub use sim::{ArmBackend, ArmConfig, ArmSnapshot, ArmStatus, SimArm, StopCause};
+pub use sim::{
+    ArmBackend, ArmConfig, ArmSnapshot, ArmStatus, Disturbance, Disturbed, SimArm, StopCause,
+};

@@ -216,6 +216,57 @@ pub fn joint_motion_duration(delta: &Vec7, limits: &JointLimits, factor: f64) ->
     (t / CONTROL_PERIOD).ceil() * CONTROL_PERIOD
 }
 
+/// What an external disturbance does to a simulated arm over an interval of its ticks (tests
+/// and experiments only: a Rust API, never read from a configuration nor the wire). The
+/// controller and its checks run as ever; the disturbance acts on the arm's motion, as a
+/// person or an obstacle would.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Disturbance {
+    /// The arm does not move (as if held): its joints stand still, the commands pile up as
+    /// tracking error, and the arm catches up at its correction rate when let go.
+    Hold,
+    /// The arm is pushed off its command by up to `offset` (base frame, m) along a smooth
+    /// `sin²` bump over the interval (as if bumped), then pulled back by its controller.
+    Push {
+        /// Largest displacement, base frame (m).
+        offset: Vector3<f64>,
+    },
+    /// The arm moves at `factor` (0..1) of the speed its controller asks for (as if a limit
+    /// slowed it).
+    Slow {
+        /// Share of the speed kept.
+        factor: f64,
+    },
+}
+
+/// A [`Disturbance`] over the ticks `[from, to)` of the arm's tick counter.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Disturbed {
+    /// What.
+    pub what: Disturbance,
+    /// First tick.
+    pub from: u64,
+    /// First tick after.
+    pub to: u64,
+}
+
+impl Disturbed {
+    /// The speed share and displacement at `tick`.
+    fn at(&self, tick: u64) -> (f64, Vector3<f64>) {
+        if tick < self.from || tick >= self.to {
+            return (1.0, Vector3::zeros());
+        }
+        match self.what {
+            Disturbance::Hold => (0.0, Vector3::zeros()),
+            Disturbance::Slow { factor } => (factor.clamp(0.0, 1.0), Vector3::zeros()),
+            Disturbance::Push { offset } => {
+                let u = (tick - self.from) as f64 / (self.to - self.from) as f64;
+                (1.0, offset * (std::f64::consts::PI * u).sin().powi(2))
+            }
+        }
+    }
+}
+
 /// One simulated Panda.
 #[derive(Clone, Debug)]
 pub struct SimArm {
@@ -235,6 +286,7 @@ pub struct SimArm {
     /// A plan check's replay ([`crate::rollout`]), not an arm: its violations are findings
     /// about a plan, logged under their own target at debug level, never as a latched error.
     plan_check: bool,
+    disturbed: Option<Disturbed>,
 }
 
 impl SimArm {
@@ -272,7 +324,14 @@ impl SimArm {
             track: (0.0, 0.0),
             tick: 0,
             plan_check: false,
+            disturbed: None,
         })
+    }
+
+    /// Injects `d` (tests and experiments; `None` removes it). Ticks are the arm's own
+    /// ([`SimArm::tick`]).
+    pub fn disturb(&mut self, d: Option<Disturbed>) {
+        self.disturbed = d;
     }
 
     /// This arm replays a plan for a check ([`crate::rollout`]) instead of being an arm.
@@ -554,11 +613,16 @@ impl SimArm {
             let rot = UnitQuaternion::from_scaled_axis(w * dt) * target.rotation();
             target = Udq::from_rt(&rot, &(target.translation() + v * dt));
         }
+        let (speed, push) = self
+            .disturbed
+            .map_or((1.0, Vector3::zeros()), |d| d.at(self.tick));
         let f = panda::frames(&self.q);
         let x = f.flange * self.cfg.flange_t_ee;
         let p = x.translation();
         let j = panda::geometric_jacobian_at(&f, &p);
-        let (ep, eo) = crate::checks::pose_difference(&x, &target);
+        // A push moves the pose the controller can reach, not the command.
+        let reached = Udq::from_rt(&target.rotation(), &(target.translation() + push));
+        let (ep, eo) = crate::checks::pose_difference(&x, &reached);
         let ikp = self.cfg.ik;
         // The feed-forward moves by v·dt this period; correct what remains of the error.
         let corr_p = clamp_norm(
@@ -606,6 +670,7 @@ impl SimArm {
         let mut dq = sol.total;
         let (lo, hi) = self.velocity_bounds(1.0);
         ik::scale_into(&mut dq, &lo, &hi);
+        dq *= speed;
         let mut delta = dq - self.dq;
         let amax: [f64; DOF] = std::array::from_fn(|i| lim.ddq_max[i] * dt);
         let amin: [f64; DOF] = std::array::from_fn(|i| -lim.ddq_max[i] * dt);

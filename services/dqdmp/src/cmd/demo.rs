@@ -233,6 +233,7 @@ async fn scenario(sys: &Embedded, args: &DemoArgs) -> anyhow::Result<Ran> {
                 tau: Tau::Auto,
                 start: Start::Transform(transform),
                 goals: Vec::new(),
+                feedback: Default::default(),
             },
         )
         .await?;

@@ -12,11 +12,15 @@ pub enum ExperimentCmd {
     /// Online filter (Sec. VII-A, Fig. 5-6): ScLERP + DMP filter, coupled vs decoupled, on a
     /// down-sampled recording under a twist limit.
     Filter(super::filter_exp::FilterArgs),
+    /// Closed loop: the foam-in-the-box skill on the simulated arms with one arm held, pushed
+    /// or slowed, open loop and with phase stopping, relative coupling and both.
+    Disturbance(super::disturbance::DisturbanceArgs),
 }
 
 pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
     match cmd {
         ExperimentCmd::Scissors(a) => scissors::run(&a),
         ExperimentCmd::Filter(a) => super::filter_exp::run(a),
+        ExperimentCmd::Disturbance(a) => super::disturbance::run(&a),
     }
 }

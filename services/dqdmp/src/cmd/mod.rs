@@ -3,6 +3,7 @@
 pub mod arm;
 pub mod bench;
 pub mod demo;
+pub mod disturbance;
 pub mod dq;
 pub mod experiment;
 pub mod filter_exp;
