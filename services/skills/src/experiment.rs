@@ -111,8 +111,8 @@ impl Default for DisturbanceConfig {
         Self {
             duration_s: 4.0,
             basis: 30,
-            k: 25.0,
-            alpha_e: 1e5,
+            k: 100.0,
+            alpha_e: 1e6,
             k_c: 400.0,
             at_s: 1.0,
             hold_s: 0.6,

@@ -184,6 +184,10 @@ pub struct Tuning {
     pub max_offset_m: f64,
     /// Largest rotation correction of one arm (rad).
     pub max_offset_rad: f64,
+    /// Largest change of the plan clock's rate `1 / (1 + α_e ē²)` per second (1/s), so that
+    /// the plan slows and resumes within an arm's acceleration and jerk limits; 0: the rate
+    /// follows the tracking error at once.
+    pub clock_rate_per_s: f64,
 }
 
 impl Default for Tuning {
@@ -195,6 +199,7 @@ impl Default for Tuning {
             relative_band_m: 5e-4,
             max_offset_m: 0.05,
             max_offset_rad: 0.3,
+            clock_rate_per_s: 0.0,
         }
     }
 }
@@ -247,7 +252,8 @@ impl Feedback {
         check("phase_stop_band_m", t.phase_stop_band_m, false)?;
         check("relative_band_m", t.relative_band_m, false)?;
         check("max_offset_m", t.max_offset_m, true)?;
-        check("max_offset_rad", t.max_offset_rad, true)
+        check("max_offset_rad", t.max_offset_rad, true)?;
+        check("clock_rate_per_s", t.clock_rate_per_s, false)
     }
 }
 
@@ -311,6 +317,8 @@ pub struct ClosedLoop {
     t: f64,
     /// τ T: the plan's length in its own clock (s).
     length: f64,
+    /// The plan clock's rate at the last step (1: not slowed).
+    rate: f64,
     info: StepInfo,
 }
 
@@ -397,6 +405,7 @@ impl ClosedLoop {
             plan,
             t: 0.0,
             length: skill.duration * tau,
+            rate: 1.0,
             info: StepInfo {
                 slowdown: 1.0,
                 ..StepInfo::default()
@@ -437,13 +446,20 @@ impl ClosedLoop {
             e2 += n2;
         }
         let e = e2.sqrt();
-        let slowdown = match self.feedback.phase_stop {
+        let mut slowdown = match self.feedback.phase_stop {
             Some(alpha_e) => {
                 let over = (e - tuning.phase_stop_band_m).max(0.0);
                 1.0 + alpha_e * over * over
             }
             None => 1.0,
         };
+        if tuning.clock_rate_per_s > 0.0 {
+            // Never below the rate asked for (> 0), so the phase never stops or reverses.
+            let m = tuning.clock_rate_per_s * dt;
+            let rate = (1.0 / slowdown).max(self.rate - m).min(self.rate + m);
+            slowdown = 1.0 / rate;
+        }
+        self.rate = 1.0 / slowdown;
         self.info = StepInfo {
             tracking_err_m: e,
             slowdown,
