@@ -182,8 +182,9 @@ pub const FEEDBACK_LEAD_SAMPLES: usize = 100;
 /// simulated and real arms follow within a millimetre at the skills' speeds; and a 1 mm
 /// relative band: the loop compares the plan's new step with a pose measured one step
 /// earlier, which at the foam's peak relative speed already differ by 0.5 mm; and the plan's
-/// clock changes its rate by at most 5 per second (from full speed to a stop in 0.2 s): a
-/// plan that stops or resumes at once asks the arms for a step of velocity.
+/// clock rate filtered at 20 rad/s (a stop takes about 0.1 s and asks at most 7.4 and 400
+/// times the plan's speed of acceleration and jerk: 4.4 rad/s² and 240 rad/s³ at 0.6 rad/s):
+/// a plan that stops or resumes at once asks the arms for a step of velocity.
 pub const FEEDBACK_TUNING: Tuning = Tuning {
     rot_scale_m: 0.1,
     lag_s: 0.0,
@@ -191,7 +192,7 @@ pub const FEEDBACK_TUNING: Tuning = Tuning {
     relative_band_m: 1e-3,
     max_offset_m: 0.05,
     max_offset_rad: 0.3,
-    clock_rate_per_s: 5.0,
+    clock_filter_rad_s: 20.0,
 };
 
 /// The library's options for the request's gains, with the executor's tuning.

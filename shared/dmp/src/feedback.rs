@@ -184,10 +184,11 @@ pub struct Tuning {
     pub max_offset_m: f64,
     /// Largest rotation correction of one arm (rad).
     pub max_offset_rad: f64,
-    /// Largest change of the plan clock's rate `1 / (1 + α_e ē²)` per second (1/s), so that
-    /// the plan slows and resumes within an arm's acceleration and jerk limits; 0: the rate
-    /// follows the tracking error at once.
-    pub clock_rate_per_s: f64,
+    /// Natural frequency (rad/s) of a critically damped filter on the plan clock's rate
+    /// `1 / (1 + α_e ē²)`, so that the plan slows and resumes with a bounded acceleration and
+    /// jerk of the commands (at `ω`, a stop asks at most `0.37 ω` and `ω²` times the plan's
+    /// speed of them); 0: the rate follows the tracking error at once.
+    pub clock_filter_rad_s: f64,
 }
 
 impl Default for Tuning {
@@ -199,7 +200,7 @@ impl Default for Tuning {
             relative_band_m: 5e-4,
             max_offset_m: 0.05,
             max_offset_rad: 0.3,
-            clock_rate_per_s: 0.0,
+            clock_filter_rad_s: 0.0,
         }
     }
 }
@@ -253,7 +254,7 @@ impl Feedback {
         check("relative_band_m", t.relative_band_m, false)?;
         check("max_offset_m", t.max_offset_m, true)?;
         check("max_offset_rad", t.max_offset_rad, true)?;
-        check("clock_rate_per_s", t.clock_rate_per_s, false)
+        check("clock_filter_rad_s", t.clock_filter_rad_s, false)
     }
 }
 
@@ -317,8 +318,9 @@ pub struct ClosedLoop {
     t: f64,
     /// τ T: the plan's length in its own clock (s).
     length: f64,
-    /// The plan clock's rate at the last step (1: not slowed).
+    /// The plan clock's rate at the last step (1: not slowed), and its change per second.
     rate: f64,
+    rate_dot: f64,
     info: StepInfo,
 }
 
@@ -406,6 +408,7 @@ impl ClosedLoop {
             t: 0.0,
             length: skill.duration * tau,
             rate: 1.0,
+            rate_dot: 0.0,
             info: StepInfo {
                 slowdown: 1.0,
                 ..StepInfo::default()
@@ -453,13 +456,17 @@ impl ClosedLoop {
             }
             None => 1.0,
         };
-        if tuning.clock_rate_per_s > 0.0 {
-            // Never below the rate asked for (> 0), so the phase never stops or reverses.
-            let m = tuning.clock_rate_per_s * dt;
-            let rate = (1.0 / slowdown).max(self.rate - m).min(self.rate + m);
-            slowdown = 1.0 / rate;
+        let w = tuning.clock_filter_rad_s;
+        if w > 0.0 {
+            let target = 1.0 / slowdown;
+            let acc = w * w * (target - self.rate) - 2.0 * w * self.rate_dot;
+            self.rate_dot += acc * dt;
+            // Positive, so the phase never stops or reverses; never faster than real time.
+            self.rate = (self.rate + self.rate_dot * dt).clamp(1e-6, 1.0);
+            slowdown = 1.0 / self.rate;
+        } else {
+            self.rate = 1.0 / slowdown;
         }
-        self.rate = 1.0 / slowdown;
         self.info = StepInfo {
             tracking_err_m: e,
             slowdown,
