@@ -179,9 +179,9 @@ pub const FEEDBACK_LEAD_SAMPLES: usize = 100;
 /// Dead bands and bounds of the executor's closed loop: [`Tuning::default`] with a 2 mm
 /// phase-stop band, since the loop is given the tracking error against the very command the
 /// arm executed (the lead and transport are taken out, [`Tuning::lag_s`] is 0) and the
-/// simulated and real arms follow within a millimetre at the skills' speeds; and a 1 mm
-/// relative band: the loop compares the plan's new step with a pose measured one step
-/// earlier, which at the foam's peak relative speed already differ by 0.5 mm; and the plan's
+/// simulated and real arms follow within a millimetre at the skills' speeds; a 1 mm relative
+/// band, over which the two arms' tracking differs at fast skills (a 2 s foam: 0.5 mm), so an
+/// undisturbed execution is the open loop's; and the plan's
 /// clock rate filtered at 20 rad/s (a stop takes about 0.1 s and asks at most 7.4 and 400
 /// times the plan's speed of acceleration and jerk: 4.4 rad/s² and 240 rad/s³ at 0.6 rad/s):
 /// a plan that stops or resumes at once asks the arms for a step of velocity.
@@ -519,10 +519,17 @@ impl ClosedRun {
                     return Ok(false);
                 }
                 for (a, m) in self.measured.iter_mut().enumerate() {
-                    let last = self.raw[a][k - 1];
+                    // The loop compares the plan's next step with this pose: the last command
+                    // carried one step on at its last velocity (second order: a plan at
+                    // 1 m/s² moves 1 µm off it), so an arm that follows shows no error.
+                    let raw = &self.raw[a];
+                    let last = if k >= 2 {
+                        raw[k - 1] * (raw[k - 2].conj() * raw[k - 1])
+                    } else {
+                        raw[k - 1]
+                    };
                     let x = match latest[a] {
-                        // The arm's deviation from the command it executed, carried to the
-                        // loop's latest command.
+                        // The arm's deviation from the command it executed, carried on.
                         Some((j, pose)) if (j as usize) < k => {
                             last * (self.sent[a][j as usize].conj() * pose)
                         }

@@ -336,3 +336,64 @@ fn sim_arms_stop_only_for_their_owner_and_brake_without_an_error() {
         "{dx} m in {ticks} ticks"
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_closed_loop_execution_reports_its_feedback_and_bad_gains_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let (api, link) = open(dir.path());
+    learn_foam(&api, &link, 2.0).await;
+    for (phase_stop, relative, field) in [
+        (Some(-1.0), None, "phase_stop"),
+        (None, Some(f64::NAN), "relative"),
+    ] {
+        let mut req = request(Tau::Default);
+        req.feedback = dqdmp_msgs::ExecuteFeedback {
+            phase_stop,
+            relative,
+        };
+        let e = within(api.execute("foam", req)).await.unwrap_err();
+        assert_eq!(e.code, ErrorCode::InvalidRequest, "{e}");
+        assert!(e.message.contains(field), "{e}");
+    }
+    let open_loop = finish(
+        &api,
+        &within(api.execute("foam", request(Tau::Default)))
+            .await
+            .unwrap()
+            .id,
+    )
+    .await;
+    let mut req = request(Tau::Default);
+    req.feedback = dqdmp_msgs::ExecuteFeedback {
+        phase_stop: Some(1e6),
+        relative: Some(400.0),
+    };
+    let closed = finish(&api, &within(api.execute("foam", req)).await.unwrap().id).await;
+    assert_eq!(
+        closed.state,
+        ExecutionState::Succeeded,
+        "{}",
+        closed.message
+    );
+    let (o, c) = (report(&open_loop), report(&closed));
+    assert!(o.get("feedback").is_none(), "{o}");
+    let fb = &c["feedback"];
+    assert_eq!(fb["phase_stop"], 1e6);
+    assert_eq!(fb["relative"], 400.0);
+    assert_eq!(fb["limit_refusals"], 0);
+    // Undisturbed, the loop changes next to nothing: as many commands, the relative error
+    // within a few micrometres (this 2 s foam runs twice as fast as the experiment's 4 s one,
+    // where `dqdmp experiment disturbance` shows it within 1e-6 m).
+    assert_eq!(c["commands"], o["commands"]);
+    let rel = |r: &serde_json::Value| {
+        r["relative_pose"]["skill_max_position_error_m"]
+            .as_f64()
+            .unwrap()
+    };
+    assert!(
+        (rel(&c) - rel(&o)).abs() <= 1e-5,
+        "{} vs {}",
+        rel(&c),
+        rel(&o)
+    );
+}
