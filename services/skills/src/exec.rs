@@ -33,8 +33,9 @@
 //! names the sequence `j` it executed, older than the command being computed by the lead,
 //! so the loop is given the pose predicted from it, `x_m = c_last c_j* m_j` (the arm's
 //! deviation from what it was told, carried to the latest command: a Smith predictor). The
-//! loop then sees its own corrections at once and only the disturbance late, by the lead:
-//! stable at any lead, but a disturbance is corrected only a lead after it set in. Every
+//! loop then sees its own corrections at once and only the arms' deviations late, by the
+//! lead, so a disturbance is corrected only a lead after it set in (measured here on the
+//! in-process arms, which have no lead; not yet over Zenoh). Every
 //! command passes the planner's per-command Cartesian check first (the arm's limits, from
 //! the arm's own model); a refusal is counted and fails the execution with the stop that
 //! keeps the path (every arm brakes from its current tick).
