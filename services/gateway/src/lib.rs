@@ -666,6 +666,8 @@ async fn execution_events(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> HttpResult<Response> {
+    // An unknown execution is a 404 whatever the load: looked up before a permit is taken.
+    let first = s.api.execution(&id).await?;
     // The permit lives in the stream: it is released when the client goes or the stream ends.
     let permit = s.sse_streams.clone().try_acquire_owned().map_err(|_| {
         HttpError::new(
@@ -674,7 +676,6 @@ async fn execution_events(
             "too many event streams open; close one or poll GET /v1/executions/{id}",
         )
     })?;
-    let first = s.api.execution(&id).await?;
     let api = s.api.clone();
     let period = s.sse_period;
     let deadline = tokio::time::Instant::now() + s.sse_lifetime;
