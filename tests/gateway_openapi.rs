@@ -363,6 +363,12 @@ async fn every_documented_response_validates_what_the_router_answers() {
     f.check("GET", p, &events, None, 503).await;
     f.check("GET", p, "/v1/executions/nope/events", None, 404)
         .await;
+    // The arms' event stream shares the permits: refused while the execution's is open.
+    let arms = "/v1/arms/events";
+    f.check("GET", arms, "/v1/arms/events?count=x", None, 400)
+        .await;
+    f.check("GET", arms, "/v1/arms/events?count=1", None, 503)
+        .await;
     let cancel = format!("/v1/executions/{id}/cancel");
     f.check("POST", "/v1/executions/{id}/cancel", &cancel, None, 200)
         .await;
@@ -385,6 +391,19 @@ async fn every_documented_response_validates_what_the_router_answers() {
     }
     assert!(data >= 1 && stream.contains("event: done"), "{stream}");
     f.seen.insert(("get".into(), p.into(), 200));
+    // With that stream closed, the arms' stream is served: one event of both arms.
+    let resp = f.send("GET", "/v1/arms/events?count=1", None).await;
+    assert_eq!(resp.status().as_u16(), 200);
+    let body = tokio::time::timeout(
+        Duration::from_secs(30),
+        axum::body::to_bytes(resp.into_body(), usize::MAX),
+    )
+    .await
+    .expect("one arms event in time")
+    .unwrap();
+    let body = String::from_utf8(body.to_vec()).unwrap();
+    assert!(body.contains("event: arms"), "{body}");
+    f.seen.insert(("get".into(), arms.into(), 200));
     f.check(
         "POST",
         "/v1/executions/{id}/cancel",
