@@ -441,7 +441,8 @@ struct ClosedRun {
     next: Vec<Udq>,
     /// The loop's own commands (world) by sequence, before the smoothing: what the loop
     /// believes the arms were told.
-    raw: Vec<Vec<Udq>>,
+    /// Per arm `[k − 2, k − 1]` of them (only these are needed).
+    raw: Vec<[Udq; 2]>,
     /// Per arm, the smoothing of the deviation from the open-loop plan.
     smooth: Vec<Smoother>,
     report: FeedbackReport,
@@ -472,7 +473,7 @@ impl ClosedRun {
         }
         let planned = job.plan.streams.first().map_or(0, Vec::len);
         // No client number sizes this: the plan's own length, already bounded.
-        let cap = planned + planned / 2;
+        let cap = planned;
         let tau = job.plan.tau;
         let feedback = *c.closed.feedback();
         Ok(Self {
@@ -482,7 +483,15 @@ impl ClosedRun {
             frames: c.frames,
             checks,
             sent: (0..n_arms).map(|_| Vec::with_capacity(cap)).collect(),
-            raw: (0..n_arms).map(|_| Vec::with_capacity(cap)).collect(),
+            raw: job
+                .plan
+                .streams
+                .iter()
+                .map(|s| {
+                    let first = s.first().copied().unwrap_or_else(Udq::identity);
+                    [first, first]
+                })
+                .collect(),
             smooth: vec![Smoother::default(); n_arms],
             plan_t: Vec::with_capacity(cap),
             skill_rel: Vec::with_capacity(if n_arms == 2 { cap } else { 0 }),
@@ -523,11 +532,11 @@ impl ClosedRun {
                     // The loop compares the plan's next step with this pose: the last command
                     // carried one step on at its last velocity (second order: a plan at
                     // 1 m/s² moves 1 µm off it), so an arm that follows shows no error.
-                    let raw = &self.raw[a];
+                    let [before, last] = self.raw[a];
                     let last = if k >= 2 {
-                        raw[k - 1] * (raw[k - 2].conj() * raw[k - 1])
+                        last * (before.conj() * last)
                     } else {
-                        raw[k - 1]
+                        last
                     };
                     let x = match latest[a] {
                         // The arm's deviation from the command it executed, carried on.
@@ -561,7 +570,7 @@ impl ClosedRun {
             }
         }
         for (a, (next, raw)) in self.next.iter_mut().zip(&mut self.raw).enumerate() {
-            raw.push(*next);
+            *raw = [raw[1], *next];
             if k >= ap {
                 let base = self.frames[a] * self.closed.plan()[a];
                 *next = self.smooth[a].apply(next, &base);
@@ -606,7 +615,7 @@ impl ClosedRun {
             && self.sent.iter().enumerate().all(|(a, s)| {
                 let (dp, dr) = pose_error(&s[k - 1], &s[k - 2]);
                 let (cp, cr) = pose_error(&self.closed.commands()[a], &self.closed.plan()[a]);
-                let (fp, fr) = pose_error(&s[k - 1], &self.raw[a][k - 1]);
+                let (fp, fr) = pose_error(&s[k - 1], &self.raw[a][1]);
                 dp / DT < 2e-3 && dr / DT < 5e-3 && cp.max(fp) < 1e-4 && cr.max(fr) < 1e-3
             })
     }
