@@ -666,7 +666,7 @@ async fn execution_events(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> HttpResult<Response> {
-    // An unknown id is a 404 whether or not a stream is free.
+    // An unknown execution is a 404 whatever the load: looked up before a permit is taken.
     let first = s.api.execution(&id).await?;
     // The permit lives in the stream: it is released when the client goes or the stream ends.
     let permit = s.sse_streams.clone().try_acquire_owned().map_err(|_| {

@@ -184,6 +184,11 @@ pub struct Tuning {
     pub max_offset_m: f64,
     /// Largest rotation correction of one arm (rad).
     pub max_offset_rad: f64,
+    /// Natural frequency (rad/s) of a critically damped filter on the plan clock's rate
+    /// `1 / (1 + α_e ē²)`, so that the plan slows and resumes with a bounded acceleration and
+    /// jerk of the commands (at `ω`, a stop asks at most `0.37 ω` and `ω²` times the plan's
+    /// speed of them); 0: the rate follows the tracking error at once.
+    pub clock_filter_rad_s: f64,
 }
 
 impl Default for Tuning {
@@ -195,6 +200,7 @@ impl Default for Tuning {
             relative_band_m: 5e-4,
             max_offset_m: 0.05,
             max_offset_rad: 0.3,
+            clock_filter_rad_s: 0.0,
         }
     }
 }
@@ -247,7 +253,8 @@ impl Feedback {
         check("phase_stop_band_m", t.phase_stop_band_m, false)?;
         check("relative_band_m", t.relative_band_m, false)?;
         check("max_offset_m", t.max_offset_m, true)?;
-        check("max_offset_rad", t.max_offset_rad, true)
+        check("max_offset_rad", t.max_offset_rad, true)?;
+        check("clock_filter_rad_s", t.clock_filter_rad_s, false)
     }
 }
 
@@ -311,6 +318,9 @@ pub struct ClosedLoop {
     t: f64,
     /// τ T: the plan's length in its own clock (s).
     length: f64,
+    /// The plan clock's rate at the last step (1: not slowed), and its change per second.
+    rate: f64,
+    rate_dot: f64,
     info: StepInfo,
 }
 
@@ -397,6 +407,8 @@ impl ClosedLoop {
             plan,
             t: 0.0,
             length: skill.duration * tau,
+            rate: 1.0,
+            rate_dot: 0.0,
             info: StepInfo {
                 slowdown: 1.0,
                 ..StepInfo::default()
@@ -437,13 +449,24 @@ impl ClosedLoop {
             e2 += n2;
         }
         let e = e2.sqrt();
-        let slowdown = match self.feedback.phase_stop {
+        let mut slowdown = match self.feedback.phase_stop {
             Some(alpha_e) => {
                 let over = (e - tuning.phase_stop_band_m).max(0.0);
                 1.0 + alpha_e * over * over
             }
             None => 1.0,
         };
+        let w = tuning.clock_filter_rad_s;
+        if w > 0.0 {
+            let target = 1.0 / slowdown;
+            let acc = w * w * (target - self.rate) - 2.0 * w * self.rate_dot;
+            self.rate_dot += acc * dt;
+            // Positive, so the phase never stops or reverses; never faster than real time.
+            self.rate = (self.rate + self.rate_dot * dt).clamp(1e-6, 1.0);
+            slowdown = 1.0 / self.rate;
+        } else {
+            self.rate = 1.0 / slowdown;
+        }
         self.info = StepInfo {
             tracking_err_m: e,
             slowdown,
