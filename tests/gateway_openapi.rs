@@ -338,11 +338,24 @@ async fn every_documented_response_validates_what_the_router_answers() {
     // event's data is an Execution.
     let p = "/v1/executions/{id}/events";
     let events = format!("/v1/executions/{id}/events");
+    // An unknown execution, while the permit is free (with it held, any stream is a 503).
+    f.check("GET", p, "/v1/executions/nope/events", None, 404)
+        .await;
+    // The arms' stream: one event and the end; a count that is no number.
+    let a = "/v1/arms/events";
+    let one = f
+        .check("GET", a, "/v1/arms/events?count=1", None, 200)
+        .await;
+    assert!(
+        one.as_str().is_some_and(|t| t.contains("event: arms")),
+        "{one}"
+    );
+    f.check("GET", a, "/v1/arms/events?count=x", None, 400)
+        .await;
     let open = f.send("GET", &events, None).await;
     assert_eq!(open.status().as_u16(), 200);
     f.check("GET", p, &events, None, 503).await;
-    f.check("GET", p, "/v1/executions/nope/events", None, 404)
-        .await;
+    f.check("GET", a, a, None, 503).await;
     let cancel = format!("/v1/executions/{id}/cancel");
     f.check("POST", "/v1/executions/{id}/cancel", &cancel, None, 200)
         .await;
@@ -413,6 +426,29 @@ async fn every_documented_response_validates_what_the_router_answers() {
         error("unavailable"),
     );
 
+    // Teleoperation resume: this router has no filter to ask (503); a name that cannot be an
+    // arm is no arm (404). The filter's answers are validated as values.
+    let p = "/v1/teleop/{arm}/resume";
+    let e = f
+        .check("POST", p, "/v1/teleop/right/resume", None, 503)
+        .await;
+    assert_eq!(e["error"]["code"], "unavailable", "{e}");
+    f.check("POST", p, "/v1/teleop/%40x/resume", None, 404)
+        .await;
+    let resumed = serde_json::to_value(dqdmp_gateway::json::TeleopResumedJson::from(
+        &dqdmp_msgs::TeleopResumed {
+            arm: "right".into(),
+            owner: "teleop/robot1".into(),
+            was_paused: true,
+            pose: dqdmp_dq::Udq::from_translation(&dqdmp_dq::nalgebra::Vector3::new(0.3, 0.0, 0.4)),
+            state_sequence: 12,
+            setpoint_sequence: Some(9000),
+        },
+    ))
+    .unwrap();
+    f.check_value("post", p, 200, resumed);
+    f.check_value("post", p, 409, error("arm_error"));
+
     // Every documented (route, status) was checked, and every route is documented.
     let mut documented = BTreeSet::new();
     for (path, ops) in f.doc["paths"].as_object().unwrap() {
@@ -451,6 +487,8 @@ fn the_error_schema_names_every_code_and_the_limits_are_the_constants() {
         "method_not_allowed",
         "timeout",
         "overloaded",
+        "arm_error",
+        "arm_not_ready",
         "internal",
     ] {
         assert!(

@@ -686,3 +686,80 @@ async fn anonymous_tcp_clients_get_the_viewers_rights_only() {
         s.close().await.unwrap();
     }
 }
+
+/// The teleoperation resume: the filter (robot role) serves it, the gateway or an operator's
+/// tool (server role) calls it, the viewer may not; and the filter may call the arm's control
+/// queries (its lease), which another robot-role session serves.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn teleop_resume_is_for_the_server_role_not_the_viewer() {
+    if openssl_missing() {
+        println!("skipped teleop_resume_is_for_the_server_role_not_the_viewer: openssl not found");
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("certs");
+    let port = free_port();
+    make_certs(&dir, &["--listen", &format!("tls/127.0.0.1:{port}")]);
+    let router_cfg = dir.join("router.json5");
+    let _router = spawn(
+        tmp.path(),
+        "router",
+        &["router", "--zenoh-config", router_cfg.to_str().unwrap()],
+    );
+    wait_listening(port);
+    let filter = open(role_config(&dir, "robot")).await.unwrap();
+    let arm = open(role_config(&dir, "robot")).await.unwrap();
+    let server = open(role_config(&dir, "server")).await.unwrap();
+    let viewer = open(role_config(&dir, "viewer")).await.unwrap();
+    let resume_key = dqdmp_msgs::Keys::default().teleop_resume("left").unwrap();
+    let lease_key = dqdmp_msgs::Keys::default()
+        .arm_control("left", dqdmp_msgs::ArmControlOp::Lease)
+        .unwrap();
+    let _resume = filter
+        .declare_queryable(&resume_key)
+        .callback(|q| {
+            let _ = zenoh::Wait::wait(q.reply(q.key_expr().clone(), b"resumed".to_vec()));
+        })
+        .await
+        .unwrap();
+    let _control = arm
+        .declare_queryable("dqdmp/arm/*/control/*")
+        .callback(|q| {
+            let _ = zenoh::Wait::wait(q.reply(q.key_expr().clone(), b"leased".to_vec()));
+        })
+        .await
+        .unwrap();
+    // Declarations take a moment to reach the router: ask until answered.
+    for (who, session, key, want) in [
+        ("server", &server, resume_key.as_str(), &b"resumed"[..]),
+        ("filter", &filter, lease_key.as_str(), &b"leased"[..]),
+    ] {
+        let t0 = Instant::now();
+        loop {
+            let r = get(session, key, Some(b"x".to_vec()), DENIED_WAIT).await;
+            if r.len() == 1 {
+                assert_eq!(r[0].as_deref().unwrap(), want, "{who} on {key}");
+                break;
+            }
+            assert!(
+                t0.elapsed() < LONG,
+                "{who}'s query on {key} was never answered"
+            );
+        }
+    }
+    // The viewer's resume is dropped by the router: no reply.
+    let r = get(
+        &viewer,
+        resume_key.as_str(),
+        Some(b"x".to_vec()),
+        DENIED_WAIT,
+    )
+    .await;
+    assert!(r.is_empty(), "the viewer resumed teleoperation: {r:?}");
+    println!(
+        "teleoperation resume: answered for the server role, the filter's lease query answered, the viewer's dropped"
+    );
+    for s in [viewer, server, arm, filter] {
+        s.close().await.unwrap();
+    }
+}

@@ -172,6 +172,10 @@ COMMANDS="\"$R/arm/*/command\""
 # control/* covers every arm control operation, present and future (state, reset,
 # move_to_joints, stop, lease, ...).
 CONTROL="\"$R/arm/*/control/*\""
+# The operator's resume of teleoperation, served by the filter (robot), called by the
+# gateway or an operator's tool (server). Not under teleop/** for the viewer: that rule lets
+# it subscribe, never query.
+RESUME="\"$R/teleop/*/resume\""
 # skills/@arms is a verbatim chunk (the arms as the skills service sees them): skills/** does
 # not cover it.
 SKILLS="\"$R/skills/**\", \"$R/skills/@arms\", \"$R/executions/**\", \"$R/demonstrations/**\", \"$R/recordings/**\""
@@ -192,11 +196,15 @@ robot_rules() {
     publish robot-states "$STATES"
     publish robot-commands "$COMMANDS"
     serve robot-control "$CONTROL"
+    # The filter takes the arm's lease and reads its state through the control queries.
+    call robot-control "$CONTROL"
+    serve robot-resume "$RESUME"
     health robot filter arm
 }
 server_rules() {
     publish server-commands "$COMMANDS"
     call server-control "$CONTROL"
+    call server-resume "$RESUME"
     subscribe server-states "$STATES"
     subscribe server-poses "$POSES"
     subscribe server-setpoints "$SETPOINTS"
@@ -267,10 +275,12 @@ $ANON_SUBJECT
       // mocap: publishes poses.
       { id: "mocap", subjects: ["mocap"], rules: [$(rule_ids mocap_rules)] },
       // robot (filter + arm): reads poses, publishes set-points, arm states and teleop
-      // commands, serves the arm control queries.
+      // commands, serves the arm control queries (and the filter calls them), serves the
+      // teleoperation resume.
       { id: "robot", subjects: ["robot"], rules: [$(rule_ids robot_rules)] },
-      // server (skills + gateway): commands the arms, queries their control, reads their
-      // states (and poses, set-points for recordings), serves and queries the skills keys.
+      // server (skills + gateway): commands the arms, queries their control, resumes
+      // teleoperation, reads their states (and poses, set-points for recordings), serves and
+      // queries the skills keys.
       { id: "server", subjects: ["server"], rules: [$(rule_ids server_rules)] },
       // viewer: reads poses, set-points and arm states; nothing else.
       { id: "viewer", subjects: [$VIEWER_SUBJECTS], rules: [$(rule_ids viewer_rules)] },

@@ -37,16 +37,32 @@
 //!
 //! The commands carry the arm's lease token: the filter takes each arm's lease with
 //! `<root>/arm/<arm>/control/lease` (label `teleop.owner`, default `teleop/<instance>`) and
-//! renews it every [`LEASE_CHECK`], so a lease that expired (the arm latched an error and
-//! refused the stream, say) is taken again, and relative teleoperation then re-engages from
-//! the arm's pose. While another client holds the arm the filter sends no commands.
+//! renews it every [`LEASE_CHECK`]. While another client holds the arm the filter sends no
+//! commands; the first lease it gets engages teleoperation from the arm's pose.
+//!
+//! # Pause and resume
+//! Once teleoperation of an arm is engaged, the filter watches the stream it feeds: a gap
+//! between two of its commands longer than `teleop.max_gap_ms` (the arm's watchdog has stopped
+//! the arm, or is about to), no arm state for `teleop.state_timeout_ms`, a latched error, the
+//! arm no longer following its lease, or the lease lost. Any of these **pauses** the arm's
+//! teleoperation: the filter sends it no further command (it stops the lease it may still
+//! hold, so the arm brakes and is free) and keeps publishing set-points. Restarting the old
+//! stream would start away from where the arm came to rest, and the arm would latch
+//! `cartesian_position_motion_generator_start_pose_invalid`; so only the operator resumes, with
+//! the query `<root>/teleop/<arm>/resume` ([`TeleopResume`] → [`TeleopResumed`], or
+//! `POST /v1/teleop/{arm}/resume` on the gateway). The filter then waits for the arm to rest
+//! with no error (refusing with `arm_error` while one is latched: reset the arm first), takes a
+//! new lease and re-anchors teleoperation at the arm's measured pose: the arm's filter starts
+//! again at rest at the next mocap sample (a moving set-point would be a velocity step from
+//! rest), and the first command is that pose. No command stream ever restarts away from the
+//! arm.
 
 use dqdmp_dmp::filter::{Filter, FilterConfig, Method};
 use dqdmp_dq::Udq;
 use dqdmp_msgs::{
-    ArmCommand, ArmControlOp, ArmControlReply, ArmState, LeaseRequest, LeaseToken, PoseSample,
-    SetPoint, SetPointStatus, SourceRef, decode_reply, decode_sample, encode, encoding, unix_ns,
-    validate_name,
+    ArmCommand, ArmControlOp, ArmControlReply, ArmState, ArmStatus, ErrorReply, LeaseRequest,
+    LeaseToken, PoseSample, SetPoint, SetPointStatus, SourceRef, StopRequest, TeleopResume,
+    TeleopResumed, decode, decode_reply, decode_sample, encode, encoding, unix_ns, validate_name,
 };
 use dqdmp_runtime::{Counter, Health, Refusals, ServiceContext};
 use serde::{Deserialize, Serialize};
@@ -66,6 +82,12 @@ pub const MAX_STALL_S: f64 = 10.0;
 
 /// How often the teleoperation lease of each arm is renewed (or taken, when it is not held).
 pub const LEASE_CHECK: Duration = Duration::from_millis(500);
+
+/// Longest a resume waits for the arm to come to rest before it refuses (`arm_not_ready`).
+pub const RESUME_WAIT: Duration = Duration::from_secs(3);
+
+/// Every joint slower than this [rad/s]: the arm rests.
+const REST_DQ: f64 = 1e-3;
 
 /// Why the service cannot start.
 #[derive(Debug, Error)]
@@ -109,6 +131,21 @@ pub struct TeleopConfig {
     pub mode: TeleopMode,
     /// Lease owner id in the commands (default `teleop/<instance>`).
     pub owner: Option<String>,
+    /// A longer gap between two commands pauses the arm's teleoperation [ms]: the arm has
+    /// stopped on its watchdog (20 ms of silence after its 5 ms jitter buffer ran out).
+    #[serde(default = "default_max_gap_ms")]
+    pub max_gap_ms: u64,
+    /// No arm state for this long pauses the arm's teleoperation [ms]: the filter cannot see
+    /// whether the arm still follows (a cut link).
+    #[serde(default = "default_state_timeout_ms")]
+    pub state_timeout_ms: u64,
+}
+
+fn default_max_gap_ms() -> u64 {
+    25
+}
+fn default_state_timeout_ms() -> u64 {
+    100
 }
 
 impl Default for TeleopConfig {
@@ -117,6 +154,8 @@ impl Default for TeleopConfig {
             enabled: false,
             mode: TeleopMode::Relative,
             owner: None,
+            max_gap_ms: default_max_gap_ms(),
+            state_timeout_ms: default_state_timeout_ms(),
         }
     }
 }
@@ -228,6 +267,8 @@ struct Counters {
     max_lateness_us: Counter,
     unpublished_steps: Counter,
     restarts: Counter,
+    teleop_pauses: Counter,
+    teleop_resumes: Counter,
 }
 
 impl Counters {
@@ -249,6 +290,8 @@ impl Counters {
             max_lateness_us: h.counter("max_lateness_us"),
             unpublished_steps: h.counter("unpublished_steps"),
             restarts: h.counter("restarts"),
+            teleop_pauses: h.counter("teleop_pauses"),
+            teleop_resumes: h.counter("teleop_resumes"),
         }
     }
 }
@@ -274,15 +317,63 @@ impl Clock {
     }
 }
 
+/// The arm as its state stream last showed it.
+#[derive(Debug, Clone, Copy, Default)]
+struct Seen {
+    pose: Option<Udq>,
+    /// When the last state arrived.
+    at: Option<Instant>,
+    status: Option<ArmStatus>,
+    error: bool,
+    /// The lease holder is this filter.
+    ours: bool,
+}
+
+/// Where an arm's teleoperation stands (see the module docs, "Pause and resume").
+#[derive(Debug, Clone, PartialEq)]
+enum Teleop {
+    /// Not engaged yet: the first lease engages it at the arm's pose.
+    Idle,
+    /// Streaming under the lease since `since`; `following` once the arm showed it follows.
+    Engaged { since: Instant, following: bool },
+    /// The stream broke: no command until the operator resumes.
+    Paused { reason: String },
+}
+
+impl Teleop {
+    /// Whether `other` is the same state (engaged since the same instant), whatever the tick
+    /// learnt about the arm meanwhile.
+    fn same_phase(&self, other: &Teleop) -> bool {
+        match (self, other) {
+            (Teleop::Engaged { since: a, .. }, Teleop::Engaged { since: b, .. }) => a == b,
+            _ => std::mem::discriminant(self) == std::mem::discriminant(other),
+        }
+    }
+}
+
+/// The pause rules of [`TeleopConfig`].
+#[derive(Debug, Clone, Copy)]
+struct Rules {
+    max_gap: Duration,
+    state_timeout: Duration,
+}
+
 struct ArmLoop {
     name: String,
     filter: Filter,
     setpoints: zenoh::pubsub::Publisher<'static>,
     commands: Option<zenoh::pubsub::Publisher<'static>>,
-    /// Latest arm pose from its state stream (relative teleoperation).
-    arm_pose: Arc<Mutex<Option<Udq>>>,
+    /// The arm's state stream, as last seen (teleoperation).
+    seen: Arc<Mutex<Seen>>,
+    teleop: Teleop,
+    /// When the last command went out.
+    last_command_at: Option<Instant>,
+    /// The last set-point stepped (published or not): sequence and pose, the resume's anchor.
+    last_setpoint: Option<(u64, Udq)>,
     /// `arm pose ← set-point` offset, fixed at the first command (relative teleoperation).
     offset: Option<Udq>,
+    /// The measured pose a resume anchors the first command at (else the state stream's).
+    anchor: Option<Udq>,
     /// The arm's lease, when the filter holds it: commands go out only then.
     token: Option<LeaseToken>,
     /// Set-point sequence: one per filter step, so unpublished steps show as a gap.
@@ -306,6 +397,7 @@ struct Loop {
     frame: String,
     mode: TeleopMode,
     owner: String,
+    rules: Rules,
     counters: Counters,
     rejections: u64,
 }
@@ -349,18 +441,25 @@ pub async fn run(cfg: FilterServiceConfig, ctx: ServiceContext) -> Result<(), Fi
         } else {
             None
         };
-        let arm_pose = Arc::new(Mutex::new(None));
-        if cfg.teleop.enabled && cfg.teleop.mode == TeleopMode::Relative {
-            let slot = arm_pose.clone();
+        let seen = Arc::new(Mutex::new(Seen::default()));
+        if cfg.teleop.enabled {
+            let slot = seen.clone();
             let log = refusals.clone();
             let arm_name = arm.clone();
+            let label = owner.clone();
             let sub = ctx
                 .session
                 .declare_subscriber(ctx.keys.arm_state(arm)?)
                 .callback(move |s| match decode_sample::<ArmState>(&s) {
                     Ok(st) => {
                         if let Ok(mut g) = slot.lock() {
-                            *g = Some(st.pose);
+                            *g = Seen {
+                                pose: Some(st.pose),
+                                at: Some(Instant::now()),
+                                status: Some(st.status),
+                                error: st.error.is_some(),
+                                ours: st.owner.as_deref() == Some(label.as_str()),
+                            };
                         }
                     }
                     Err(e) => log.refuse(
@@ -378,8 +477,12 @@ pub async fn run(cfg: FilterServiceConfig, ctx: ServiceContext) -> Result<(), Fi
             filter,
             setpoints,
             commands,
-            arm_pose,
+            seen,
+            teleop: Teleop::Idle,
+            last_command_at: None,
+            last_setpoint: None,
             offset: None,
+            anchor: None,
             token: None,
             sequence: 0,
             stepped: 0,
@@ -398,7 +501,11 @@ pub async fn run(cfg: FilterServiceConfig, ctx: ServiceContext) -> Result<(), Fi
         params: cfg.params,
         frame: cfg.frame.clone(),
         mode: cfg.teleop.mode,
-        owner,
+        owner: owner.clone(),
+        rules: Rules {
+            max_gap: Duration::from_millis(cfg.teleop.max_gap_ms.max(1)),
+            state_timeout: Duration::from_millis(cfg.teleop.state_timeout_ms.max(1)),
+        },
         counters: counters.clone(),
         rejections: 0,
     }));
@@ -442,12 +549,36 @@ pub async fn run(cfg: FilterServiceConfig, ctx: ServiceContext) -> Result<(), Fi
             .map_err(|e| FilterServiceError::Config(format!("cannot spawn the tick thread: {e}")))?
     };
     if cfg.teleop.enabled {
-        let owner = lock_loop(&shared)
-            .map(|g| g.owner.clone())
-            .unwrap_or_default();
+        // Resumes are rare operator actions: a few may wait, more are refused at once.
+        let (tx, rx) = tokio::sync::mpsc::channel(8);
+        let mut queryables = Vec::new();
+        for (i, arm) in cfg.arms.keys().enumerate() {
+            let tx = tx.clone();
+            let log = refusals.clone();
+            let q = ctx
+                .session
+                .declare_queryable(ctx.keys.teleop_resume(arm)?)
+                .callback(move |q| {
+                    if tx.try_send((i, q)).is_err() {
+                        log.refuse(
+                            "resumes_dropped",
+                            format_args!("resume query dropped: too many in progress"),
+                        );
+                    }
+                })
+                .await
+                .map_err(zerr)?;
+            queryables.push(q);
+        }
+        drop(tx);
+        let names: Vec<String> = cfg.arms.keys().cloned().collect();
         tokio::select! {
             () = keep_leases(&ctx, &shared, &owner) => {}
+            () = serve_resumes(&ctx, &shared, &names, rx) => {}
             () = ctx.shutdown.cancelled() => {}
+        }
+        for q in queryables {
+            let _ = q.undeclare().await;
         }
     } else {
         ctx.shutdown.cancelled().await;
@@ -473,23 +604,52 @@ async fn keep_leases(ctx: &ServiceContext, shared: &Mutex<Loop>, owner: &str) {
         .unwrap_or_default();
     loop {
         for (i, arm) in names.iter().enumerate() {
-            let held = lock_loop(shared).and_then(|g| g.arms.get(i).and_then(|a| a.token));
+            let Some((held, teleop)) =
+                lock_loop(shared).and_then(|g| g.arms.get(i).map(|a| (a.token, a.teleop.clone())))
+            else {
+                return;
+            };
+            if matches!(teleop, Teleop::Paused { .. }) {
+                // A paused arm gets no command: end the lease it may still hold, so it
+                // brakes (if it still runs) and is free for others until the resume.
+                if let Some(token) = held {
+                    let r = stop_lease(ctx, arm, token).await;
+                    tracing::info!(arm, result = ?r, "teleoperation paused: lease stopped");
+                    if let Some(mut g) = lock_loop(shared)
+                        && let Some(a) = g.arms.get_mut(i)
+                        && a.token == Some(token)
+                    {
+                        a.token = None;
+                    }
+                }
+                continue;
+            }
             let got = lease(ctx, arm, owner, held).await;
             let Some(mut g) = lock_loop(shared) else {
                 return;
             };
+            let counters = g.counters.clone();
             let Some(a) = g.arms.get_mut(i) else { continue };
+            if !a.teleop.same_phase(&teleop) {
+                // A pause or a resume came in meanwhile; it decides.
+                continue;
+            }
             match got {
                 Ok(t) if Some(t) == held => {}
                 Ok(t) => {
-                    tracing::info!(arm, owner, "teleoperation lease taken");
                     a.token = Some(t);
-                    // A new lease may start where another stream left the arm.
-                    a.offset = None;
+                    if matches!(a.teleop, Teleop::Engaged { .. }) {
+                        // The old lease ended under the stream: a new one would restart it
+                        // from wherever the arm stopped.
+                        a.pause("the lease ended under the stream".into(), &counters);
+                    } else {
+                        tracing::info!(arm, owner, "teleoperation lease taken");
+                        a.offset = None;
+                    }
                 }
                 Err(e) => {
-                    if held.is_some() {
-                        tracing::warn!(arm, error = %e, "teleoperation lease lost; commands paused");
+                    if matches!(a.teleop, Teleop::Engaged { .. }) {
+                        a.pause(format!("lease lost: {e}"), &counters);
                     } else {
                         tracing::debug!(arm, error = %e, "teleoperation lease not granted");
                     }
@@ -499,6 +659,235 @@ async fn keep_leases(ctx: &ServiceContext, shared: &Mutex<Loop>, owner: &str) {
         }
         tokio::time::sleep(LEASE_CHECK).await;
     }
+}
+
+/// Ends the lease of `token` on `arm` (the arm brakes and frees it); the arm's reply text.
+async fn stop_lease(ctx: &ServiceContext, arm: &str, token: LeaseToken) -> Result<String, String> {
+    let key = ctx
+        .keys
+        .arm_control(arm, ArmControlOp::Stop)
+        .map_err(|e| e.to_string())?;
+    let bytes = encode(&StopRequest { token }).map_err(|e| e.to_string())?;
+    match control_query(ctx, key, Some((bytes, encoding::<StopRequest>()))).await? {
+        ArmControlReply::Accepted { message } => Ok(message),
+        other => Err(format!("unexpected reply to stop: {other:?}")),
+    }
+}
+
+/// One query of the arm control queryable: its reply, or the refusal as text.
+async fn control_query(
+    ctx: &ServiceContext,
+    key: zenoh::key_expr::KeyExpr<'static>,
+    body: Option<(Vec<u8>, zenoh::bytes::Encoding)>,
+) -> Result<ArmControlReply, String> {
+    let mut get = ctx.session.get(key.clone()).timeout(LEASE_CHECK);
+    if let Some((b, e)) = body {
+        get = get.payload(b).encoding(e);
+    }
+    let replies = get.await.map_err(|e| e.to_string())?;
+    let reply = replies
+        .recv_async()
+        .await
+        .map_err(|_| format!("no answer on {key}"))?;
+    let r = match reply.result() {
+        Ok(s) => decode_reply::<ArmControlReply>(Ok(&s.payload().to_bytes())),
+        Err(e) => decode_reply::<ArmControlReply>(Err(&e.payload().to_bytes())),
+    };
+    r.map_err(|e| e.to_string())
+}
+
+/// A refused resume: the `ErrorReply` code and message.
+type Refusal = (&'static str, String);
+
+/// Answers the resume queries (`(arm index, query)`), one at a time, until the queryables
+/// close.
+async fn serve_resumes(
+    ctx: &ServiceContext,
+    shared: &Mutex<Loop>,
+    names: &[String],
+    mut rx: tokio::sync::mpsc::Receiver<(usize, zenoh::query::Query)>,
+) {
+    while let Some((i, query)) = rx.recv().await {
+        let Some(arm) = names.get(i).map(String::as_str) else {
+            continue;
+        };
+        let req = match query
+            .payload()
+            .map(|p| decode::<TeleopResume>(&p.to_bytes()))
+        {
+            Some(Ok(r)) => Ok(r),
+            Some(Err(e)) => Err(("invalid_request", format!("undecodable TeleopResume: {e}"))),
+            None => Err((
+                "invalid_request",
+                "a resume carries a TeleopResume".to_owned(),
+            )),
+        };
+        let answer = match req {
+            Ok(r) => resume(ctx, shared, i, arm, &r).await,
+            Err(e) => Err(e),
+        };
+        let sent = match answer.map(|ok| encode(&ok)) {
+            Ok(Ok(bytes)) => {
+                query
+                    .reply(query.key_expr().clone(), bytes)
+                    .encoding(encoding::<TeleopResumed>())
+                    .await
+            }
+            Ok(Err(e)) => reply_error(&query, "internal", e.to_string()).await,
+            Err((code, message)) => {
+                tracing::warn!(arm, code, %message, "resume refused");
+                reply_error(&query, code, message).await
+            }
+        };
+        if let Err(e) = sent {
+            tracing::debug!(arm, error = %e, "resume reply failed");
+        }
+    }
+}
+
+async fn reply_error(
+    query: &zenoh::query::Query,
+    code: &str,
+    message: String,
+) -> zenoh::Result<()> {
+    let e = ErrorReply {
+        code: code.to_owned(),
+        message,
+    };
+    query
+        .reply_err(encode(&e).unwrap_or_default())
+        .encoding(encoding::<ErrorReply>())
+        .await
+}
+
+/// The operator's resume of arm `i` (see the module docs).
+async fn resume(
+    ctx: &ServiceContext,
+    shared: &Mutex<Loop>,
+    i: usize,
+    arm: &str,
+    req: &TeleopResume,
+) -> Result<TeleopResumed, Refusal> {
+    let gone = || ("unavailable", "the filter is shutting down".to_owned());
+    let (teleop, owner, mode) = lock_loop(shared)
+        .and_then(|g| {
+            let a = g.arms.get(i)?;
+            Some((a.teleop.clone(), g.owner.clone(), g.mode))
+        })
+        .ok_or_else(gone)?;
+    let state_key = ctx
+        .keys
+        .arm_control(arm, ArmControlOp::State)
+        .map_err(|e| ("internal", e.to_string()))?;
+    let state = || async {
+        match control_query(ctx, state_key.clone(), None).await {
+            Ok(ArmControlReply::State(s)) => Ok(*s),
+            Ok(other) => Err(("internal", format!("unexpected reply to state: {other:?}"))),
+            Err(e) => Err(("unavailable", format!("arm {arm}: {e}"))),
+        }
+    };
+    if !matches!(teleop, Teleop::Paused { .. }) {
+        let st = state().await?;
+        let setpoint_sequence = lock_loop(shared)
+            .and_then(|g| g.arms.get(i).and_then(|a| a.last_setpoint.map(|x| x.0)));
+        return Ok(TeleopResumed {
+            arm: arm.to_owned(),
+            owner,
+            was_paused: false,
+            pose: st.pose,
+            state_sequence: st.sequence,
+            setpoint_sequence,
+        });
+    }
+    // The anchor must be where the arm stays: wait until it rests, free of errors.
+    let t0 = Instant::now();
+    let st = loop {
+        let st = state().await?;
+        if let Some(e) = &st.error {
+            return Err((
+                "arm_error",
+                format!("arm {arm} has latched {e}: reset it (control/reset) before resuming"),
+            ));
+        }
+        if let Some(o) = st.owner.as_deref()
+            && o != owner
+        {
+            return Err(("arm_leased", format!("arm {arm} is leased by {o}")));
+        }
+        if st.status == ArmStatus::Idle && st.dq.iter().all(|v| v.abs() < REST_DQ) {
+            break st;
+        }
+        if t0.elapsed() > RESUME_WAIT {
+            return Err((
+                "arm_not_ready",
+                format!(
+                    "arm {arm} did not come to rest within {RESUME_WAIT:?} (status {:?})",
+                    st.status
+                ),
+            ));
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    if mode == TeleopMode::Absolute {
+        // Absolute commands are the set-point itself: only where it meets the arm.
+        let sp = lock_loop(shared).and_then(|g| g.arms.get(i).and_then(|a| a.last_setpoint));
+        if let Some((_, p)) = sp {
+            let d = st.pose.conj() * p;
+            let (m, rad) = (d.translation().norm(), d.rotation().angle());
+            if m > 1e-3 || rad > 1e-2 {
+                return Err((
+                    "arm_not_ready",
+                    format!(
+                        "absolute teleoperation: the set-point is {:.1} mm / {rad:.3} rad from arm {arm}; bring the hand to the arm first",
+                        m * 1e3
+                    ),
+                ));
+            }
+        }
+    }
+    let held = lock_loop(shared).and_then(|g| g.arms.get(i).and_then(|a| a.token));
+    let token = lease(ctx, arm, &owner, held).await.map_err(|e| {
+        if e.contains("leased") {
+            ("arm_leased", e)
+        } else {
+            ("unavailable", e)
+        }
+    })?;
+    let mut g = lock_loop(shared).ok_or_else(gone)?;
+    let (counters, method, params) = (g.counters.clone(), g.method, g.params);
+    let a = g.arms.get_mut(i).ok_or_else(gone)?;
+    a.token = Some(token);
+    // The arm rests; a set-point that moves would be a velocity step from rest (a jerk the
+    // arm refuses). So the filter starts again at rest at the next sample and accelerates
+    // from there within its limits, and the first command is the measured pose itself.
+    let setpoint_sequence = a.last_setpoint.map(|x| x.0);
+    if let Ok(f) = Filter::new(method, params) {
+        a.filter = f;
+        a.last_stats = Default::default();
+    }
+    a.offset = None;
+    a.anchor = Some(st.pose);
+    a.teleop = Teleop::Engaged {
+        since: Instant::now(),
+        following: false,
+    };
+    a.last_command_at = None;
+    counters.teleop_resumes.inc();
+    tracing::info!(
+        arm,
+        operator = req.operator,
+        owner,
+        state_sequence = st.sequence,
+        "teleoperation resumed at the arm's pose"
+    );
+    Ok(TeleopResumed {
+        arm: arm.to_owned(),
+        owner,
+        was_paused: true,
+        pose: st.pose,
+        state_sequence: st.sequence,
+        setpoint_sequence,
+    })
 }
 
 /// One lease query: `renew` the held lease, or take a new one.
@@ -657,12 +1046,70 @@ impl Loop {
         while arm.stepped < slot {
             arm.stepped += 1;
             let publish = arm.stepped > published_from;
-            step_arm(arm, publish, &self.frame, self.mode, &self.counters);
+            step_arm(
+                arm,
+                publish,
+                &self.frame,
+                self.mode,
+                self.rules,
+                &self.counters,
+            );
         }
     }
 }
 
-fn step_arm(arm: &mut ArmLoop, publish_it: bool, frame: &str, mode: TeleopMode, c: &Counters) {
+impl ArmLoop {
+    fn pause(&mut self, reason: String, c: &Counters) {
+        tracing::warn!(arm = self.name, %reason, "teleoperation paused: no command until resumed (<root>/teleop/<arm>/resume)");
+        c.teleop_pauses.inc();
+        self.teleop = Teleop::Paused { reason };
+        self.offset = None;
+    }
+
+    /// Why the engaged stream must stop now, if it must (see the module docs).
+    fn broken(&mut self, now: Instant, rules: Rules) -> Option<String> {
+        let Teleop::Engaged { since, following } = &mut self.teleop else {
+            return None;
+        };
+        if let Some(t) = self.last_command_at {
+            let gap = now.saturating_duration_since(t);
+            if gap > rules.max_gap {
+                return Some(format!(
+                    "{} ms without a command (max_gap_ms {}): the arm's watchdog stops it",
+                    gap.as_millis(),
+                    rules.max_gap.as_millis()
+                ));
+            }
+        }
+        let seen = self.seen.lock().map(|g| *g).unwrap_or_default();
+        let last = seen.at.map_or(*since, |t| t.max(*since));
+        let silent = now.saturating_duration_since(last);
+        if silent > rules.state_timeout {
+            return Some(format!("no arm state for {} ms", silent.as_millis()));
+        }
+        if seen.error {
+            return Some("the arm latched an error".into());
+        }
+        let follows = seen.ours && seen.status == Some(ArmStatus::Following);
+        if *following && !follows {
+            return Some(format!(
+                "the arm stopped following the stream (status {:?})",
+                seen.status
+            ));
+        }
+        *following |= follows;
+        None
+    }
+}
+
+fn step_arm(
+    arm: &mut ArmLoop,
+    publish_it: bool,
+    frame: &str,
+    mode: TeleopMode,
+    rules: Rules,
+    c: &Counters,
+) {
     let Some(out) = arm.filter.step() else {
         return;
     };
@@ -675,6 +1122,7 @@ fn step_arm(arm: &mut ArmLoop, publish_it: bool, frame: &str, mode: TeleopMode, 
     arm.last_stats = stats;
     let sequence = arm.sequence;
     arm.sequence += 1;
+    arm.last_setpoint = Some((sequence, out.pose));
     if !publish_it {
         c.unpublished_steps.inc();
         return;
@@ -695,12 +1143,29 @@ fn step_arm(arm: &mut ArmLoop, publish_it: bool, frame: &str, mode: TeleopMode, 
         source: arm.last_source,
     };
     publish(&arm.setpoints, &sp, &c.setpoints, &c.publish_errors);
-    if let (Some(cmd_pub), Some(token)) = (&arm.commands, arm.token) {
+    if arm.commands.is_none() {
+        return;
+    }
+    let Some(token) = arm.token else {
+        return;
+    };
+    let now = Instant::now();
+    if let Some(reason) = arm.broken(now, rules) {
+        arm.pause(reason, c);
+        return;
+    }
+    if matches!(arm.teleop, Teleop::Paused { .. }) {
+        return;
+    }
+    if let Some(cmd_pub) = &arm.commands {
         let target = match mode {
             TeleopMode::Absolute => Some(out.pose),
             TeleopMode::Relative => {
                 if arm.offset.is_none() {
-                    let current = arm.arm_pose.lock().ok().and_then(|g| *g);
+                    let current = arm
+                        .anchor
+                        .take()
+                        .or_else(|| arm.seen.lock().ok().and_then(|g| g.pose));
                     arm.offset = current.map(|a| a * out.pose.conj());
                     if let Some(o) = arm.offset {
                         tracing::info!(arm = arm.name, offset = ?o.to_array(), "teleoperation engaged");
@@ -718,6 +1183,13 @@ fn step_arm(arm: &mut ArmLoop, publish_it: bool, frame: &str, mode: TeleopMode, 
                 velocity: Some(sp.velocity),
             };
             publish(cmd_pub, &cmd, &c.commands, &c.publish_errors);
+            arm.last_command_at = Some(now);
+            if arm.teleop == Teleop::Idle {
+                arm.teleop = Teleop::Engaged {
+                    since: now,
+                    following: false,
+                };
+            }
         }
     }
 }

@@ -316,6 +316,38 @@ impl From<&ArmState> for ArmStateJson {
     }
 }
 
+/// `POST /v1/teleop/{arm}/resume`: the wire's `TeleopResumed` with the pose as translation +
+/// rotation.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+#[schema(as = TeleopResumed)]
+pub struct TeleopResumedJson {
+    /// Arm name.
+    pub arm: String,
+    /// The lease label the filter's commands carry.
+    pub owner: String,
+    /// False when teleoperation was not paused (nothing changed).
+    pub was_paused: bool,
+    /// The arm's measured pose teleoperation is anchored at (robot world frame).
+    pub pose: PoseJson,
+    /// The arm state `pose` was measured in.
+    pub state_sequence: u64,
+    /// The last set-point published before the resume; null when there was none.
+    pub setpoint_sequence: Option<u64>,
+}
+
+impl From<&dqdmp_msgs::TeleopResumed> for TeleopResumedJson {
+    fn from(r: &dqdmp_msgs::TeleopResumed) -> Self {
+        Self {
+            arm: r.arm.clone(),
+            owner: r.owner.clone(),
+            was_paused: r.was_paused,
+            pose: PoseJson::from_udq(&r.pose),
+            state_sequence: r.state_sequence,
+            setpoint_sequence: r.setpoint_sequence,
+        }
+    }
+}
+
 /// One entry of `GET /v1/arms` (the skills API's `ArmView`, with the HTTP arm state).
 #[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 #[schema(as = Arm)]
@@ -430,6 +462,10 @@ pub enum ErrorCodeJson {
     Overloaded,
     /// A needed service is not reachable.
     Unavailable,
+    /// The arm has a latched error: reset it first.
+    ArmError,
+    /// The arm is not ready (still moving, or not where it must be).
+    ArmNotReady,
     /// A bug or a storage failure.
     Internal,
 }

@@ -38,7 +38,7 @@ use dqdmp_skills_api::ZenohSkills;
 use dqdmp_skills_api::api::{ApiError, CreateDemonstration, ErrorCode, SkillsApi, StartRecording};
 use json::{
     Arms, Demonstrations, ErrorBody, ErrorDetail, ExecuteBody, ExecutionJson, Health, LearnBody,
-    Skills, Started,
+    Skills, Started, TeleopResumedJson,
 };
 use serde::{Deserialize, Serialize, de::DeserializeOwned};
 use std::collections::BTreeSet;
@@ -250,7 +250,7 @@ pub fn status_of(code: ErrorCode) -> StatusCode {
             StatusCode::UNPROCESSABLE_ENTITY
         }
         ErrorCode::NotFound => StatusCode::NOT_FOUND,
-        ErrorCode::ArmLeased => StatusCode::CONFLICT,
+        ErrorCode::ArmLeased | ErrorCode::ArmError | ErrorCode::ArmNotReady => StatusCode::CONFLICT,
         ErrorCode::Unavailable => StatusCode::SERVICE_UNAVAILABLE,
         _ => StatusCode::INTERNAL_SERVER_ERROR,
     }
@@ -358,6 +358,7 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("post", "/v1/executions/{id}/cancel"),
     ("get", "/v1/arms"),
     ("get", "/v1/arms/events"),
+    ("post", "/v1/teleop/{arm}/resume"),
     ("get", "/openapi.json"),
 ];
 
@@ -390,6 +391,7 @@ pub fn app(state: AppState) -> Router {
         .route("/v1/executions/{id}/cancel", post(cancel_execution))
         .route("/v1/arms", get(arms))
         .route("/v1/arms/events", get(dashboard::arm_events))
+        .route("/v1/teleop/{arm}/resume", post(resume_teleop))
         .merge(dashboard::routes())
         .route("/openapi.json", get(openapi_doc))
         .fallback(not_found)
@@ -751,6 +753,26 @@ async fn cancel_execution(
 async fn arms(State(s): State<AppState>) -> HttpResult<Response> {
     let arms = s.api.arms().await?.iter().map(Into::into).collect();
     Ok(axum::Json(Arms { arms }).into_response())
+}
+
+/// The operator's resume of an arm's teleoperation (the filter's `<root>/teleop/<arm>/resume`).
+#[utoipa::path(post, path = "/v1/teleop/{arm}/resume", tag = "teleop",
+    summary = "Resume teleoperation of an arm after it stopped, re-anchored at the arm's measured pose",
+    description = "After an arm stopped (its watchdog after a stall, a latched error, a lost lease) the filter sends it no command until this resume. It waits for the arm to rest, takes its lease and anchors teleoperation at the arm's measured pose. 409 arm_error while an error is latched (reset the arm first), arm_leased while another client holds it, arm_not_ready while it does not come to rest; 503 when no filter drives the arm.",
+    params(("arm" = String, Path)),
+    responses((status = 200, description = "teleoperation runs from the arm's pose", body = TeleopResumedJson),
+        (status = 404, response = openapi::ErrorResponse), (status = 409, response = openapi::ErrorResponse),
+        (status = 503, response = openapi::ErrorResponse)))]
+async fn resume_teleop(State(s): State<AppState>, Path(arm): Path<String>) -> HttpResult<Response> {
+    if dqdmp_msgs::validate_name(&arm).is_err() {
+        return Err(HttpError::new(
+            StatusCode::NOT_FOUND,
+            "not_found",
+            format!("no arm {arm:?}"),
+        ));
+    }
+    let r = s.api.resume_teleop(&arm, "gateway").await?;
+    Ok(axum::Json(TeleopResumedJson::from(&r)).into_response())
 }
 
 #[utoipa::path(get, path = "/openapi.json", tag = "meta", summary = "This document",

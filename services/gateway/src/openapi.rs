@@ -8,7 +8,7 @@
 use crate::json::{
     ArmJson, ArmStateJson, Arms, Demonstrations, ErrorBody, ErrorCodeJson, ErrorDetail,
     ExecuteBody, ExecutionJson, GoalJson, Health, LearnBody, Skills, StartJson, StartWord, Started,
-    TauJson, TauWord, TransformStart,
+    TauJson, TauWord, TeleopResumedJson, TransformStart,
 };
 use dqdmp_msgs::{
     ArmFile, ArmStatus, CreateDemonstration, DemoArmInfo, DemoSource, DemonstrationInfo,
@@ -50,6 +50,7 @@ pub struct ErrorResponse(pub ErrorBody);
         crate::cancel_execution,
         crate::arms,
         crate::dashboard::arm_events,
+        crate::resume_teleop,
         crate::openapi_doc,
     ),
     components(
@@ -60,6 +61,7 @@ pub struct ErrorResponse(pub ErrorBody);
             LearnMethod, SkillSummary, TrainingError, Skills, SkillDeleted, ExecuteBody, TauJson,
             TauWord, StartJson, StartWord, TransformStart, GoalJson, Started, ExecutionJson,
             ExecutionState, ArmJson, ArmStateJson, ArmStatus, StreamStats, Arms,
+            TeleopResumedJson,
         ),
         responses(ErrorResponse),
     ),

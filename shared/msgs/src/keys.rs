@@ -4,6 +4,7 @@
 //! ```text
 //! <root>/mocap/<body>/pose                 PoseSample        pub/sub  (mocap → filter, skills, any client)
 //! <root>/teleop/<arm>/setpoint             SetPoint          pub/sub  (filter → skills recorder, plots)
+//! <root>/teleop/<arm>/resume               query, TeleopResume → TeleopResumed (operator → filter)
 //! <root>/arm/<arm>/command                 ArmCommand        pub/sub  (filter or skill execution → arm)
 //! <root>/arm/<arm>/state                   ArmState          pub/sub  (arm → everyone)
 //! <root>/arm/<arm>/control/<op>            query             op = state | reset | move_to_joints | lease | stop | release | info
@@ -157,6 +158,11 @@ pub enum Key {
         /// Arm name.
         arm: String,
     },
+    /// `<root>/teleop/<arm>/resume`
+    TeleopResume {
+        /// Arm name.
+        arm: String,
+    },
     /// `<root>/arm/<arm>/command`
     ArmCommand {
         /// Arm name.
@@ -305,6 +311,12 @@ impl Keys {
     /// `<root>/teleop/*/setpoint`
     pub fn teleop_setpoint_any(&self) -> Result<KeyExpr<'static>, KeyError> {
         ke(format!("{}/teleop/*/setpoint", self.root))
+    }
+
+    /// `<root>/teleop/<arm>/resume`: the operator's resume of an arm's teleoperation, a query
+    /// the filter serves for each arm it drives.
+    pub fn teleop_resume(&self, arm: &str) -> Result<KeyExpr<'static>, KeyError> {
+        self.named("teleop", arm, "resume")
     }
 
     /// `<root>/arm/<arm>/command`
@@ -474,6 +486,7 @@ impl Keys {
         let parsed = match parts.as_slice() {
             ["mocap", body, "pose"] => Key::MocapPose { body: name(body)? },
             ["teleop", arm, "setpoint"] => Key::TeleopSetPoint { arm: name(arm)? },
+            ["teleop", arm, "resume"] => Key::TeleopResume { arm: name(arm)? },
             ["arm", arm, "command"] => Key::ArmCommand { arm: name(arm)? },
             ["arm", arm, "state"] => Key::ArmState { arm: name(arm)? },
             ["arm", arm, "control", op] => Key::ArmControl {
@@ -546,6 +559,10 @@ mod tests {
             (
                 k.teleop_setpoint("left").unwrap(),
                 Key::TeleopSetPoint { arm: "left".into() },
+            ),
+            (
+                k.teleop_resume("left").unwrap(),
+                Key::TeleopResume { arm: "left".into() },
             ),
             (
                 k.arm_command("left").unwrap(),
@@ -722,6 +739,12 @@ mod tests {
         for key in [k.recordings().unwrap(), k.recording_stop("r").unwrap()] {
             assert!(recs.intersects(&key), "{key}");
         }
+        // A set-point subscriber never matches the resume key.
+        assert!(
+            !k.teleop_setpoint_any()
+                .unwrap()
+                .intersects(&k.teleop_resume("left").unwrap())
+        );
         // `**` never reaches into the verbatim `@health` chunk.
         let all = KeyExpr::try_from("dqdmp/**").unwrap();
         assert!(!all.intersects(&k.health("filter", "x").unwrap()));
@@ -784,6 +807,8 @@ mod tests {
             "dqdmp/demonstrations/a/b",
             "dqdmp/recordings/r",
             "dqdmp/recordings/*/stop",
+            "dqdmp/teleop/*/resume",
+            "dqdmp/teleop/left/resume/now",
             "dqdmp",
         ] {
             assert_eq!(k.parse(key), None, "{key}");

@@ -147,6 +147,17 @@ fn every_type_round_trips() {
         speed_scale: 0.5,
     });
     roundtrip(&StopRequest { token: token() });
+    roundtrip(&TeleopResume {
+        operator: "operator/ana".into(),
+    });
+    roundtrip(&TeleopResumed {
+        arm: "right".into(),
+        owner: "teleop/robot1".into(),
+        was_paused: true,
+        pose: pose(),
+        state_sequence: 4711,
+        setpoint_sequence: Some(90_000),
+    });
     roundtrip(&LeaseRequest {
         owner: "skill/exec-7".into(),
         renew: Some(token()),
@@ -568,6 +579,8 @@ fn try_all(bytes: &[u8]) {
     one::<ArmControlReply>(bytes);
     one::<MoveToJoints>(bytes);
     one::<StopRequest>(bytes);
+    one::<TeleopResume>(bytes);
+    one::<TeleopResumed>(bytes);
     one::<LeaseRequest>(bytes);
     one::<ErrorReply>(bytes);
     one::<SkillSummary>(bytes);
@@ -789,4 +802,39 @@ fn rigid_transforms_round_trip_and_bad_ones_are_errors() {
     };
     assert!(matches!(nan.to_udq(), Err(DqError::NonFinite)));
     assert!(serde_json::from_str::<RigidTransform>(r#"{"rotaton": [1, 0, 0, 0]}"#).is_err());
+}
+
+/// The README's layouts of the teleoperation resume, built by hand.
+#[test]
+fn teleop_resume_layouts_match_the_documented_bytes() {
+    let mut want = vec![1u8, 2];
+    want.extend_from_slice(b"gw");
+    assert_eq!(
+        encode(&TeleopResume {
+            operator: "gw".into()
+        })
+        .unwrap(),
+        want
+    );
+    let r = TeleopResumed {
+        arm: "left".into(),
+        owner: "t/1".into(),
+        was_paused: true,
+        pose: pose(),
+        state_sequence: 300,
+        setpoint_sequence: None,
+    };
+    let mut want = vec![1u8, 4];
+    want.extend_from_slice(b"left");
+    want.push(3);
+    want.extend_from_slice(b"t/1");
+    want.push(1);
+    f64s(&pose().to_array(), &mut want);
+    varint(300, &mut want);
+    want.push(0);
+    assert_eq!(encode(&r).unwrap(), want);
+    let bad = TeleopResume {
+        operator: String::new(),
+    };
+    assert!(matches!(encode(&bad), Err(EncodeError::Invalid(_))));
 }

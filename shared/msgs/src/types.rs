@@ -1034,6 +1034,56 @@ pub struct ArmView {
     pub state: Option<ArmState>,
 }
 
+/// The operator's resume of one arm's teleoperation (query `<root>/teleop/<arm>/resume`,
+/// served by the filter). After the arm stopped (its watchdog after a stall, a latched error,
+/// a lost lease) the filter sends that arm no command until this arrives; it then waits for
+/// the arm to rest, takes its lease and re-anchors teleoperation at the arm's measured pose.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TeleopResume {
+    /// Non-secret label of who resumed (logged by the filter), e.g. `gateway`, `operator/ana`:
+    /// 1..=128 printable ASCII characters.
+    pub operator: String,
+}
+
+impl Payload for TeleopResume {
+    const NAME: &'static str = "TeleopResume";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        ident("operator", &self.operator)
+    }
+}
+
+/// Reply of `<root>/teleop/<arm>/resume`: teleoperation of the arm runs (again) from `pose`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TeleopResumed {
+    /// Arm name.
+    pub arm: String,
+    /// The lease label the filter's commands carry (as [`ArmState::owner`] shows it).
+    pub owner: String,
+    /// False when teleoperation was not paused: nothing changed (a running stream is never
+    /// re-anchored, that would jump by the arm's tracking error).
+    pub was_paused: bool,
+    /// The arm's measured TCP pose (robot world frame) teleoperation is anchored at: the
+    /// filter starts again at rest at the next mocap sample, and its first command is this
+    /// pose.
+    #[serde(with = "udq_wire")]
+    pub pose: Udq,
+    /// The [`ArmState::sequence`] of the state `pose` was measured in.
+    pub state_sequence: u64,
+    /// The last set-point published before the resume (the first command carries a later
+    /// sequence); `None` when the filter had none yet.
+    pub setpoint_sequence: Option<u64>,
+}
+
+impl Payload for TeleopResumed {
+    const NAME: &'static str = "TeleopResumed";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        name("arm", &self.arm)?;
+        ident("owner", &self.owner)
+    }
+}
+
 /// Reply of `<root>/skills/@arms`: every arm the skills service drives, as it sees them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ArmViews {

@@ -5,7 +5,7 @@
 //! `dqdmp up` as across machines. The request types (defined in `dqdmp-msgs`, since they also
 //! travel over Zenoh) are the HTTP JSON bodies too, so they reject unknown fields.
 
-use dqdmp_msgs::{ExecuteRequest, ExecutionStatus, LearnRequest, SkillSummary};
+use dqdmp_msgs::{ExecuteRequest, ExecutionStatus, LearnRequest, SkillSummary, TeleopResumed};
 use serde::{Deserialize, Serialize};
 
 // The request and reply bodies are wire payloads too, so they live in the msgs crate.
@@ -34,6 +34,10 @@ pub enum ErrorCode {
     LimitExceeded,
     /// A needed service (arm states, recording source) is not reachable (503).
     Unavailable,
+    /// The arm has a latched error: reset it first (409).
+    ArmError,
+    /// The arm is not ready for what was asked (still moving, not where it must be) (409).
+    ArmNotReady,
     /// A bug or a storage failure (500).
     Internal,
 }
@@ -49,6 +53,8 @@ impl ErrorCode {
             Self::PlanRejected => "plan_rejected",
             Self::LimitExceeded => "limit_exceeded",
             Self::Unavailable => "unavailable",
+            Self::ArmError => "arm_error",
+            Self::ArmNotReady => "arm_not_ready",
             Self::Internal => "internal",
         }
     }
@@ -63,6 +69,8 @@ impl ErrorCode {
             Self::PlanRejected,
             Self::LimitExceeded,
             Self::Unavailable,
+            Self::ArmError,
+            Self::ArmNotReady,
         ]
         .into_iter()
         .find(|c| c.as_str() == s)
@@ -142,4 +150,14 @@ pub trait SkillsApi: Send + Sync + 'static {
     async fn cancel_execution(&self, id: &str) -> Result<ExecutionStatus, ApiError>;
     /// Both arms' latest states.
     async fn arms(&self) -> Result<Vec<ArmView>, ApiError>;
+    /// Resumes teleoperation of `arm` after it stopped, re-anchored at the arm's measured pose
+    /// (the filter's `<root>/teleop/<arm>/resume`; `operator` is logged). Without a filter to
+    /// ask (the in-process service) it is `unavailable`.
+    async fn resume_teleop(&self, arm: &str, operator: &str) -> Result<TeleopResumed, ApiError> {
+        let _ = operator;
+        Err(ApiError::new(
+            ErrorCode::Unavailable,
+            format!("no teleoperation filter of arm {arm} is reachable from here"),
+        ))
+    }
 }

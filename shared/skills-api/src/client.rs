@@ -13,7 +13,8 @@ use crate::api::{
 };
 use dqdmp_msgs::{
     ArmViews, ErrorReply, ExecuteRequest, ExecutionStatus, Keys, LearnRequest, Payload,
-    SkillDeleted, SkillPlot, SkillSummary, SkillsError, decode, encode, encoding,
+    SkillDeleted, SkillPlot, SkillSummary, SkillsError, TeleopResume, TeleopResumed, decode,
+    encode, encoding,
 };
 use std::time::Duration;
 use zenoh::query::ConsolidationMode;
@@ -226,6 +227,26 @@ impl SkillsApi for ZenohSkills {
         )
         .await
     }
+    async fn resume_teleop(&self, arm: &str, operator: &str) -> Result<TeleopResumed, ApiError> {
+        let k = self
+            .keys
+            .teleop_resume(arm)
+            .map_err(|_| not_found("arm", arm))?;
+        let req = TeleopResume {
+            operator: operator.to_owned(),
+        };
+        self.query::<TeleopResumed>(k, body(&req)?)
+            .await?
+            .into_iter()
+            .next()
+            .ok_or_else(|| {
+                ApiError::new(
+                    ErrorCode::Unavailable,
+                    format!("no teleoperation filter of arm {arm} answered"),
+                )
+            })
+    }
+
     async fn arms(&self) -> Result<Vec<ArmView>, ApiError> {
         let v: ArmViews = self.one(key(self.keys.skills_arms())?, None).await?;
         Ok(v.arms)
