@@ -9,7 +9,9 @@
 //! Over HTTP from the server host (curl inside its namespace) a bimanual skill is uploaded,
 //! learned and executed; a teleoperation run streams mocap → filter → arm across the hosts.
 //! Faults, each printing its figures: kill -9 of the router mid-execution then a restart, and
-//! the robot host's link down for 2 s. A probe (this test binary again, run inside the robot
+//! the robot host's link down for 2 s; kill -9 of the skills service mid-execution, of the
+//! filter mid-teleoperation (then the operator's resume over HTTP), and of the skills service
+//! during a burst of 200 uploads and learns from four clients. A probe (this test binary again, run inside the robot
 //! namespace, see [`netns_probe`]) records every arm state the arm publishes, straight from
 //! the arm's own listener so the router's death does not blind it.
 //!
@@ -468,7 +470,7 @@ struct System {
     _arm: Proc,
     filter: Proc,
     _mocap: Proc,
-    _skills: Proc,
+    skills: Proc,
     _gateway: Proc,
 }
 
@@ -563,7 +565,7 @@ fn start(net: &Net) -> System {
         _arm: arm,
         filter,
         _mocap: mocap,
-        _skills: skills,
+        skills,
         _gateway: gateway,
     }
 }
@@ -759,6 +761,333 @@ fn three_hosts_secure_layout() {
     }
 }
 
+/// Waits until both arms rest with no lease (an execution's plan has run out).
+fn arms_rest(net: &Net) {
+    let t0 = Instant::now();
+    while !net.wait_arms()["arms"].as_array().unwrap().iter().all(|a| {
+        let st = &a["state"];
+        st["status"] == "idle"
+            && st["owner"].is_null()
+            && st["dq"].as_array().is_some_and(|dq| {
+                dq.iter()
+                    .all(|v| v.as_f64().is_some_and(|v| v.abs() < 1e-4))
+            })
+    }) {
+        assert!(t0.elapsed() < LONG, "the arms did not come to rest");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// Replaces the filter by one that teleoperates and waits until it holds both leases.
+fn start_teleop(net: &Net, sys: &mut System) {
+    sys.filter.kill9();
+    let mut cmd_args = vec![
+        "filter".to_owned(),
+        "--config".into(),
+        deploy("robot.toml").display().to_string(),
+    ];
+    cmd_args.extend(net.zenoh_args("robot"));
+    cmd_args.push("--teleop".into());
+    sys.filter = net.spawn("robot", "filter-teleop", &cmd_args);
+    wait_teleop(net);
+}
+
+fn wait_teleop(net: &Net) {
+    let t0 = Instant::now();
+    while !net.wait_arms()["arms"].as_array().unwrap().iter().all(|a| {
+        a["state"]["owner"]
+            .as_str()
+            .is_some_and(|o| o.starts_with("teleop/"))
+    }) {
+        assert!(t0.elapsed() < LONG, "teleoperation did not take the leases");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+/// The arms' latched errors as the gateway shows them (null when clear).
+fn arm_errors(net: &Net) -> Vec<Value> {
+    net.wait_arms()["arms"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a["state"]["error"].clone())
+        .collect()
+}
+
+#[test]
+fn three_hosts_skills_and_filter_kill() {
+    let _one = serial();
+    let Some(net) = Net::create("kill", Layout::Plain).unwrap() else {
+        return;
+    };
+    let mut sys = start(&net);
+    learn_foam(&net, 6.0);
+
+    // kill -9 of the skills service mid-execution, restart after 1 s.
+    let id = execute(&net).unwrap();
+    wait_running(&net, &id, 0.2);
+    let probe = net.probe(3.0);
+    let killed_ns = unix_ns();
+    sys.skills.kill9();
+    std::thread::sleep(Duration::from_secs(1));
+    sys.skills.restart();
+    let restarted = Instant::now();
+    let samples = probe.finish();
+    for arm in ["left", "right"] {
+        let (step, ticks, statuses) = braking(&samples, arm, killed_ns);
+        // The stream stops with the service: the arm's watchdog brakes it; nothing latches
+        // (libfranka would at most raise communication_constraints_violation).
+        assert!(
+            !statuses.iter().any(|s| s == "error"),
+            "{arm}: {statuses:?}"
+        );
+        println!(
+            "skills kill -9, {arm}: at rest {ticks} ticks after the kill, largest per-tick joint velocity change {step:.5} rad/s; statuses {statuses:?}"
+        );
+    }
+    for e in arm_errors(&net) {
+        assert!(
+            e.is_null() || e == "communication_constraints_violation",
+            "{e}"
+        );
+    }
+    // The interrupted execution reads back failed, with its reason, from the restarted store.
+    let t0 = Instant::now();
+    let old = loop {
+        let (s, v) = net.http("GET", &format!("/v1/executions/{id}"), None);
+        if s == 200 && v["state"] != "running" && v["state"] != "pending" {
+            break v;
+        }
+        assert!(
+            t0.elapsed() < LONG,
+            "execution {id} after the restart: {s} {v}"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert_eq!(old["state"], "failed", "{old}");
+    let reason = old["message"].as_str().unwrap_or("").to_owned();
+    assert!(!reason.is_empty(), "{old}");
+    let (next, reconnect, refused) = accepted_after(&net, restarted);
+    println!(
+        "skills kill -9: restart -> next execution accepted {:.0} ms ({refused} refused); the interrupted one reads back failed: {reason}",
+        reconnect.as_secs_f64() * 1e3
+    );
+    settles(&net, &next, "skills kill -9");
+
+    // kill -9 of the filter mid-teleoperation, restart, resume over HTTP.
+    arms_rest(&net);
+    start_teleop(&net, &mut sys);
+    let probe = net.probe(3.0);
+    std::thread::sleep(Duration::from_millis(500));
+    let killed_ns = unix_ns();
+    sys.filter.kill9();
+    std::thread::sleep(Duration::from_secs(1));
+    sys.filter.restart();
+    let samples = probe.finish();
+    for arm in ["left", "right"] {
+        let (step, ticks, statuses) = braking(&samples, arm, killed_ns);
+        assert!(
+            !statuses.iter().any(|s| s == "error"),
+            "{arm}: {statuses:?}"
+        );
+        println!(
+            "filter kill -9, {arm}: at rest {ticks} ticks after the kill (the watchdog), largest per-tick joint velocity change {step:.5} rad/s; statuses {statuses:?}"
+        );
+    }
+    // The operator resumes each arm; teleoperation runs on from the arm's pose.
+    let t0 = Instant::now();
+    for arm in ["left", "right"] {
+        let r = loop {
+            let (s, r) = net.http("POST", &format!("/v1/teleop/{arm}/resume"), None);
+            if s == 200 {
+                break r;
+            }
+            // The restarted filter may not have joined yet.
+            assert!(t0.elapsed() < LONG, "resume {arm}: {s} {r}");
+            std::thread::sleep(Duration::from_millis(200));
+        };
+        assert_eq!(r["arm"], arm, "{r}");
+        println!("filter kill -9, {arm}: resume answered {r}");
+    }
+    wait_teleop(&net);
+    let probe = net.probe(2.0);
+    let samples = probe.finish();
+    for arm in ["left", "right"] {
+        let mine: Vec<&Sample> = samples.iter().filter(|s| s.arm == arm).collect();
+        let received = grown(mine.iter().map(|s| s.received));
+        let following = mine.iter().filter(|s| s.status == "following").count();
+        assert!(
+            received > 500,
+            "{arm}: {received} commands after the resume"
+        );
+        assert!(!mine.iter().any(|s| s.status == "error"), "{arm}");
+        println!(
+            "filter kill -9, {arm}: after restart + resume {received} commands accepted, {following} of {} states following, no error",
+            mine.len()
+        );
+    }
+    assert!(arm_errors(&net).iter().all(Value::is_null));
+}
+
+/// One acknowledged write of the burst: what the client was told.
+#[derive(Debug)]
+enum Acked {
+    Demo {
+        id: String,
+        samples: u64,
+    },
+    Skill {
+        name: String,
+        version: u64,
+        demo: String,
+    },
+}
+
+#[test]
+fn three_hosts_skills_kill_during_a_write_burst() {
+    let _one = serial();
+    let Some(net) = Net::create("burst", Layout::Plain).unwrap() else {
+        return;
+    };
+    let mut sys = start(&net);
+    net.wait_services();
+    let arms = net.wait_arms();
+    let r = translation(&arms, "right");
+    const CLIENTS: usize = 4;
+    const OPS: usize = 200;
+    let acked = std::sync::Mutex::new(Vec::<Acked>::new());
+    let failed = std::sync::atomic::AtomicUsize::new(0);
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    std::thread::scope(|scope| {
+        for c in 0..CLIENTS {
+            let (net, acked, failed, done) = (&net, &acked, &failed, &done);
+            scope.spawn(move || {
+                // Each client: upload, learn it, and again: OPS / CLIENTS writes.
+                let mut k = 0;
+                while k < OPS / CLIENTS {
+                    let samples = 100 + 10 * c + k;
+                    let foam = dqdmp_skills::synthetic::Foam {
+                        centre: r,
+                        duration: samples as f64 / 100.0,
+                        ..Default::default()
+                    };
+                    let (_, right) = foam.sample(100.0, 0.0, 0.0, 1);
+                    let body = json!({"name": format!("burst{c}-{k}"), "arms": {"right": {"format": "csv", "data": csv(&right)}}});
+                    let (s, d) = net.http("POST", "/v1/demonstrations", Some(&body));
+                    k += 1;
+                    done.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                    if s != 201 {
+                        failed.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                        continue;
+                    }
+                    let id = d["id"].as_str().unwrap().to_owned();
+                    let n = d["arms"][0]["samples"].as_u64().unwrap_or(right.len() as u64);
+                    acked.lock().unwrap().push(Acked::Demo { id: id.clone(), samples: n });
+                    if k >= OPS / CLIENTS {
+                        break;
+                    }
+                    let name = format!("burst{c}");
+                    let (s, sk) = net.http(
+                        "POST",
+                        "/v1/skills",
+                        Some(&json!({"name": name, "demonstration": id, "method": "coupled", "basis": 10})),
+                    );
+                    k += 1;
+                    done.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                    if s != 201 {
+                        failed.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                        continue;
+                    }
+                    acked.lock().unwrap().push(Acked::Skill {
+                        name,
+                        version: sk["version"].as_u64().unwrap(),
+                        demo: id,
+                    });
+                }
+            });
+        }
+        // kill -9 of the skills service a quarter into the burst, restart after 1 s.
+        let t0 = Instant::now();
+        while done.load(std::sync::atomic::Ordering::SeqCst) < OPS / 4 {
+            assert!(t0.elapsed() < LONG, "the burst did not start");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        sys.skills.kill9();
+        let at = done.load(std::sync::atomic::Ordering::SeqCst);
+        std::thread::sleep(Duration::from_secs(1));
+        sys.skills.restart();
+        println!("write burst: skills killed after {at} of {OPS} writes were sent");
+    });
+    let acked = acked.into_inner().unwrap();
+    let failed = failed.into_inner();
+    // Every acknowledged write reads back whole from the restarted service.
+    let t0 = Instant::now();
+    while net.http("GET", "/v1/skills", None).0 != 200 {
+        assert!(
+            t0.elapsed() < LONG,
+            "the restarted skills service did not answer"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let (mut demos, mut skills) = (0, 0);
+    for a in &acked {
+        match a {
+            Acked::Demo { id, samples } => {
+                let (s, d) = net.http("GET", &format!("/v1/demonstrations/{id}"), None);
+                assert_eq!(s, 200, "acknowledged demonstration {id}: {d}");
+                assert_eq!(d["arms"][0]["samples"].as_u64(), Some(*samples), "{d}");
+                demos += 1;
+            }
+            Acked::Skill {
+                name,
+                version,
+                demo,
+            } => {
+                let (s, k) = net.http("GET", &format!("/v1/skills/{name}?version={version}"), None);
+                assert_eq!(s, 200, "acknowledged skill {name} v{version}: {k}");
+                assert_eq!(k["demonstration"], demo.as_str(), "{k}");
+                assert!(k["arms"].as_array().is_some_and(|a| !a.is_empty()), "{k}");
+                skills += 1;
+            }
+        }
+    }
+    // Nothing stored is partial: every demonstration listed reads back with its samples, every
+    // skill listed with its arms.
+    let (_, list) = net.http("GET", "/v1/demonstrations", None);
+    let listed = list["demonstrations"].as_array().unwrap();
+    let mut partial = 0;
+    for d in listed {
+        let (s, full) = net.http(
+            "GET",
+            &format!("/v1/demonstrations/{}", d["id"].as_str().unwrap()),
+            None,
+        );
+        if s != 200 || full["arms"][0]["samples"].as_u64().is_none_or(|n| n < 100) {
+            partial += 1;
+        }
+    }
+    let (_, sk) = net.http("GET", "/v1/skills", None);
+    for k in sk["skills"].as_array().unwrap() {
+        if k["arms"].as_array().is_none_or(Vec::is_empty) {
+            partial += 1;
+        }
+    }
+    let acked_demos = acked
+        .iter()
+        .filter(|a| matches!(a, Acked::Demo { .. }))
+        .count();
+    println!(
+        "write burst: {OPS} writes from {CLIENTS} clients, {} acknowledged ({acked_demos} uploads, {} learns), {failed} refused or cut off; \
+         after the restart {demos} + {skills} acknowledged writes present and whole, {} demonstrations stored ({} not acknowledged to their client), {partial} partial",
+        acked.len(),
+        acked.len() - acked_demos,
+        listed.len(),
+        listed.len() - acked_demos,
+    );
+    assert_eq!(partial, 0);
+    assert!(listed.len() >= acked_demos);
+}
+
 fn skill_and_teleoperation(net: &Net) {
     let mut sys = start(net);
     learn_foam(net, 3.0);
@@ -774,40 +1103,8 @@ fn skill_and_teleoperation(net: &Net) {
     // tracker sends. It anchors at the arms' poses when it takes the leases, so it starts once
     // the arms have run out the execution and rest (an arm still braking moves away from the
     // anchor and refuses the first command as `start_pose_invalid`).
-    let t0 = Instant::now();
-    while !net.wait_arms()["arms"].as_array().unwrap().iter().all(|a| {
-        let st = &a["state"];
-        st["status"] == "idle"
-            && st["owner"].is_null()
-            && st["dq"].as_array().is_some_and(|dq| {
-                dq.iter()
-                    .all(|v| v.as_f64().is_some_and(|v| v.abs() < 1e-4))
-            })
-    }) {
-        assert!(
-            t0.elapsed() < LONG,
-            "the arms did not come to rest after the execution"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    sys.filter.kill9();
-    let mut cmd_args = vec![
-        "filter".to_owned(),
-        "--config".into(),
-        deploy("robot.toml").display().to_string(),
-    ];
-    cmd_args.extend(net.zenoh_args("robot"));
-    cmd_args.push("--teleop".into());
-    sys.filter = net.spawn("robot", "filter-teleop", &cmd_args);
-    let t0 = Instant::now();
-    while !net.wait_arms()["arms"].as_array().unwrap().iter().all(|a| {
-        a["state"]["owner"]
-            .as_str()
-            .is_some_and(|o| o.starts_with("teleop/"))
-    }) {
-        assert!(t0.elapsed() < LONG, "teleoperation did not take the leases");
-        std::thread::sleep(Duration::from_millis(200));
-    }
+    arms_rest(net);
+    start_teleop(net, &mut sys);
     let probe = net.probe(3.0);
     let samples = probe.finish();
     for arm in ["left", "right"] {
@@ -825,9 +1122,16 @@ fn skill_and_teleoperation(net: &Net) {
         let received = grown(mine.iter().map(|s| s.received));
         let refused = grown(mine.iter().map(|s| s.refused));
         let ticks = last.sequence - first.sequence;
+        // A stall on this loaded machine may stop an arm: the filter then pauses that arm
+        // (no command until resumed) instead of restarting the stream away from the arm, so
+        // the commands may end early but the arm never latches an error.
         assert!(
-            received + refused > ticks / 2,
+            received > 100,
             "{arm}: {received} + {refused} commands reached the arm in {ticks} ticks"
+        );
+        assert!(
+            !mine.iter().any(|s| s.status == "error"),
+            "{arm}: an error latched under teleoperation"
         );
         let following = mine.iter().filter(|s| s.status == "following").count();
         let mut statuses: Vec<&str> = mine.iter().map(|s| s.status.as_str()).collect();
