@@ -55,7 +55,8 @@
 //! new lease and re-anchors teleoperation at the arm's measured pose: the arm's filter starts
 //! again at rest at the next mocap sample (a moving set-point would be a velocity step from
 //! rest), and the first command is that pose. No command stream ever restarts away from the
-//! arm.
+//! arm. A filter that starts (or restarts after a crash) engages each arm once, at the arm's
+//! pose, with its first lease; only a stream that broke under it waits for the resume.
 
 use dqdmp_dmp::filter::{Filter, FilterConfig, Method};
 use dqdmp_dq::Udq;
