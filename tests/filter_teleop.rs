@@ -215,7 +215,6 @@ async fn a_stalled_filter_sends_nothing_until_resumed_at_the_arms_pose() {
     let node = within(Node::open(&args)).await.unwrap();
     let actx = within(node.service("arm")).await.unwrap();
     let arm = tokio::spawn(dqdmp_arm::run(ArmServiceConfig::default(), actx));
-    let s0 = state(&node, "right").await;
 
     // Every command and set-point the filter sends for the right arm.
     let commands: Arc<Mutex<Vec<ArmCommand>>> = Arc::default();
@@ -326,17 +325,79 @@ async fn a_stalled_filter_sends_nothing_until_resumed_at_the_arms_pose() {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     let paused_setpoints = last_sp() - sp_stalled;
-    assert_eq!(
-        commands.lock().unwrap().len(),
-        sent_before,
-        "commands after the stall, before any resume"
+    // At most the one command the stop caught between its check and its delivery (queued in
+    // the stopped process), continuing the old stream; nothing after it.
+    let late: Vec<u64> = commands.lock().unwrap()[sent_before..]
+        .iter()
+        .map(|c| c.sequence)
+        .collect();
+    assert!(
+        late.is_empty() || late == [cmd_before.sequence + 1],
+        "commands after the stall, before any resume: {late:?} (last before: {})",
+        cmd_before.sequence
     );
+    let sent_before = sent_before + late.len();
     // The filter stopped its lease: the arm is free, at rest, with no error.
     let free = wait_for(&node, "right", |s| s.owner.is_none()).await;
     assert_eq!(free.error, None, "{free:?}");
     assert_eq!(free.status, ArmStatus::Idle);
     // What the old stream would have started with: its offset applied to the set-point now.
     let (rest_m, _) = apart(&cmd_before.pose, &free.pose);
+
+    // Meanwhile another client latches an error on the arm (a first command 1 cm away): the
+    // resume is refused until the arm is reset.
+    let control = |op: ArmControlOp, body: Option<Vec<u8>>| {
+        let (session, key) = (
+            node.session.clone(),
+            node.keys.arm_control("right", op).unwrap(),
+        );
+        async move {
+            let mut get = session.get(key).timeout(T);
+            if let Some(b) = body {
+                get = get.payload(b);
+            }
+            let replies = within(get).await.unwrap();
+            let r = within(replies.recv_async()).await.unwrap();
+            decode::<ArmControlReply>(&r.result().unwrap().payload().to_bytes()).unwrap()
+        }
+    };
+    let lease = dqdmp_msgs::LeaseRequest {
+        owner: "test/other".into(),
+        renew: None,
+    };
+    let ArmControlReply::Leased(grant) =
+        control(ArmControlOp::Lease, Some(encode(&lease).unwrap())).await
+    else {
+        panic!("no lease for the other client");
+    };
+    let away = Udq::from_translation(&Vector3::new(0.01, 0.0, 0.0)) * free.pose;
+    let bad = ArmCommand {
+        token: grant.token,
+        sequence: 1,
+        time_ns: dqdmp_msgs::unix_ns(),
+        pose: away,
+        velocity: None,
+    };
+    node.session
+        .put(
+            node.keys.arm_command("right").unwrap(),
+            encode(&bad).unwrap(),
+        )
+        .encoding(encoding::<ArmCommand>())
+        .await
+        .unwrap();
+    let latched = wait_for(&node, "right", |s| s.error.is_some()).await;
+    let refused = resume(&node, "right").await.unwrap_err();
+    assert_eq!(refused.code, "arm_error", "{refused:?}");
+    let stop = dqdmp_msgs::StopRequest { token: grant.token };
+    control(ArmControlOp::Stop, Some(encode(&stop).unwrap())).await;
+    control(ArmControlOp::Reset, None).await;
+    let free = wait_for(&node, "right", |s| {
+        s.error.is_none() && s.owner.is_none() && s.status == ArmStatus::Idle
+    })
+    .await;
+    // The other client's one command went through the test's command subscriber too.
+    commands.lock().unwrap().retain(|c| c.token != grant.token);
 
     let r = resume(&node, "right").await.unwrap();
     assert!(r.was_paused, "{r:?}");
@@ -376,12 +437,17 @@ async fn a_stalled_filter_sends_nothing_until_resumed_at_the_arms_pose() {
     assert!(!again.was_paused);
     let later = state(&node, "right").await;
     assert_eq!(later.error, None, "{later:?}");
-    assert_eq!(later.refused_commands, s0.refused_commands);
+    assert_eq!(later.refused_commands, free.refused_commands);
     println!(
-        "stall: {} commands before it, arm at rest {:.2} mm from the last one; {paused_setpoints} set-points \
+        "latched {:?} while paused: resume refused with {} until reset, then accepted",
+        latched.error, refused.code
+    );
+    println!(
+        "stall: {} commands before it ({} delivered after it), arm at rest {:.2} mm from the last one; {paused_setpoints} set-points \
          and 0 commands while paused; resumed at the arm's pose (state {}), first command #{} {fm:.1e} m off; \
          {} commands executed after it, no error",
         sent_before,
+        late.len(),
         rest_m * 1e3,
         r.state_sequence,
         first.sequence,

@@ -366,6 +366,8 @@ struct ArmLoop {
     commands: Option<zenoh::pubsub::Publisher<'static>>,
     /// The arm's state stream, as last seen (teleoperation).
     seen: Arc<Mutex<Seen>>,
+    /// The session and the arm's `control/stop` key, to end the lease the moment it pauses.
+    stop: Option<(zenoh::Session, zenoh::key_expr::KeyExpr<'static>)>,
     teleop: Teleop,
     /// When the last command went out.
     last_command_at: Option<Instant>,
@@ -479,6 +481,14 @@ pub async fn run(cfg: FilterServiceConfig, ctx: ServiceContext) -> Result<(), Fi
             setpoints,
             commands,
             seen,
+            stop: if cfg.teleop.enabled {
+                Some((
+                    ctx.session.clone(),
+                    ctx.keys.arm_control(arm, ArmControlOp::Stop)?,
+                ))
+            } else {
+                None
+            },
             teleop: Teleop::Idle,
             last_command_at: None,
             last_setpoint: None,
@@ -1065,6 +1075,25 @@ impl ArmLoop {
         c.teleop_pauses.inc();
         self.teleop = Teleop::Paused { reason };
         self.offset = None;
+        // A command caught by the stall between its check and its delivery may still reach
+        // the arm, as the first of a new stream away from it; the arm holds a first command
+        // for its jitter buffer (5 ms), and a stop sent now drops it there. Sent without
+        // waiting for the reply (this is the tick thread).
+        if let (Some((session, key)), Some(token)) = (&self.stop, self.token.take())
+            && let Ok(bytes) = encode(&StopRequest { token })
+        {
+            let sent = session
+                .get(key.clone())
+                .payload(bytes)
+                .encoding(encoding::<StopRequest>())
+                .priority(Priority::RealTime)
+                .timeout(LEASE_CHECK)
+                .callback(|_| {})
+                .wait();
+            if let Err(e) = sent {
+                tracing::warn!(arm = self.name, error = %e, "stop on pause not sent");
+            }
+        }
     }
 
     /// Why the engaged stream must stop now, if it must (see the module docs).
