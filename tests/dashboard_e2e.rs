@@ -111,7 +111,7 @@ fn dashboard_uploads_learns_executes_and_cancels_in_a_real_browser() {
 
     // The first 4 s of the real TUM recording, for the right arm.
     let file = dir.path().join("freiburg1_xyz.txt");
-    std::fs::write(&file, tum(400)).unwrap();
+    std::fs::write(&file, tum(150)).unwrap();
     let o = Command::new(&py)
         .arg(common::root().join("tests/dashboard_browser.py"))
         .arg("--url")
@@ -150,11 +150,11 @@ fn dashboard_uploads_learns_executes_and_cancels_in_a_real_browser() {
     let demo_id = seen["demonstration"].as_str().unwrap();
     let demo = get(addr, &format!("/v1/demonstrations/{demo_id}"));
     assert_eq!(demo["arms"][0]["arm"], "right");
-    assert_eq!(demo["arms"][0]["samples"], 400);
+    assert_eq!(demo["arms"][0]["samples"], 150);
     assert_eq!(
         seen["upload_msg"],
         format!(
-            "stored {demo_id}: right 400 samples, {:.2} s",
+            "stored {demo_id}: right 150 samples, {:.2} s",
             demo["arms"][0]["duration_s"].as_f64().unwrap()
         )
     );
@@ -194,10 +194,16 @@ fn dashboard_uploads_learns_executes_and_cancels_in_a_real_browser() {
         report.contains(&format!("max position{:.3} mm", track * 1e3)),
         "{report}"
     );
-    assert!(report.contains(&format!(
-        "The command stream as each arm saw itrightreceived{}",
-        r["arms"]["right"]["stream"]["received"]
-    )));
+    let (_, saw) = report
+        .split_once("The command stream as each arm saw itright")
+        .unwrap_or_else(|| panic!("no stream section: {report}"));
+    let stream = &r["arms"]["right"]["stream"];
+    for k in ["received", "executed", "late"] {
+        assert!(
+            saw.contains(&format!("{k}{}", stream[k])),
+            "{k}: {saw}\n{r}"
+        );
+    }
     // The right arm's executed path is drawn in both views.
     for view in ["path-top", "path-side"] {
         assert!(seen["points"][view].as_u64().unwrap() >= 10, "{seen}");
