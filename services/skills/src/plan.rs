@@ -331,17 +331,7 @@ impl PlanInput {
         }
         let overrides = self.goals.iter().any(Option::is_some);
         let traj = if overrides {
-            let starts: Vec<Udq> = ts
-                .iter()
-                .zip(&skill.arms)
-                .map(|(t, a)| *t * a.start)
-                .collect();
-            let goals: Vec<Udq> = ts
-                .iter()
-                .zip(&skill.arms)
-                .zip(&self.goals)
-                .map(|((t, a), g)| g.unwrap_or(*t * a.goal))
-                .collect();
+            let (starts, goals) = self.moved_ends(&ts);
             skill.rollout(&RolloutOptions {
                 tau,
                 dt: DT,
@@ -417,6 +407,20 @@ impl PlanInput {
         Ok((streams, approach_len, nominal.min(end)))
     }
 
+    /// Each arm's start and goal moved by its transform, a goal given in the request taking
+    /// the place of the moved one.
+    fn moved_ends(&self, ts: &[Udq]) -> (Vec<Udq>, Vec<Udq>) {
+        let arms = &self.skill.arms;
+        let starts = ts.iter().zip(arms).map(|(t, a)| *t * a.start).collect();
+        let goals = ts
+            .iter()
+            .zip(arms)
+            .zip(&self.goals)
+            .map(|((t, a), g)| g.unwrap_or(*t * a.goal))
+            .collect();
+        (starts, goals)
+    }
+
     /// The closed-loop execution of the rollout that [`PlanInput::streams`] plans at `tau`,
     /// with `feedback`, and the frame of each arm's loop in the world: the loop runs in each
     /// arm's own placement frame (the transforms) as the planned rollout does, or in the world
@@ -431,17 +435,7 @@ impl PlanInput {
         let ts = self.transforms();
         let invalid = |e: dqdmp_dmp::DmpError| PlanError::Invalid(format!("feedback: {e}"));
         if self.goals.iter().any(Option::is_some) {
-            let starts: Vec<Udq> = ts
-                .iter()
-                .zip(&skill.arms)
-                .map(|(t, a)| *t * a.start)
-                .collect();
-            let goals: Vec<Udq> = ts
-                .iter()
-                .zip(&skill.arms)
-                .zip(&self.goals)
-                .map(|((t, a), g)| g.unwrap_or(*t * a.goal))
-                .collect();
+            let (starts, goals) = self.moved_ends(&ts);
             let cl = ClosedLoop::new(skill, tau, Some(&starts), Some(&goals), feedback)
                 .map_err(invalid)?;
             Ok((cl, vec![Udq::identity(); ts.len()]))
