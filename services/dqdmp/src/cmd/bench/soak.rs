@@ -431,7 +431,11 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
             }
             if Instant::now() >= next_exec {
                 next_exec += every;
-                let req = json!({"tau": "auto", "start": "current"});
+                // Each execution at the demonstrated place (the identity transform, reached by
+                // the approach): from "current" every run would start where the last one
+                // ended and the repeated task would walk the arms into a joint limit.
+                let req = json!({"tau": "auto", "start": {"transform": {
+                    "translation": [0.0, 0.0, 0.0], "rotation": [1.0, 0.0, 0.0, 0.0]}}});
                 let r = tokio::task::spawn_blocking(move || {
                     http(http_addr, "POST", "/v1/skills/soak/executions", Some(&req))
                 })
