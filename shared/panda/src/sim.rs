@@ -603,10 +603,7 @@ impl SimArm {
         };
         if !fresh {
             silent += dt;
-            if silent > self.cfg.watchdog_timeout + 0.5 * dt {
-                tracing::info!("no command for {:.1} ms: stopping", silent * 1e3);
-                self.begin_stop(StopCause::Watchdog);
-                self.step_stop(dt);
+            if self.watchdog_stopped(silent, dt, "command") {
                 return;
             }
             // Bridge the gap at the last commanded velocity.
@@ -787,6 +784,18 @@ impl SimArm {
         }
     }
 
+    /// After `silent` s without a command (half a step of slack for clock rounding), the
+    /// watchdog begins the stop and runs its first tick: `true` when it did.
+    fn watchdog_stopped(&mut self, silent: f64, dt: f64, what: &str) -> bool {
+        if silent <= self.cfg.watchdog_timeout + 0.5 * dt {
+            return false;
+        }
+        tracing::info!("no {what} for {:.1} ms: stopping", silent * 1e3);
+        self.begin_stop(StopCause::Watchdog);
+        self.step_stop(dt);
+        true
+    }
+
     fn step_joint(&mut self, fresh: bool, dt: f64) {
         let Mode::Joint {
             mut target,
@@ -798,10 +807,7 @@ impl SimArm {
         };
         if !fresh {
             silent += dt;
-            if silent > self.cfg.watchdog_timeout + 0.5 * dt {
-                tracing::info!("no joint command for {:.1} ms: stopping", silent * 1e3);
-                self.begin_stop(StopCause::Watchdog);
-                self.step_stop(dt);
+            if self.watchdog_stopped(silent, dt, "joint command") {
                 return;
             }
             target += v * dt;
