@@ -1,7 +1,10 @@
 //! A cancelled execution over Zenoh stops the arms at once: the arm service in-process on one
 //! loopback session, executions streaming 250 ms ahead through [`ZenohArms`], as in
-//! `dqdmp up`. Without the explicit stop, each arm would run out the commands it had buffered
-//! (the lead) and its watchdog before braking. Every await is time-limited.
+//! `dqdmp up`. Without the explicit stop (or the `brake` that replaces the buffered commands),
+//! each arm would run out the commands it had buffered (the lead) and its watchdog before
+//! braking. Run with the default stop along the path (the relative pose of the two arms kept
+//! within 0.1 mm / 1e-3 rad while braking) and with independent stops, side by side. Every
+//! await is time-limited.
 
 #![allow(clippy::unwrap_used)]
 
@@ -12,6 +15,7 @@ use dqdmp_arm::{ArmServiceConfig, DualArmConfig};
 use dqdmp_msgs::{ArmState, ArmStatus, ExecuteRequest, ExecutionState, Start, Tau, decode};
 use dqdmp_runtime::{CommonArgs, Node};
 use dqdmp_skills::arms::{ArmLink, DEFAULT_LEAD_SAMPLES, ZenohArms};
+use dqdmp_skills::stop::StopMode;
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
 use dqdmp_skills_api::api::SkillsApi;
 use std::sync::{Arc, Mutex};
@@ -42,7 +46,16 @@ fn record(node: &Node, arm: &str) -> (zenoh::pubsub::Subscriber<()>, Seen) {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_cancelled_execution_stops_both_arms_along_their_paths() {
+    cancel_with(StopMode::Path).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_cancelled_execution_stops_both_arms_without_running_out_the_lead() {
+    cancel_with(StopMode::Independent).await;
+}
+
+async fn cancel_with(mode: StopMode) {
     let node = within(Node::open(&CommonArgs::default())).await.unwrap();
     let ctx = within(node.service("arm")).await.unwrap();
     let arm_service = tokio::spawn(dqdmp_arm::run(ArmServiceConfig::default(), ctx));
@@ -70,6 +83,7 @@ async fn a_cancelled_execution_stops_both_arms_without_running_out_the_lead() {
         Skills::open(
             SkillsConfig {
                 data_dir: dir.path().to_owned(),
+                bimanual_stop: mode,
                 ..SkillsConfig::default()
             },
             link.clone(),
@@ -114,6 +128,27 @@ async fn a_cancelled_execution_stops_both_arms_without_running_out_the_lead() {
     let report: serde_json::Value =
         serde_json::from_str(done.report_json.as_deref().unwrap()).unwrap();
     let sent = report["commands"].as_u64().unwrap();
+    let stop = &report["stop"];
+    println!("{mode:?} stop: {stop}");
+    let kind = stop["kind"].as_str().unwrap();
+    let from = stop["from_sequence"].as_u64().unwrap();
+    match mode {
+        StopMode::Path => {
+            assert_eq!(kind, "path", "{stop}");
+            // The brake reached the arms before they ran its first sequence, well inside the
+            // lead they had buffered.
+            assert!(
+                from + (DEFAULT_LEAD_SAMPLES as u64) / 2 < sent,
+                "{from} of {sent}"
+            );
+            let (m, r) = (
+                stop["max_relative_deviation_m"].as_f64().unwrap(),
+                stop["max_relative_deviation_rad"].as_f64().unwrap(),
+            );
+            assert!(m <= 1e-4 && r <= 1e-3, "{stop}");
+        }
+        StopMode::Independent => assert_eq!(kind, "independent", "{stop}"),
+    }
     for (arm, (_, seen)) in ["left", "right"].iter().zip(&recorders) {
         let mut rest = link.latest(arm).unwrap().0;
         for _ in 0..500 {
@@ -133,30 +168,38 @@ async fn a_cancelled_execution_stops_both_arms_without_running_out_the_lead() {
             .max()
             .expect("streamed");
         let st = rest.stream.expect("stream statistics");
-        // Most of the lead was dropped, not executed: without the stop the arm would have run
-        // every command it received.
-        assert_eq!(st.received, sent, "{arm}: {st:?}");
-        assert!(
-            st.executed + (DEFAULT_LEAD_SAMPLES as u64) / 2 < st.received,
-            "{arm}: {st:?}"
+        let a = &stop["arms"][arm];
+        assert_eq!(a["rested"], true, "{arm}: {stop}");
+        let (ticks, travel) = (
+            a["ticks_to_rest"].as_u64().unwrap(),
+            a["travel_m"].as_f64().unwrap(),
         );
-        assert!(
-            q_last + (DEFAULT_LEAD_SAMPLES as u64) / 2 < sent,
-            "{arm}: {q_last} of {sent}"
-        );
-        let first_stop = states
-            .iter()
-            .position(|s| s.status == ArmStatus::Stopping)
-            .expect("braked");
-        let braking = states[first_stop..]
-            .iter()
-            .position(|s| s.status == ArmStatus::Idle)
-            .expect("came to rest");
-        let moved = (rest.pose.translation() - states[first_stop].pose.translation()).norm();
+        match mode {
+            StopMode::Independent => {
+                // Most of the lead was dropped, not executed: without the stop the arm would
+                // have run every command it received.
+                assert_eq!(st.received, sent, "{arm}: {st:?}");
+                assert!(
+                    st.executed + (DEFAULT_LEAD_SAMPLES as u64) / 2 < st.received,
+                    "{arm}: {st:?}"
+                );
+                assert!(
+                    q_last + (DEFAULT_LEAD_SAMPLES as u64) / 2 < sent,
+                    "{arm}: {q_last} of {sent}"
+                );
+            }
+            StopMode::Path => {
+                // The braked commands replaced the buffered plan: the arm ran its stream to
+                // the end of the braking ramp and the hold, not the plan's lead.
+                let ramp = stop["brake_ticks"].as_u64().unwrap();
+                assert!(q_last >= from + ramp, "{arm}: {q_last} vs {from} + {ramp}");
+                assert!(st.received > sent, "{arm}: replacements received: {st:?}");
+                assert!(travel > 1e-4, "{arm}: braked along the path: {stop}");
+            }
+        }
         println!(
-            "{arm}: cancelled at sequence {q_last} of {sent} sent ({} buffered dropped); braked in {braking} ticks over {:.1} mm",
-            st.received - st.executed,
-            moved * 1e3
+            "{arm}: {mode:?} stop from sequence {from} of {sent} sent (stream up to {q_last}); at rest after {ticks} ticks over {:.2} mm",
+            travel * 1e3
         );
     }
     drop(recorders);

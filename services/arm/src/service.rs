@@ -28,7 +28,15 @@
 //!   executed (`stream_sequence`) and the stream's timing statistics (`stream`).
 //! - **Watchdog**: per arm ([`crate::ArmConfig::watchdog_timeout`], default 20 ms) in the
 //!   simulation: the arm bridges missing commands, then stops within the joint limits and
-//!   holds. A stream that keeps losing commands aborts with
+//!   holds. A sender that streamed ahead and went silent (nothing for 20 ms) while the path
+//!   it buffered still moves is stopped *along that path* once the buffer is about to become
+//!   shorter than the stop needs: every arm of the same lease owner brakes from one sequence
+//!   under one time scaling ([`dqdmp_panda::brake`]), so two arms holding one object keep
+//!   their relative pose, then the stream ends at rest. A stall shorter than that costs
+//!   nothing.
+//! - **`brake`** ([`BrakeRequest`]): the holder replaces its commands from a sequence on (the
+//!   arm drops the ones it buffered from there; refused with `too_late` once the stream ran
+//!   it): how a skill execution stops along the path when it is cancelled. A stream that keeps losing commands aborts with
 //!   `communication_constraints_violation` ([`ArmServiceConfig::min_command_success_rate`]).
 //! - **Control queryable** `<root>/arm/<arm>/control/<op>`: `state` (an [`ArmState`]
 //!   snapshot), `info` ([`ArmInfo`]: base pose, end effector, start configuration, stream
@@ -57,10 +65,12 @@ use crate::error::ServiceError;
 use crate::stream::{CommandStream, StreamConfig, StreamRefusal, TickCommand};
 use dqdmp_dq::Udq;
 use dqdmp_msgs::{
-    ArmCommand, ArmControlOp, ArmControlReply, ArmInfo, ArmState, DecodeError, ErrorReply, Key,
-    LeaseRequest, LeaseToken, MoveToJoints, StopRequest, decode, decode_sample, encode, encoding,
+    ArmCommand, ArmControlOp, ArmControlReply, ArmInfo, ArmState, BrakeRequest, DecodeError,
+    ErrorReply, Key, LeaseRequest, LeaseToken, MoveToJoints, StopRequest, decode, decode_sample,
+    encode, encoding,
 };
 use dqdmp_panda::bench::{CommandRefusal, MoveRefusal};
+use dqdmp_panda::brake::PathBrake;
 use dqdmp_panda::lease::{End, Ended, LeaseRefusal};
 use dqdmp_panda::panda::CONTROL_PERIOD;
 use dqdmp_panda::sim::ArmStatus as SimStatus;
@@ -240,8 +250,96 @@ impl Core {
         self.streams.iter().any(CommandStream::is_starved)
     }
 
+    /// The stop along the path for a sender gone silent (see the module docs): once an arm's
+    /// owner has sent nothing for [`SILENT_TICKS`] and the moving path it buffered is about
+    /// to become too short to brake on, every arm of that owner brakes along its buffered
+    /// path from one sequence under one time scaling, so two arms that hold one object keep
+    /// their relative pose. A stall that ends before then costs nothing.
+    fn path_watchdog(&mut self) {
+        let now = self.clock();
+        for side in ArmSide::BOTH {
+            let i = side.index();
+            let s = &self.streams[i];
+            if !s.has_started()
+                || s.braking().is_some()
+                || s.silent_ticks(now) < SILENT_TICKS
+                || s.ahead() == 0
+            {
+                continue;
+            }
+            let Some(owner) = self.bench.lease(side).owner().map(str::to_owned) else {
+                continue;
+            };
+            let group: Vec<ArmSide> = ArmSide::BOTH
+                .into_iter()
+                .filter(|o| {
+                    let st = &self.streams[o.index()];
+                    self.bench.lease(*o).owner() == Some(owner.as_str())
+                        && st.has_started()
+                        && st.braking().is_none()
+                })
+                .collect();
+            if !group.iter().any(|o| self.streams[o.index()].path_moves()) {
+                // At rest on the path's end: the ordinary watchdog stop is a stop at rest.
+                continue;
+            }
+            let Some(from) = group
+                .iter()
+                .filter_map(|o| self.streams[o.index()].position())
+                .max()
+                .map(|p| p + 1)
+            else {
+                continue;
+            };
+            let mut ticks = Some(0);
+            for o in &group {
+                let st = &self.streams[o.index()];
+                let arm = self.bench.arms().arm(*o);
+                let c = arm.config();
+                let dq: [f64; 7] = (*arm.dq()).into();
+                match dqdmp_panda::brake::brake_ticks(
+                    &[&|k| st.path_pose(k)],
+                    &[dq],
+                    from,
+                    &c.cartesian_limits,
+                    &c.joint_limits,
+                    c.stop_limit_fraction,
+                ) {
+                    Ok(t) => ticks = ticks.map(|m| m.max(t)),
+                    // Not enough path buffered for a stop on it (a sender without lead): the
+                    // ordinary watchdog stops the arm once it runs out.
+                    Err(_) => ticks = None,
+                }
+            }
+            let Some(ticks) = ticks else { continue };
+            let b = PathBrake::new(from, ticks);
+            // Wait while every arm still holds more path than the stop needs (and a margin
+            // for the ticks until the next check): the sender may only be stalled.
+            let need = b.last_sample() + 2;
+            let short = group.iter().any(|o| {
+                let st = &self.streams[o.index()];
+                st.position().unwrap_or(0) + st.ahead() <= need
+            });
+            if !short {
+                continue;
+            }
+            for o in &group {
+                if self.streams[o.index()].brake_along(b) {
+                    tracing::warn!(
+                        arm = o.name(),
+                        %owner,
+                        from,
+                        ticks,
+                        "command stream silent: braking along the buffered path"
+                    );
+                }
+            }
+        }
+    }
+
     fn step(&mut self) {
         let tick = self.tick + 1;
+        self.path_watchdog();
         for side in ArmSide::BOTH {
             let i = side.index();
             match self.streams[i].next(tick) {
@@ -313,6 +411,44 @@ impl Core {
         Ok(message)
     }
 
+    /// The holder's `brake` (see [`ArmControlOp::Brake`]): its commands from `from` on are
+    /// dropped and may be sent again. Returns what it did.
+    fn brake(
+        &mut self,
+        side: ArmSide,
+        token: &LeaseToken,
+        from: u64,
+    ) -> Result<String, ControlRefusal> {
+        let i = side.index();
+        // The token first: a stranger learns nothing about the stream.
+        self.bench
+            .lease(side)
+            .check(token, u64::MAX)
+            .map_err(|e| refuse(e.code(), format!("arm {}: {e}", side.name())))?;
+        let dropped = self.streams[i].truncate(from).map_err(|at| {
+            refuse(
+                "too_late",
+                format!(
+                    "arm {}: the stream already stands at sequence {at}, not before {from}",
+                    side.name()
+                ),
+            )
+        })?;
+        self.bench
+            .rewind(side, token, from)
+            .map_err(|e| refuse(e.code(), format!("arm {}: {e}", side.name())))?;
+        tracing::info!(
+            arm = side.name(),
+            from,
+            dropped,
+            at_sequence = ?self.streams[i].position(),
+            "commands from a sequence on replaced by their holder"
+        );
+        Ok(format!(
+            "{dropped} buffered commands from sequence {from} on dropped; send their replacements"
+        ))
+    }
+
     fn expire_leases(&mut self) {
         for side in ArmSide::BOTH {
             let i = side.index();
@@ -329,6 +465,11 @@ impl Core {
         }
     }
 }
+
+/// Ticks without a command after which a sender that streamed ahead counts as gone silent
+/// (the arm's watchdog time): from then on the stop along the path waits only as long as the
+/// buffered path is longer than the stop needs.
+const SILENT_TICKS: f64 = 20.0;
 
 /// A command that came after its tick: counted in the stream statistics, not a refusal.
 const KIND_LATE: &str = "late";
@@ -412,6 +553,11 @@ fn control(
             c.lease(side, &req)
                 .map(ArmControlReply::Leased)
                 .map_err(lease_refusal)
+        }
+        ArmControlOp::Brake => {
+            let req: BrakeRequest = payload(op, bytes)?;
+            c.brake(side, &req.token, req.from_sequence)
+                .map(|message| ArmControlReply::Accepted { message })
         }
         ArmControlOp::Stop | ArmControlOp::Release => {
             let req: StopRequest = payload(op, bytes)?;

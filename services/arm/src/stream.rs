@@ -39,6 +39,7 @@
 
 use dqdmp_dq::Udq;
 use dqdmp_msgs::StreamStats;
+use dqdmp_panda::brake::PathBrake;
 use dqdmp_panda::checks::{FrankaError, Violation};
 use dqdmp_panda::panda::CONTROL_PERIOD;
 use nalgebra::UnitQuaternion;
@@ -160,6 +161,10 @@ pub struct CommandStream {
     window: VecDeque<bool>,
     window_hits: usize,
     stats: Option<StreamStats>,
+    /// A stop along the buffered path in progress ([`CommandStream::brake_along`]).
+    brake: Option<PathBrake>,
+    /// Poses run by the last ticks of a braking stream, by sequence (the path behind it).
+    ran: BTreeMap<u64, Udq>,
 }
 
 impl CommandStream {
@@ -179,7 +184,68 @@ impl CommandStream {
             window: VecDeque::with_capacity(SUCCESS_WINDOW),
             window_hits: 0,
             stats: None,
+            brake: None,
+            ran: BTreeMap::new(),
         }
+    }
+
+    /// The stop along the path this stream is braking by, if any.
+    pub fn braking(&self) -> Option<PathBrake> {
+        self.brake
+    }
+
+    /// Sequences buffered ahead of the current position (0 when none).
+    pub fn ahead(&self) -> u64 {
+        match (self.buffer.last_key_value(), self.position) {
+            (Some((&newest, _)), Some(p)) => newest.saturating_sub(p),
+            _ => 0,
+        }
+    }
+
+    /// Ticks since the last command arrived, on the arm's clock `now`.
+    pub fn silent_ticks(&self, now: f64) -> f64 {
+        self.last_arrival.map_or(0.0, |t| now - t)
+    }
+
+    /// The path the stream holds at `seq`: a buffered command, or one of the last executed.
+    pub fn path_pose(&self, seq: u64) -> Option<Udq> {
+        if let Some(p) = self.buffer.get(&seq) {
+            return *p;
+        }
+        if let Some(p) = self.ran.get(&seq) {
+            return Some(*p);
+        }
+        self.history
+            .iter()
+            .find(|(q, _)| *q == seq)
+            .map(|(_, p)| *p)
+    }
+
+    /// Whether the buffered path moves (more than 1 µm or 10 µrad between two samples).
+    pub fn path_moves(&self) -> bool {
+        let mut prev: Option<Udq> = None;
+        for p in self.buffer.values().flatten() {
+            if let Some(q) = prev {
+                let (dp, dr) = dqdmp_panda::checks::pose_difference(&q, p);
+                if dp.norm() > 1e-6 || dr.norm() > 1e-5 {
+                    return true;
+                }
+            }
+            prev = Some(*p);
+        }
+        false
+    }
+
+    /// From `b.from` on, each tick runs the buffered path at the brake's position instead of
+    /// its own command, and the stream ends at rest ([`TickCommand::Stop`]); commands still
+    /// arriving are buffered but no longer change the stop. `false` (nothing changes) when
+    /// the stream has run `b.from` already.
+    pub fn brake_along(&mut self, b: PathBrake) -> bool {
+        if self.position.is_some_and(|p| p >= b.from) || self.offset.is_none() {
+            return false;
+        }
+        self.brake = Some(b);
+        true
     }
 
     /// Whether a stream runs (anchored, not ended).
@@ -213,6 +279,18 @@ impl CommandStream {
     /// Commands waiting for their tick.
     pub fn buffered(&self) -> usize {
         self.buffer.len()
+    }
+
+    /// Drops the buffered commands from `from` on, so the sender can replace them. Refused
+    /// (returns the position) when the stream has already run `from`.
+    pub fn truncate(&mut self, from: u64) -> Result<usize, u64> {
+        if let Some(p) = self.position
+            && p >= from
+        {
+            return Err(p);
+        }
+        let dropped = self.buffer.split_off(&from).len();
+        Ok(dropped)
     }
 
     /// A command arrives. `now` is the arm's clock in ticks (fractional: tick `k` runs once
@@ -292,6 +370,8 @@ impl CommandStream {
 
     fn begin(&mut self, offset: i128) {
         self.steady = false;
+        self.brake = None;
+        self.ran.clear();
         self.offset = Some(offset);
         self.buffer.clear();
         self.position = None;
@@ -332,6 +412,11 @@ impl CommandStream {
             return Ok(TickCommand::Idle);
         }
         self.position = Some(seq);
+        if let Some(b) = self.brake
+            && seq >= b.from
+        {
+            return Ok(self.braked(b, seq));
+        }
         // Anything older than this tick can no longer run.
         while let Some((&s, _)) = self.buffer.first_key_value()
             && s < seq
@@ -391,6 +476,41 @@ impl CommandStream {
         })
     }
 
+    /// Tick `seq` of a stop along the path: the path at the brake's position, held at rest
+    /// for a few ticks, then the end of the stream.
+    fn braked(&mut self, b: PathBrake, seq: u64) -> TickCommand {
+        const HOLD: u64 = 5;
+        if seq > b.rest_sequence() + HOLD {
+            self.end();
+            return TickCommand::Stop;
+        }
+        let s = b.position(seq);
+        let Some(pose) = dqdmp_panda::brake::pose_at(|k| self.path_pose(k), s) else {
+            // The path ran out (the buffer was shorter than the stop): the arm's own stop.
+            self.end();
+            return TickCommand::Stop;
+        };
+        // What the brake still reads lies at or after its position: keep that, drop the rest.
+        let keep = s.floor() as u64;
+        while let Some((&k, _)) = self.buffer.first_key_value()
+            && k < keep
+        {
+            if let Some((k, Some(p))) = self.buffer.pop_first() {
+                self.ran.insert(k, p);
+            }
+        }
+        while let Some((&k, _)) = self.ran.first_key_value()
+            && k < keep
+        {
+            self.ran.pop_first();
+        }
+        self.last_executed = Some(seq);
+        TickCommand::Execute {
+            pose,
+            bridged: false,
+        }
+    }
+
     fn executed(&mut self, seq: u64, pose: Udq) {
         if self.history.len() == 4 {
             self.history.pop_front();
@@ -431,6 +551,8 @@ impl CommandStream {
     /// starts a new one. Statistics stay readable until then.
     pub fn end(&mut self) {
         self.offset = None;
+        self.brake = None;
+        self.ran.clear();
         self.buffer.clear();
         self.position = None;
         self.last_executed = None;

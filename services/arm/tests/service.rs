@@ -814,3 +814,102 @@ fn service_config_parses_from_toml_with_defaults() {
     assert_eq!(cfg.arms.right.arm.watchdog_timeout, 0.02);
     assert!(toml::from_str::<ArmServiceConfig>("bogus = 1").is_err());
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_silent_owner_of_both_arms_is_braked_along_the_buffered_paths() {
+    let b = Bench::start(ArmServiceConfig::default()).await;
+    let (l0, r0) = (b.state("left").await.pose, b.state("right").await.pose);
+    // Both arms 0.2 m along world x in 2 s with the same profile, as two arms carrying one
+    // object: their relative pose is the same all along the path, `l0* r0`.
+    let (pl, pr) = (quintic_x(&l0, 0.2, 2000), quintic_x(&r0, 0.2, 2000));
+    let want = l0.conj() * r0;
+    let ((sub_l, seen_l), (sub_r, seen_r)) = (record(&b, "left"), record(&b, "right"));
+    let halt = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let owner = "skill/held";
+    let senders = [
+        spawn_halting_sender(
+            &b,
+            "left",
+            b.token("left", owner).await,
+            pl.clone(),
+            250,
+            halt.clone(),
+        ),
+        spawn_halting_sender(
+            &b,
+            "right",
+            b.token("right", owner).await,
+            pr.clone(),
+            250,
+            halt.clone(),
+        ),
+    ];
+    b.wait_for("right", |s| s.stream_sequence.is_some_and(|q| q >= 700))
+        .await;
+    // The sender dies: no stop, no release, the buffers hold 250 ms of moving path.
+    halt.store(true, std::sync::atomic::Ordering::SeqCst);
+    let mut sent = Vec::new();
+    for s in senders {
+        sent.push(
+            tokio::task::spawn_blocking(move || s.join().expect("sender"))
+                .await
+                .expect("joined"),
+        );
+    }
+    let rest_l = b.wait_for("left", |s| s.status == ArmStatus::Idle).await;
+    let rest_r = b.wait_for("right", |s| s.status == ArmStatus::Idle).await;
+    drop((sub_l, sub_r));
+    for (arm, rest, n, path, states) in [
+        ("left", &rest_l, sent[0], &pl, seen_l.clone()),
+        ("right", &rest_r, sent[1], &pr, seen_r.clone()),
+    ] {
+        let states = states.lock().expect("lock").clone();
+        assert!(states.iter().all(|s| s.error.is_none()), "{arm}");
+        assert_eq!(rest.error, None, "{arm}: {rest:?}");
+        let q_last = states
+            .iter()
+            .filter_map(|s| s.stream_sequence)
+            .max()
+            .expect("streamed");
+        // Braked on the path: the ticks ran on past the last buffered sequence while the
+        // poses slowed down along the path, never beyond its last buffered pose (the old
+        // watchdog extrapolated past it for 20 ms before braking on its own).
+        assert!(q_last >= n, "{arm}: stream up to {q_last}, {n} sent");
+        let x = |p: &Udq| p.translation().x;
+        assert!(
+            x(&rest.pose) <= x(&path[n as usize - 1]) + 1e-4,
+            "{arm}: {} vs {}",
+            x(&rest.pose),
+            x(&path[n as usize - 1])
+        );
+        assert!(assert_continuous(&states) > 500, "{arm}");
+        println!(
+            "{arm}: {n} sent, stream ran to {q_last}, at rest {:.2} mm short of the last buffered pose",
+            (x(&path[n as usize - 1]) - x(&rest.pose)) * 1e3
+        );
+    }
+    // The relative pose of the two arms, tick by tick (paired by the sequence each ran),
+    // from the halt to rest.
+    let by_seq = |v: &[ArmState]| -> std::collections::BTreeMap<u64, Udq> {
+        v.iter()
+            .filter_map(|s| Some((s.stream_sequence?, s.pose)))
+            .collect()
+    };
+    let (ls, rs) = (
+        seen_l.lock().expect("lock").clone(),
+        seen_r.lock().expect("lock").clone(),
+    );
+    let (lm, rm) = (by_seq(&ls), by_seq(&rs));
+    let (mut dm, mut dr, mut n) = (0.0f64, 0.0f64, 0);
+    for (q, l) in lm.range(700..) {
+        let Some(r) = rm.get(q) else { continue };
+        let (p, a) = dqdmp_panda::checks::pose_difference(&want, &(l.conj() * *r));
+        dm = dm.max(p.norm());
+        dr = dr.max(a.norm());
+        n += 1;
+    }
+    println!("relative pose from the halt to rest over {n} ticks: {dm:.3e} m, {dr:.3e} rad");
+    assert!(n > 200, "{n} paired ticks");
+    assert!(dm <= 1e-4 && dr <= 1e-3, "{dm} m, {dr} rad");
+    b.stop().await;
+}

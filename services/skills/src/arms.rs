@@ -20,8 +20,8 @@
 
 use dqdmp_dq::Udq;
 use dqdmp_msgs::{
-    ArmCommand, ArmControlOp, ArmControlReply, ArmState, KeyError, Keys, LeaseRequest, LeaseToken,
-    Payload, StopRequest, StreamStats, decode_reply, encode, encoding,
+    ArmCommand, ArmControlOp, ArmControlReply, ArmState, BrakeRequest, KeyError, Keys,
+    LeaseRequest, LeaseToken, Payload, StopRequest, StreamStats, decode_reply, encode, encoding,
 };
 use dqdmp_panda::bench::CommandRefusal;
 use dqdmp_panda::lease::{End, LeaseRefusal};
@@ -164,6 +164,17 @@ pub trait ArmLink: Send + Sync + std::fmt::Debug + 'static {
     /// arm did (a no-op when nobody holds the lease); `Err` when another lease is held or the
     /// arm did not answer. Blocks until the arm answers (bounded).
     fn stop(&self, arm: &str, token: &LeaseToken) -> Result<String, ArmLinkError>;
+    /// The holder of `token` sends its commands from sequence `from` on again (the stop that
+    /// keeps the path replaces the ones not yet run): the arm drops what it buffered from
+    /// there. `Err` when the arm has run `from` already (`too_late`), another lease is held,
+    /// or the arm did not answer. Blocks until the arm answers (bounded).
+    fn brake(&self, arm: &str, token: &LeaseToken, from: u64) -> Result<String, ArmLinkError>;
+    /// How many sequences past the newest executed one a [`ArmLink::brake`] should start so
+    /// that it reaches the arm before the arm runs them (the state's and the query's transit).
+    /// 0: the link runs each command as it is sent (nothing is buffered).
+    fn brake_margin(&self) -> u64 {
+        0
+    }
     /// Whether executions must pace themselves at the control rate (false: as fast as the
     /// link steps, for simulation in tests).
     fn realtime(&self) -> bool;
@@ -396,6 +407,32 @@ impl ArmLink for SimArms {
             })
     }
 
+    fn brake(&self, arm: &str, token: &LeaseToken, from: u64) -> Result<String, ArmLinkError> {
+        let s = side_of(arm)?;
+        let mut g = self.lock();
+        let lease = |refusal| ArmLinkError::Lease {
+            arm: arm.to_owned(),
+            refusal,
+        };
+        g.bench.lease(s).check(token, u64::MAX).map_err(lease)?;
+        // Each command runs on its own step: only sequences not sent yet can be replaced.
+        if let Some(at) = g.last[s.index()]
+            && at >= from
+        {
+            return Err(ArmLinkError::Refused {
+                arm: arm.to_owned(),
+                op: ArmControlOp::Brake,
+                message: format!(
+                    "too_late: arm {arm}: the stream already stands at sequence {at}, not before {from}"
+                ),
+            });
+        }
+        g.bench.rewind(s, token, from).map_err(lease)?;
+        Ok(format!(
+            "0 buffered commands from sequence {from} on dropped; send their replacements"
+        ))
+    }
+
     fn release(&self, arm: &str, token: &LeaseToken) {
         let Some(s) = side(arm) else { return };
         let mut g = self.lock();
@@ -444,6 +481,12 @@ impl DropLog {
 /// the arm an explicit stop ([`ArmLink::stop`]), which drops the buffered samples and brakes
 /// at once.
 pub const DEFAULT_LEAD_SAMPLES: usize = 250;
+
+/// How far past the newest executed sequence a stop along the path starts over Zenoh (30 ms):
+/// the state that named it and the `brake` query are both in transit, a few milliseconds on
+/// one host and under 10 across a switched network; a `brake` that still comes too late is
+/// refused and tried again further on.
+pub const BRAKE_MARGIN_SAMPLES: u64 = 30;
 
 /// How long [`ZenohArms::stop`], [`ZenohArms::lease`] and [`ZenohArms::release`] wait for
 /// the arm service's answer.
@@ -706,6 +749,24 @@ impl ArmLink for ZenohArms {
                 reply: format!("{other:?}"),
             }),
         }
+    }
+
+    fn brake(&self, arm: &str, token: &LeaseToken, from: u64) -> Result<String, ArmLinkError> {
+        let req = BrakeRequest {
+            token: *token,
+            from_sequence: from,
+        };
+        match self.control(arm, ArmControlOp::Brake, body(&req)?, STOP_TIMEOUT)? {
+            ArmControlReply::Accepted { message } => Ok(message),
+            other => Err(ArmLinkError::Unexpected {
+                op: ArmControlOp::Brake,
+                reply: format!("{other:?}"),
+            }),
+        }
+    }
+
+    fn brake_margin(&self) -> u64 {
+        BRAKE_MARGIN_SAMPLES
     }
 
     fn realtime(&self) -> bool {

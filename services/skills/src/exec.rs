@@ -42,6 +42,7 @@
 
 use crate::arms::ArmLink;
 use crate::plan::{DT, Plan};
+use crate::stop::{StopInput, StopMode, StopReport};
 use dqdmp_dmp::feedback::{ClosedLoop, Feedback, Tuning};
 use dqdmp_dmp::io::Sample;
 use dqdmp_dmp::skill::pose_error;
@@ -165,6 +166,9 @@ pub struct Report {
     /// The closed loop, when the execution ran with feedback.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub feedback: Option<FeedbackReport>,
+    /// How the arms stopped, when the execution ended early.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stop: Option<StopReport>,
     /// The relative pose error per executed sample of the rollout, when [`Job::trace`] asked
     /// for it (experiments; not stored).
     #[serde(skip)]
@@ -297,6 +301,8 @@ pub struct Job {
     pub closed: Option<ClosedPlan>,
     /// Record [`Report::relative_trace`].
     pub trace: bool,
+    /// How the arms stop when the execution ends early ([`crate::stop`]).
+    pub stop: StopMode,
 }
 
 /// Where the commands of each sequence come from: the plan, or the closed loop's record.
@@ -682,6 +688,34 @@ impl<'a> Monitor<'a> {
         }
     }
 
+    /// Why an arm could not follow a stop along the path: it latched an error, its stream
+    /// ended, or another owner holds it (`None`: every arm follows its stream).
+    fn cannot_follow(&self, link: &dyn ArmLink) -> Option<String> {
+        for (a, arm) in self.job.arms.iter().enumerate() {
+            if let Some(e) = &self.reports[a].error {
+                return Some(format!("arm {arm} latched {e}"));
+            }
+            // The newest state too: a refused command may have latched an error that no
+            // state followed yet.
+            if let Some(e) = link.latest(arm).and_then(|(s, _)| s.error) {
+                return Some(format!("arm {arm} latched {e}"));
+            }
+            match &self.last[a] {
+                Some(st) if st.error.is_some() => {
+                    return Some(format!("arm {arm} is in error"));
+                }
+                Some(st) if st.owner.as_deref() != Some(self.owner) => {
+                    return Some(format!("arm {arm} is not leased by this execution"));
+                }
+                Some(st) if st.stream_sequence.is_none() => {
+                    return Some(format!("arm {arm} has ended its command stream"));
+                }
+                _ => {}
+            }
+        }
+        None
+    }
+
     /// The lowest sequence every arm has executed.
     fn executed(&self) -> Option<u64> {
         self.position.iter().copied().min().flatten()
@@ -852,15 +886,41 @@ impl<'a> Monitor<'a> {
     }
 }
 
-/// Stops every arm of `job` that this execution still leases, right after each other (a
-/// failed arm included: the stop also frees its lease). A refusal (the lease went to someone
-/// else) is logged, not an error: that arm is no longer ours to stop.
-fn stop_arms(job: &Job, link: &dyn ArmLink, tokens: &[Option<LeaseToken>]) {
-    for (arm, token) in job.arms.iter().zip(tokens) {
-        let Some(token) = token else { continue };
-        match link.stop(arm, token) {
-            Ok(what) => tracing::info!(id = %job.id, arm = %arm, %what, "arm stopped"),
-            Err(e) => tracing::warn!(id = %job.id, arm = %arm, error = %e, "arm stop refused"),
+/// Arm `a`'s commanded path by sequence: the commands sent (`0..sent`), then the plan's
+/// continuation (open loop: the plan; closed loop: the plan from the loop's phase, carried by
+/// the last command's offset from it), held at its last sample.
+fn commanded_path<'a>(
+    job: &'a Job,
+    closed: Option<&'a ClosedRun>,
+    a: usize,
+    sent: usize,
+) -> Box<dyn Fn(u64) -> Option<Udq> + 'a> {
+    let plan = &job.plan.streams[a];
+    match closed {
+        None => Box::new(move |k| {
+            let last = plan.len().checked_sub(1)?;
+            plan.get((k as usize).min(last)).copied()
+        }),
+        Some(c) => {
+            let record = &c.sent[a];
+            let n = record.len().min(sent);
+            // The plan sample at the loop's phase of the last command, and the command's
+            // offset from it (the loop's correction, held).
+            let anchor = n.checked_sub(1).and_then(|j| {
+                let t = c.plan_t.get(j).copied().unwrap_or(0.0);
+                let i = (job.plan.approach_len + (t / DT).round() as usize)
+                    .min(plan.len().checked_sub(1)?);
+                Some((j, i, record[j] * plan[i].conj()))
+            });
+            Box::new(move |k| {
+                let k = k as usize;
+                if k < n {
+                    return record.get(k).copied();
+                }
+                let (j, i, offset) = anchor?;
+                let last = plan.len().checked_sub(1)?;
+                Some(offset * plan[(i + (k - j)).min(last)])
+            })
         }
     }
 }
@@ -956,6 +1016,9 @@ pub fn run(
         },
     };
     let mut sent = 0usize;
+    // Per arm, the commands it took (`0..accepted`): one arm may have taken the tick's command
+    // that the other refused.
+    let mut accepted = vec![0u64; job.arms.len()];
     let mut last_progress = Instant::now();
     let mut progress = |mon: &Monitor<'_>, force: bool| {
         if force || last_progress.elapsed() >= Duration::from_millis(100) {
@@ -1025,6 +1088,7 @@ pub fn run(
                 ));
                 break 'ticks;
             }
+            accepted[a] = k as u64 + 1;
         }
         link.tick();
         sent = k + 1;
@@ -1102,8 +1166,23 @@ pub fn run(
         }
     }
     // Even a refusal of the very first command may follow one the other arm took.
-    if outcome.is_err() {
-        stop_arms(&job, link.as_ref(), &tokens);
+    if outcome.is_err() && tokens.iter().any(Option::is_some) {
+        let input = StopInput {
+            id: &job.id,
+            arms: &job.arms,
+            tokens: &tokens,
+            paths: (0..job.arms.len())
+                .map(|a| commanded_path(&job, closed.as_ref(), a, sent))
+                .collect(),
+            accepted: accepted.clone(),
+            last: mon.last.clone(),
+            position: mon.position.clone(),
+            cannot_follow: mon.cannot_follow(link.as_ref()),
+            mode: job.stop,
+            t0,
+            lead,
+        };
+        report.stop = Some(crate::stop::stop(input, link.as_ref()));
     }
     let mut arm_reports = std::mem::take(&mut mon.reports);
     for (a, arm) in job.arms.iter().enumerate() {
@@ -1201,6 +1280,7 @@ mod tests {
             demo: Vec::new(),
             closed: None,
             trace: false,
+            stop: StopMode::Path,
         }
     }
 

@@ -177,14 +177,14 @@ pub enum ExperimentError {
     Setup(String),
 }
 
-const ARMS: [&str; 2] = ["left", "right"];
+pub(crate) const ARMS: [&str; 2] = ["left", "right"];
 
-fn fresh_arms() -> Result<SimArms, ExperimentError> {
+pub(crate) fn fresh_arms() -> Result<SimArms, ExperimentError> {
     Ok(SimArms::new(DualArmConfig::default(), false)?)
 }
 
 /// The foam demonstration from the arms' ready poses, and the skill learned from it.
-fn learn(
+pub(crate) fn learn(
     cfg: &DisturbanceConfig,
     link: &SimArms,
     method: Method,
@@ -299,6 +299,7 @@ fn run_one(
         demo: demo.to_vec(),
         closed,
         trace: true,
+        stop: crate::stop::StopMode::Path,
     };
     let handle = ExecHandle::new(&id, "foam", 1);
     let dyn_link: Arc<dyn ArmLink> = link.clone();

@@ -25,6 +25,8 @@ pub mod plot;
 pub mod queryable;
 mod run;
 pub mod service;
+pub mod stop;
+pub mod stop_experiment;
 pub mod store;
 pub mod synthetic;
 

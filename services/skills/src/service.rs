@@ -5,6 +5,7 @@ use crate::exec::{self, ExecHandle, Job};
 use crate::execution::{Claim, Claims, StatusWriter, plan_input, plan_refusal, tau_of};
 use crate::limits::{self, Slots};
 use crate::plan::ApproachLimits;
+use crate::stop::StopMode;
 use crate::store::{
     DemoArm, DemoSource, Demonstration, DemonstrationInfo, NewDemonstration, Store, StoreError,
 };
@@ -39,6 +40,10 @@ pub struct SkillsConfig {
     pub approach: ApproachLimits,
     /// An arm state older than this is stale (the arm service is gone), s.
     pub state_timeout_s: f64,
+    /// How the arms of a two-arm execution stop when it ends early: `path` (both brake along
+    /// their paths under one time scaling, keeping the held object's relative pose) or
+    /// `independent` (each arm brakes on its own at once).
+    pub bimanual_stop: StopMode,
 }
 
 impl Default for SkillsConfig {
@@ -49,6 +54,7 @@ impl Default for SkillsConfig {
             k: 100.0,
             approach: ApproachLimits::default(),
             state_timeout_s: 1.0,
+            bimanual_stop: StopMode::Path,
         }
     }
 }
@@ -426,6 +432,7 @@ impl Skills {
             plan,
             closed,
             trace: false,
+            stop: self.cfg.bimanual_stop,
         };
         let handle = self.record(seq, &job)?;
         tracing::info!(%id, skill = %summary.name, tau = job.plan.tau, "execution starting");

@@ -106,11 +106,16 @@ pub enum ArmControlOp {
     /// Reply [`crate::ArmControlReply::Info`]: the arm's base pose, end effector, start
     /// configuration and stream timing; no request payload.
     Info,
+    /// The lease holder replaces its stream from a sequence on (request payload
+    /// [`crate::BrakeRequest`]): the arm drops the commands it buffered from there and takes
+    /// the holder's new ones for those sequences, so a sender that streams ahead can still
+    /// change the commands not yet run (a stop along the path).
+    Brake,
 }
 
 impl ArmControlOp {
     /// All operations, in key order.
-    pub const ALL: [ArmControlOp; 7] = [
+    pub const ALL: [ArmControlOp; 8] = [
         Self::State,
         Self::Reset,
         Self::MoveToJoints,
@@ -118,6 +123,7 @@ impl ArmControlOp {
         Self::Stop,
         Self::Release,
         Self::Info,
+        Self::Brake,
     ];
 
     /// The key chunk of this operation.
@@ -130,6 +136,7 @@ impl ArmControlOp {
             Self::Stop => "stop",
             Self::Release => "release",
             Self::Info => "info",
+            Self::Brake => "brake",
         }
     }
 

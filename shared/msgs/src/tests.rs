@@ -147,6 +147,10 @@ fn every_type_round_trips() {
         speed_scale: 0.5,
     });
     roundtrip(&StopRequest { token: token() });
+    roundtrip(&BrakeRequest {
+        token: token(),
+        from_sequence: u64::MAX,
+    });
     roundtrip(&TeleopResume {
         operator: "operator/ana".into(),
     });
@@ -376,6 +380,15 @@ fn arm_control_layouts_match_the_documented_bytes() {
     let mut want = vec![2u8];
     want.extend_from_slice(b"0123456789abcdef");
     assert_eq!(encode(&StopRequest { token: token() }).unwrap(), want);
+    // `brake`: BrakeRequest/1, the token then the sequence as a varint (300 = 0xac 0x02).
+    let mut want = vec![1u8];
+    want.extend_from_slice(b"0123456789abcdef");
+    want.extend_from_slice(&[0xac, 0x02]);
+    let b = BrakeRequest {
+        token: token(),
+        from_sequence: 300,
+    };
+    assert_eq!(encode(&b).unwrap(), want);
     // ArmControlReply/4: variant 1 Accepted { message }.
     let mut want = vec![4u8, 1, 5];
     want.extend_from_slice(b"reset");

@@ -422,12 +422,32 @@ impl Payload for StopRequest {
     }
 }
 
+/// Request payload of `<root>/arm/<arm>/control/brake`: the lease holder's commands from
+/// `from_sequence` on are replaced by the ones it sends next. Refused with `too_late` when the
+/// arm's stream has already run that sequence (the reply names the position), so a sender
+/// never believes a command replaced that the arm executed.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct BrakeRequest {
+    /// The lease's secret ([`LeaseGrant::token`]).
+    pub token: LeaseToken,
+    /// First sequence whose command is replaced.
+    pub from_sequence: u64,
+}
+
+impl Payload for BrakeRequest {
+    const NAME: &'static str = "BrakeRequest";
+    const VERSION: u8 = 1;
+    fn validate(&self) -> Result<(), ValidationError> {
+        Ok(())
+    }
+}
+
 /// Successful reply of the arm control queryable.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum ArmControlReply {
     /// Reply to `state`.
     State(Box<ArmState>),
-    /// Reply to `reset`, `move_to_joints`, `stop` and `release`: accepted (a move or a stop is
+    /// Reply to `reset`, `move_to_joints`, `stop`, `release` and `brake`: accepted (a move or a stop is
     /// then in progress).
     Accepted {
         /// Human-readable detail.

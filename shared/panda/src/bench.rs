@@ -173,6 +173,17 @@ impl LeasedBench {
         Ok(())
     }
 
+    /// The holder of `token` replaces its commands from `from` on ([`ArmLease::rewind`]);
+    /// the caller drops them from its buffer.
+    pub fn rewind(
+        &mut self,
+        side: ArmSide,
+        token: &LeaseToken,
+        from: u64,
+    ) -> Result<(), LeaseRefusal> {
+        self.leases[side.index()].rewind(token, from)
+    }
+
     /// Counts a refused command in the arm's state.
     pub fn refused(&mut self, side: ArmSide) {
         self.refused[side.index()] += 1;

@@ -227,6 +227,18 @@ impl ArmLease {
         }
     }
 
+    /// The holder of `token` will send its commands from `from` on again (a stop along the
+    /// path replaces the ones not yet run): the sequences from `from` are no longer stale.
+    pub fn rewind(&mut self, token: &LeaseToken, from: u64) -> Result<(), LeaseRefusal> {
+        self.check(token, u64::MAX)?;
+        if let Some(h) = &mut self.held
+            && h.last_sequence.is_some_and(|last| last >= from)
+        {
+            h.last_sequence = from.checked_sub(1);
+        }
+        Ok(())
+    }
+
     /// The holder of `token` ends its lease at `tick` (see [`End`]). Another token is refused
     /// while a lease is held; with no lease held it is a no-op.
     pub fn end(&mut self, token: &LeaseToken, how: End, tick: u64) -> Result<Ended, LeaseRefusal> {

@@ -22,6 +22,7 @@
 //! - [`sim`]: one arm's controller state machine ([`SimArm`], [`ArmBackend`]).
 //! - [`dual`]: two arms and their base poses. [`rollout`]: trajectory pre-flight check.
 //! - [`lease`]: the command lease of one arm (secret token, expiry, stop and release).
+//! - [`brake`]: the path-keeping stop's common time scaling and its duration.
 //! - [`bench`]: both arms with their leases, as the wire sees them ([`LeasedBench`]).
 //! - [`vectors`]: `dqdmp arm check-fk`.
 
@@ -30,6 +31,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod bench;
+pub mod brake;
 pub mod checks;
 pub mod dual;
 mod error;

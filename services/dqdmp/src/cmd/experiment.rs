@@ -15,6 +15,10 @@ pub enum ExperimentCmd {
     /// Closed loop: the foam-in-the-box skill on the simulated arms with one arm held, pushed
     /// or slowed, open loop and with phase stopping, relative coupling and both.
     Disturbance(super::disturbance::DisturbanceArgs),
+    /// Stopping early: a two-arm skill cancelled or failed mid-motion, stopped along its
+    /// paths (one time scaling) and independently; relative pose deviation, ticks and travel
+    /// to rest.
+    Stop(super::stop_exp::StopArgs),
 }
 
 pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
@@ -22,5 +26,6 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
         ExperimentCmd::Scissors(a) => scissors::run(&a),
         ExperimentCmd::Filter(a) => super::filter_exp::run(a),
         ExperimentCmd::Disturbance(a) => super::disturbance::run(&a),
+        ExperimentCmd::Stop(a) => super::stop_exp::run(&a),
     }
 }

@@ -14,6 +14,7 @@ pub mod router;
 pub mod scissors;
 pub mod skill;
 pub mod skills_svc;
+pub mod stop_exp;
 pub mod up;
 
 use anyhow::Context;
