@@ -1,9 +1,9 @@
 //! `dqdmp experiment disturbance --json` end to end: the foam-in-the-box skill on the
 //! simulated arms, each disturbance with each feedback mode for both methods, checked from
-//! the rows it prints: both terms cut the relative pose error at least tenfold under a push
-//! and a slowed arm (eightfold for a held arm, which falls short of ten), every run ends
-//! within 1 mm of its goals (the held arm with both terms: 1 cm) with no limit refusal, and
-//! without a disturbance the feedback changes the relative error by no more than 1e-6 m.
+//! the rows it prints: for both methods both terms cut the relative pose error at least
+//! tenfold under every disturbance (held, pushed, slowed arm), every run ends within 1 mm of
+//! its goals with no limit refusal, and without a disturbance the feedback changes the
+//! relative error by no more than 1e-6 m.
 
 #![allow(clippy::unwrap_used)]
 
@@ -55,18 +55,7 @@ fn feedback_holds_the_relative_pose_under_every_disturbance() {
             r["disturbance"].as_str().unwrap().to_owned(),
             r["feedback"].as_str().unwrap().to_owned(),
         ));
-        // Known shortfall: a held arm with both terms keeps the plan held back long after
-        // the release, and the run ends at the settling limit 1-7 mm from the goal (see
-        // docs/BENCHMARKS.md); every other run within 1 mm.
-        let goal_tol = if r["disturbance"] == "hold" && r["feedback"] == "both" {
-            1e-2
-        } else {
-            1e-3
-        };
-        assert!(
-            num(r, "final_goal_err_m") <= goal_tol,
-            "not at the goal: {r}"
-        );
+        assert!(num(r, "final_goal_err_m") <= 1e-3, "not at the goal: {r}");
         assert_eq!(r["limit_refusals"].as_u64(), Some(0), "{r}");
         assert!(num(r, "duration_s") > 0.0, "{r}");
     }
@@ -94,11 +83,9 @@ fn feedback_holds_the_relative_pose_under_every_disturbance() {
             );
             // The disturbance really disturbs: far beyond the undisturbed error.
             assert!(o > 10.0 * calm, "{m} {d}: open loop {o:e} vs calm {calm:e}");
-            // The held arm falls short of tenfold (about 9-10×, docs/BENCHMARKS.md).
-            let factor = if d == "hold" { 8.0 } else { 10.0 };
             assert!(
-                b * factor <= o,
-                "{m} {d}: both terms {b:e} m, open loop {o:e} m: less than {factor}-fold"
+                b * 10.0 <= o,
+                "{m} {d}: both terms {b:e} m, open loop {o:e} m: less than tenfold"
             );
         }
     }

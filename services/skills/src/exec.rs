@@ -182,10 +182,25 @@ pub const FEEDBACK_LEAD_SAMPLES: usize = 100;
 /// arm executed (the lead and transport are taken out, [`Tuning::lag_s`] is 0) and the
 /// simulated and real arms follow within a millimetre at the skills' speeds; a 1 mm relative
 /// band, over which the two arms' tracking differs at fast skills (a 2 s foam: 0.5 mm), so an
-/// undisturbed execution is the open loop's; and the plan's
-/// clock rate filtered at 20 rad/s (a stop takes about 0.1 s and asks at most 7.4 and 400
-/// times the plan's speed of acceleration and jerk: 4.4 rad/s² and 240 rad/s³ at 0.6 rad/s):
-/// a plan that stops or resumes at once asks the arms for a step of velocity.
+/// undisturbed execution is the open loop's; the plan's clock rate filtered at 40 rad/s; and
+/// a share of the relative correction that comes back over 1 s to an arm that was let go.
+///
+/// The clock filter: a plan that stops or resumes at once asks the arms for a step of
+/// velocity; at 40 rad/s a stop takes about 0.05 s and asks at most 14.7 and 1600 times the
+/// plan's speed of acceleration and jerk (8.8 rad/s² and 960 rad/s³ at 0.6 rad/s, a third and
+/// a thirteenth of the Panda's Cartesian limits). Slower is worse for a held arm: the plan,
+/// and the held arm's command with it, runs on while the rate comes down, and all of that
+/// the other arm must follow with its bounded correction, and undo again when the held arm
+/// is let go and catches up at its own rate. With α_e = 1e7 the foam's held arm
+/// (`dqdmp experiment disturbance`) has its relative error cut 9.7× at 20 rad/s, 12.9× at 30
+/// and 13.7× at 40 (coupled; decoupled 9.7×, 11.1×, 12.5×).
+///
+/// The share's recovery ([`Tuning::share_recovery_s`]): an arm just let go catches up at its
+/// controller's rate and lags any command that accelerates hard; taking back its share the
+/// moment it is inside the band made its command accelerate under [`DEVIATION_LIMITS`], it
+/// fell behind, lost the share, and so on every 0.15 s, which kept the plan slowed for 8 s
+/// after a 0.6 s hold. 1 s is many such periods and the time the plan needs to get back to
+/// speed, and short against a skill; the share still falls at once.
 pub const FEEDBACK_TUNING: Tuning = Tuning {
     rot_scale_m: 0.1,
     lag_s: 0.0,
@@ -193,7 +208,8 @@ pub const FEEDBACK_TUNING: Tuning = Tuning {
     relative_band_m: 1e-3,
     max_offset_m: 0.05,
     max_offset_rad: 0.3,
-    clock_filter_rad_s: 20.0,
+    clock_filter_rad_s: 40.0,
+    share_recovery_s: 1.0,
 };
 
 /// The library's options for the request's gains, with the executor's tuning.

@@ -86,7 +86,9 @@ pub struct DisturbanceConfig {
     pub basis: usize,
     /// Stiffness K (all dimensions; D = 2√K).
     pub k: f64,
-    /// Phase stopping gain α_e, 1/m².
+    /// Phase stopping gain α_e, 1/m²: 1e7, so 1 mm of tracking error beyond the band slows
+    /// the plan 11× and 3 mm 91×, and a held arm stops the plan before its command is far
+    /// ahead of it (the library's bar experiment runs with the same).
     pub alpha_e: f64,
     /// Relative coupling gain k_c, 1/s.
     pub k_c: f64,
@@ -112,7 +114,7 @@ impl Default for DisturbanceConfig {
             duration_s: 4.0,
             basis: 30,
             k: 100.0,
-            alpha_e: 1e6,
+            alpha_e: 1e7,
             k_c: 400.0,
             at_s: 1.0,
             hold_s: 0.6,

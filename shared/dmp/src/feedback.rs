@@ -35,9 +35,16 @@
 //! its own frame; each is given its share `w` ([`Feedback::weights`], ½ each by default) of
 //! that move, `x_i → x_i exp(w_i E_i / 2)`, as a coupling term on its transformation system.
 //! An arm that does not follow its commands (tracking error `e` beyond the phase-stop band
-//! `b_s`) keeps only `1/(1 + ((e − b_s)/b_s)²)` of its share and the other arm takes the
+//! `b_s`) keeps only `κ = 1/(1 + ((e − b_s)/b_s)²)` of its share and the other arm takes the
 //! rest, so the sum of the shares (the loop gain) is unchanged: a held or pushed arm cannot
 //! take its share, and a command that ran away from it would make it jump when let go.
+//! The share falls with `κ` at once but comes back only as a first-order lag of time
+//! constant [`Tuning::share_recovery_s`]: an arm that has just been let go lags its commands
+//! by its catching up and by its acceleration limits whenever its command changes quickly,
+//! and if it took back its share the moment it is inside the band, the correction it is
+//! given would make its command accelerate, it would fall behind again, lose the share, and
+//! so on (on the simulated Panda a held arm did this with a period of some 0.15 s, the plan
+//! held back for 8 s after the release).
 //!
 //! *Coupled (DQ) skills, on the screw displacement:* the share is read in the arm's
 //! goal-frame screw coordinates `ϑ = 2 ln(x_g* x)` (the state of its transformation system)
@@ -83,12 +90,22 @@
 //!   `τ² s³ + τ(D + τλ) s² + (K + τλ(D + k)) s + λ(K + kD)` (k = k_c Σw); Routh–Hurwitz
 //!   needs `a₂a₁ > a₀`, and `a₂a₁ − a₀ = DK/τ + D²λ + Dτλ² + kτλ² > 0` for all `k ≥ 0`,
 //!   `λ > 0`. An arm that is held (λ = 0) drops out and the other arm's loop remains.
+//! - *Moving shares.* While both arms track, the shares do not enter the loop at all: the
+//!   arms' filters are the same linear `H`, so `Σ_i H(k_c w_i(t) E) = H(k_c Σw E)` with the
+//!   sum `Σw` constant. With a lagging arm each frozen split `w` is stable (above), and the
+//!   split varies slowly: it moves fast only towards the arm that follows (the other one
+//!   dropping out, the case above), and back at the rate `1/T_r` of
+//!   [`Tuning::share_recovery_s`] (the executor's 1 s), slow against the loop's decay
+//!   (`k_c D/K`, tens per second), so the frozen-time argument carries over (Desoer's
+//!   slowly varying systems). With `T_r` = 0 a lagging arm's share may switch as fast as its
+//!   tracking error changes: that, with an arm whose lag comes from acceleration limits,
+//!   can keep up a relaxation oscillation (see the coupling above).
 //! - *Phase stopping* only slows the plan's clock: `dt / (1 + α_e ē²) ∈ (0, dt]`, the phase
 //!   still decreases monotonically, and the plan's integrator is A-stable for any step; the
 //!   plan finishes as long as the tracking error stays bounded.
 //! - *Sampled loop.* `tests/feedback.rs` sweeps k_c ∈ {10, 100, 400, 800} 1/s (twice the
 //!   experiment's), arm lags of 5, 20 and 67 ms, hold, push and slow disturbances, with and
-//!   without phase stopping, at 1 kHz with the measurement one step behind the command: the
+//!   without phase stopping, shares coming back at once and over 1 s, at 1 kHz with the measurement one step behind the command: the
 //!   relative error stays below the open-loop one, is back inside the dead band 0.5 s after
 //!   the end, and every run ends within 1 mm of its goals.
 //!
@@ -189,6 +206,10 @@ pub struct Tuning {
     /// jerk of the commands (at `ω`, a stop asks at most `0.37 ω` and `ω²` times the plan's
     /// speed of them); 0: the rate follows the tracking error at once.
     pub clock_filter_rad_s: f64,
+    /// Time constant (s) with which an arm that follows its commands again takes back its
+    /// share of the relative correction; it loses the share at once when it stops following
+    /// (see the module docs); 0: back at once.
+    pub share_recovery_s: f64,
 }
 
 impl Default for Tuning {
@@ -201,6 +222,7 @@ impl Default for Tuning {
             max_offset_m: 0.05,
             max_offset_rad: 0.3,
             clock_filter_rad_s: 0.0,
+            share_recovery_s: 0.0,
         }
     }
 }
@@ -254,7 +276,8 @@ impl Feedback {
         check("relative_band_m", t.relative_band_m, false)?;
         check("max_offset_m", t.max_offset_m, true)?;
         check("max_offset_rad", t.max_offset_rad, true)?;
-        check("clock_filter_rad_s", t.clock_filter_rad_s, false)
+        check("clock_filter_rad_s", t.clock_filter_rad_s, false)?;
+        check("share_recovery_s", t.share_recovery_s, false)
     }
 }
 
@@ -306,6 +329,8 @@ pub struct ClosedLoop {
     commands: Vec<Udq>,
     /// Each arm's weighted tracking error at the last step (m).
     tracking: Vec<f64>,
+    /// Each arm's kept part of its share (1: all of it), see [`ClosedLoop::shares`].
+    keep: Vec<f64>,
     /// The last `depth` commands of every arm, a ring: slot `k` holds `arms` poses.
     history: Vec<Udq>,
     depth: usize,
@@ -392,6 +417,7 @@ impl ClosedLoop {
             head: 0,
             commands: plan.poses().to_vec(),
             tracking: vec![0.0; n],
+            keep: vec![1.0; n],
             corrections: vec![
                 Correction {
                     ts: TransformationSystem::at_rest(gains, Vector6::zeros()),
@@ -449,6 +475,7 @@ impl ClosedLoop {
             e2 += n2;
         }
         let e = e2.sqrt();
+        self.update_keep(dt);
         let mut slowdown = match self.feedback.phase_stop {
             Some(alpha_e) => {
                 let over = (e - tuning.phase_stop_band_m).max(0.0);
@@ -546,28 +573,43 @@ impl ClosedLoop {
         }
     }
 
-    /// The arms' shares of the correction, moved away from an arm that does not follow its
-    /// commands: an arm `e` beyond the phase-stop band keeps `1/(1 + (e/b_s)²)` of its
-    /// weight and the other arm takes the rest, so the total `Σw` (the loop gain) is kept.
-    /// Why: a held or pushed arm cannot take its share, and a command that runs away from
-    /// it only makes it jump when it is let go.
-    fn shares(&self) -> Weights {
-        let w = self.feedback.weights;
+    /// Each arm's kept part of its share: `κ = 1/(1 + ((e − b)/b)²)` of its tracking error
+    /// `e` beyond the phase-stop band `b`, taken at once when it is lower than the kept part
+    /// and approached with the time constant [`Tuning::share_recovery_s`] when higher (the
+    /// exact step of the first-order lag, so any `dt` gives the same recovery in time).
+    fn update_keep(&mut self, dt: f64) {
         let b = self.feedback.tuning.phase_stop_band_m;
-        let keep = |e: f64| {
+        let recovery = self.feedback.tuning.share_recovery_s;
+        let follow = if recovery > 0.0 {
+            1.0 - (-dt / recovery).exp()
+        } else {
+            1.0
+        };
+        for (k, &e) in self.keep.iter_mut().zip(&self.tracking) {
             let over = (e - b).max(0.0);
-            if over == 0.0 {
+            let target = if over == 0.0 {
                 1.0
             } else if b > 0.0 {
                 1.0 / (1.0 + (over / b) * (over / b))
             } else {
                 0.0
+            };
+            if target < *k {
+                *k = target;
+            } else {
+                *k += (target - *k) * follow;
             }
-        };
-        let (l, r) = (
-            w.left * keep(self.tracking[0]),
-            w.right * keep(self.tracking[1]),
-        );
+        }
+    }
+
+    /// The arms' shares of the correction, moved away from an arm that does not follow its
+    /// commands: an arm keeps its kept part ([`ClosedLoop::update_keep`]) of its weight and
+    /// the other arm takes the rest, so the total `Σw` (the loop gain) is kept. Why: a held
+    /// or pushed arm cannot take its share, and a command that runs away from it only makes
+    /// it jump when it is let go.
+    fn shares(&self) -> Weights {
+        let w = self.feedback.weights;
+        let (l, r) = (w.left * self.keep[0], w.right * self.keep[1]);
         let total = w.left + w.right;
         if l + r > 0.0 {
             Weights {

@@ -341,8 +341,9 @@ fn the_decoupled_baseline_with_its_coupling_term_also_reaches_its_goals() {
 }
 
 /// The stability sweep of the module docs: gains from none to far beyond the experiment's,
-/// slow to fast arms, every disturbance. Each run's relative error stays below the open
-/// loop's, has decayed to the coupling's dead band 0.5 s after the end, and ends at the goal.
+/// slow to fast arms, every disturbance, shares coming back at once and over 1 s (the
+/// executor's). Each run's relative error stays below the open loop's, has decayed to the
+/// coupling's dead band 0.5 s after the end, and ends at the goal.
 #[test]
 fn coupling_is_stable_over_a_sweep_of_gains_lags_and_disturbances() {
     let skill = skill(Method::Coupled);
@@ -352,12 +353,18 @@ fn coupling_is_stable_over_a_sweep_of_gains_lags_and_disturbances() {
             let open = run(&skill, Feedback::default(), d, lag, 1.0);
             for k_c in [10.0, 100.0, 400.0, 800.0] {
                 for phase_stop in [None, Some(ALPHA_E)] {
-                    let fb = feedback(phase_stop, Some(k_c));
-                    let r = run(&skill, fb, d, lag, 1.0);
-                    let what = format!("lag {lag} {d:?} k_c {k_c} phase_stop {phase_stop:?}");
-                    assert!(r.max_rel_pos_m < open.max_rel_pos_m, "{what}: {r:?}");
-                    assert!(r.tail_rel_pos_m <= band + 1e-4, "{what}: tail {r:?}");
-                    assert!(r.final_goal_err_m <= 1e-3, "{what}: goal {r:?}");
+                    for recovery in [0.0, 1.0] {
+                        let mut fb = feedback(phase_stop, Some(k_c));
+                        fb.tuning.share_recovery_s = recovery;
+                        let r = run(&skill, fb, d, lag, 1.0);
+                        let what = format!(
+                            "lag {lag} {d:?} k_c {k_c} phase_stop {phase_stop:?} \
+                             share recovery {recovery} s"
+                        );
+                        assert!(r.max_rel_pos_m < open.max_rel_pos_m, "{what}: {r:?}");
+                        assert!(r.tail_rel_pos_m <= band + 1e-4, "{what}: tail {r:?}");
+                        assert!(r.final_goal_err_m <= 1e-3, "{what}: goal {r:?}");
+                    }
                 }
             }
         }
