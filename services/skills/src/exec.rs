@@ -36,9 +36,11 @@
 //! loop then sees its own corrections at once and only the arms' deviations late, by the
 //! lead, so a disturbance is corrected only a lead after it set in (measured here on the
 //! in-process arms, which have no lead; not yet over Zenoh). Every
-//! command passes the planner's per-command Cartesian check first (the arm's limits, from
-//! the arm's own model); a refusal is counted and fails the execution with the stop that
-//! keeps the path (every arm brakes from its current tick).
+//! command passes the planner's checks first, per command: the Cartesian check, then the
+//! planner's full check (the arm's controller, IK and joint limits, [`RolloutChecker`],
+//! replayed from the arm's configuration at the start), both from the arm's own model; a
+//! refusal is counted and fails the execution with the stop that keeps the path (every arm
+//! brakes from its current tick).
 
 use crate::arms::ArmLink;
 use crate::plan::{DT, Plan};
@@ -48,6 +50,7 @@ use dqdmp_dmp::skill::pose_error;
 use dqdmp_dq::Udq;
 use dqdmp_dq::nalgebra::Vector3;
 use dqdmp_msgs::{ArmCommand, ArmState, ExecutionState, ExecutionStatus, LeaseToken, StreamStats};
+use dqdmp_panda::RolloutChecker;
 use dqdmp_panda::checks::{CartesianChecker, StartTolerance};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -446,6 +449,10 @@ struct ClosedRun {
     /// Per arm: the planner's Cartesian check, the world-to-base transform, the start
     /// tolerance, and the pose the first command is judged against.
     checks: Vec<(CartesianChecker, Udq, StartTolerance, Udq)>,
+    /// Per arm, the planner's full check (the arm's controller, IK and joint limits, from the
+    /// arm's configuration at the start) given each command as it goes out: a corrected
+    /// stream passes exactly when the planner's check would have passed it whole.
+    joints: Vec<RolloutChecker>,
     /// Commands sent, per arm, by sequence (world).
     sent: Vec<Vec<Udq>>,
     /// Plan time (slowed clock) per sequence, s (0 through the approach).
@@ -472,10 +479,18 @@ impl ClosedRun {
     fn new(c: ClosedPlan, job: &Job, link: &dyn ArmLink) -> Result<Self, String> {
         let n_arms = job.arms.len();
         let mut checks = Vec::with_capacity(n_arms);
+        let mut joints = Vec::with_capacity(n_arms);
         for (a, arm) in job.arms.iter().enumerate() {
             let m = link
                 .model(arm)
                 .ok_or_else(|| format!("no model of arm {arm} for the limit check"))?;
+            let (state, _) = link
+                .latest(arm)
+                .ok_or_else(|| format!("no state of arm {arm} for the limit check"))?;
+            joints.push(
+                RolloutChecker::new(&m.config, &state.q, &m.base)
+                    .map_err(|e| format!("limit check of arm {arm}: {e}"))?,
+            );
             let first = job.plan.streams[a]
                 .first()
                 .copied()
@@ -498,6 +513,7 @@ impl ClosedRun {
             closed: c.closed,
             frames: c.frames,
             checks,
+            joints,
             sent: (0..n_arms).map(|_| Vec::with_capacity(cap)).collect(),
             raw: job
                 .plan
@@ -592,10 +608,18 @@ impl ClosedRun {
                 *next = self.smooth[a].apply(next, &base);
             }
         }
-        for (a, ((checker, base_inv, tol, first), next)) in
-            self.checks.iter_mut().zip(&self.next).enumerate()
+        for (a, (((checker, base_inv, tol, first), joints), next)) in self
+            .checks
+            .iter_mut()
+            .zip(&mut self.joints)
+            .zip(&self.next)
+            .enumerate()
         {
-            if let Err(v) = checker.check(&(*base_inv * *next), &(*base_inv * *first), DT, tol) {
+            // The cheap Cartesian check first, then the replay through the IK.
+            let checked = checker
+                .check(&(*base_inv * *next), &(*base_inv * *first), DT, tol)
+                .and_then(|_| joints.check(next));
+            if let Err(v) = checked {
                 self.report.limit_refusals += 1;
                 tracing::warn!(arm = %arms[a], sequence = k, error = %v, "corrected command refused by the limit check");
                 return Err(format!(

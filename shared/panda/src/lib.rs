@@ -44,7 +44,7 @@ pub use bench::{LeasedBench, StreamView, wire_status};
 pub use checks::{FrankaError, Violation};
 pub use dual::{ArmMount, ArmSide, DualArm, DualArmConfig};
 pub use error::ArmError;
-pub use rollout::{RolloutOptions, RolloutReport, check_cartesian_rollout};
+pub use rollout::{RolloutChecker, RolloutOptions, RolloutReport, check_cartesian_rollout};
 pub use sim::{
     ArmBackend, ArmConfig, ArmSnapshot, ArmStatus, Disturbance, Disturbed, SimArm, StopCause,
 };

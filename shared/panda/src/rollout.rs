@@ -110,3 +110,51 @@ pub fn check_cartesian_rollout(
         final_q: (*arm.q()).into(),
     })
 }
+
+/// The check of [`check_cartesian_rollout`] one sample at a time, for a stream that is
+/// computed while it runs (a closed loop's corrected commands): the same plan-check arm, from
+/// the same start configuration, given each sample as it is computed, so a stream passes here
+/// sample by sample exactly when [`check_cartesian_rollout`] would pass it whole.
+#[derive(Clone, Debug)]
+pub struct RolloutChecker {
+    arm: SimArm,
+    base_inv: Udq,
+}
+
+impl RolloutChecker {
+    /// At rest at `start_q`; samples come in the frame given by `world_t_base` (as for
+    /// [`check_cartesian_rollout`]). Errors: `start_q` outside the joint limits, or an invalid
+    /// configuration.
+    pub fn new(
+        cfg: &ArmConfig,
+        start_q: &[f64; DOF],
+        world_t_base: &Udq,
+    ) -> Result<Self, ArmError> {
+        let mut cfg = cfg.clone();
+        cfg.initial_q = *start_q;
+        Ok(Self {
+            arm: SimArm::new(cfg)?.for_plan_check(),
+            base_inv: world_t_base.conj(),
+        })
+    }
+
+    /// Checks the next sample; the violation is the error the arm would latch. After a
+    /// violation every later sample is refused with it, as by a latched arm.
+    pub fn check(&mut self, pose: &Udq) -> Result<(), Violation> {
+        let pose = self.base_inv * *pose;
+        if let Err(e) = self.arm.command_pose(&pose.to_array(), CONTROL_PERIOD) {
+            return Err(match e {
+                ArmError::Violation(v) | ArmError::Latched(v) => v,
+                other => Violation::new(
+                    crate::checks::FrankaError::CartesianPositionMotionGeneratorInvalidFrame,
+                    other.to_string(),
+                ),
+            });
+        }
+        self.arm.step();
+        match self.arm.error() {
+            Some(v) => Err(v.clone()),
+            None => Ok(()),
+        }
+    }
+}

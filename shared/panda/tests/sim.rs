@@ -5,8 +5,8 @@ use dqdmp_dq::nalgebra::{UnitQuaternion, Vector3};
 use dqdmp_dq::{Twist, Udq};
 use dqdmp_panda::panda::{self, CONTROL_PERIOD, DOF, PANDA_JOINT_LIMITS, Q_READY, Vec7};
 use dqdmp_panda::{
-    ArmConfig, ArmError, ArmSide, ArmStatus, DualArm, DualArmConfig, FrankaError, RolloutOptions,
-    SimArm, StopCause, check_cartesian_rollout,
+    ArmConfig, ArmError, ArmSide, ArmStatus, DualArm, DualArmConfig, FrankaError, RolloutChecker,
+    RolloutOptions, SimArm, StopCause, check_cartesian_rollout,
 };
 
 const DT: f64 = CONTROL_PERIOD;
@@ -710,5 +710,73 @@ fn rollout_check_agrees_with_the_arm() {
     assert_eq!(at, Some(kf));
     assert!(
         check_cartesian_rollout(&cfg, &Q_READY, &base, &[], RolloutOptions::default()).is_err()
+    );
+}
+
+/// The sample-by-sample check (a stream computed while it runs) refuses exactly what the
+/// whole-rollout check refuses, at the same sample with the same error: a stream within the
+/// limits, one too fast for the Cartesian limits, and one within them that turns the wrist
+/// past joint 7's range (found only through the IK).
+#[test]
+fn the_check_sample_by_sample_is_the_rollout_check() {
+    let cfg = ArmConfig::default();
+    let base = Udq::from_translation(&Vector3::new(0.0, -0.5, 1.0));
+    let x0 = base * panda::fk_ee(&Vec7::from(Q_READY), &cfg.flange_t_ee);
+    let screw =
+        |w: Vector3<f64>, v: Vector3<f64>, t: f64| screw_trajectory(&x0, &Twist::new(w, v), t);
+    let cases = [
+        (
+            "within",
+            screw(
+                Vector3::new(0.0, 0.0, 0.5),
+                Vector3::new(0.1, 0.0, 0.0),
+                1.0,
+            ),
+        ),
+        (
+            "fast",
+            screw(
+                Vector3::new(0.0, 0.0, 0.5),
+                Vector3::new(0.1, 0.0, 0.0),
+                0.1,
+            ),
+        ),
+        (
+            "wrist +3 rad",
+            screw(Vector3::new(0.0, 0.0, 3.0), Vector3::zeros(), 3.0),
+        ),
+        (
+            "wrist -3 rad",
+            screw(Vector3::new(0.0, 0.0, -3.0), Vector3::zeros(), 3.0),
+        ),
+    ];
+    let mut refused = Vec::new();
+    for (name, poses) in &cases {
+        let opts = RolloutOptions {
+            hold_final_samples: 0,
+        };
+        let whole = check_cartesian_rollout(&cfg, &Q_READY, &base, poses, opts)
+            .expect("valid")
+            .first_violation;
+        let mut c = RolloutChecker::new(&cfg, &Q_READY, &base).expect("config");
+        let each = poses
+            .iter()
+            .enumerate()
+            .find_map(|(k, p)| c.check(p).err().map(|v| (k, v)));
+        println!("{name}: whole {whole:?}, sample by sample {each:?}");
+        assert_eq!(each, whole, "{name}");
+        refused.push(each.map(|(_, v)| v.error));
+    }
+    assert_eq!(refused[0], None);
+    assert_eq!(
+        refused[1],
+        Some(FrankaError::CartesianMotionGeneratorVelocityDiscontinuity)
+    );
+    // One way the wrist leaves joint 7's range (q7 = π/4 at the ready pose), the other not.
+    let wrist: Vec<_> = refused[2..].iter().flatten().collect();
+    assert_eq!(wrist.len(), 1, "{refused:?}");
+    assert!(
+        format!("{:?}", wrist[0]).contains("Joint"),
+        "a joint-level refusal: {refused:?}"
     );
 }
