@@ -105,9 +105,10 @@
 //!   plan finishes as long as the tracking error stays bounded.
 //! - *Sampled loop.* `tests/feedback.rs` sweeps k_c ∈ {10, 100, 400, 800} 1/s (twice the
 //!   experiment's), arm lags of 5, 20 and 67 ms, hold, push and slow disturbances, with and
-//!   without phase stopping, shares coming back at once and over 1 s, at 1 kHz with the measurement one step behind the command: the
-//!   relative error stays below the open-loop one, is back inside the dead band 0.5 s after
-//!   the end, and every run ends within 1 mm of its goals.
+//!   without phase stopping, shares coming back at once and over 1 s, at 1 kHz with the
+//!   measurement one step behind the command: the relative error stays below the open-loop
+//!   one, is back inside the dead band 0.5 s after the end, and every run ends within 1 mm
+//!   of its goals.
 //!
 //! # Figures (`cargo test -p dqdmp-dmp --test feedback -- --nocapture`)
 //! A bar carried by two arms (4 s, 0.3 m and 0.8 rad), arms that trail their commands by a
