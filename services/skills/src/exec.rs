@@ -36,9 +36,11 @@
 //! loop then sees its own corrections at once and only the arms' deviations late, by the
 //! lead, so a disturbance is corrected only a lead after it set in (measured here on the
 //! in-process arms, which have no lead; not yet over Zenoh). Every
-//! command passes the planner's per-command Cartesian check first (the arm's limits, from
-//! the arm's own model); a refusal is counted and fails the execution with the stop that
-//! keeps the path (every arm brakes from its current tick).
+//! command passes the planner's checks first, per command: the Cartesian check, then the
+//! planner's full check (the arm's controller, IK and joint limits, [`RolloutChecker`],
+//! replayed from the arm's configuration at the start), both from the arm's own model; a
+//! refusal is counted and fails the execution with the stop that keeps the path (every arm
+//! brakes from its current tick).
 
 use crate::arms::ArmLink;
 use crate::plan::{DT, Plan};
@@ -49,6 +51,7 @@ use dqdmp_dmp::skill::pose_error;
 use dqdmp_dq::Udq;
 use dqdmp_dq::nalgebra::Vector3;
 use dqdmp_msgs::{ArmCommand, ArmState, ExecutionState, ExecutionStatus, LeaseToken, StreamStats};
+use dqdmp_panda::RolloutChecker;
 use dqdmp_panda::checks::{CartesianChecker, StartTolerance};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -186,10 +189,25 @@ pub const FEEDBACK_LEAD_SAMPLES: usize = 100;
 /// arm executed (the lead and transport are taken out, [`Tuning::lag_s`] is 0) and the
 /// simulated and real arms follow within a millimetre at the skills' speeds; a 1 mm relative
 /// band, over which the two arms' tracking differs at fast skills (a 2 s foam: 0.5 mm), so an
-/// undisturbed execution is the open loop's; and the plan's
-/// clock rate filtered at 20 rad/s (a stop takes about 0.1 s and asks at most 7.4 and 400
-/// times the plan's speed of acceleration and jerk: 4.4 rad/s² and 240 rad/s³ at 0.6 rad/s):
-/// a plan that stops or resumes at once asks the arms for a step of velocity.
+/// undisturbed execution is the open loop's; the plan's clock rate filtered at 40 rad/s; and
+/// a share of the relative correction that comes back over 1 s to an arm that was let go.
+///
+/// The clock filter: a plan that stops or resumes at once asks the arms for a step of
+/// velocity; at 40 rad/s a stop takes about 0.05 s and asks at most 14.7 and 1600 times the
+/// plan's speed of acceleration and jerk (8.8 rad/s² and 960 rad/s³ at 0.6 rad/s, a third and
+/// a thirteenth of the Panda's Cartesian limits). Slower is worse for a held arm: the plan,
+/// and the held arm's command with it, runs on while the rate comes down, and all of that
+/// the other arm must follow with its bounded correction, and undo again when the held arm
+/// is let go and catches up at its own rate. With α_e = 1e7 the foam's held arm
+/// (`dqdmp experiment disturbance`) has its relative error cut 9.7× at 20 rad/s, 12.9× at 30
+/// and 13.7× at 40 (coupled; decoupled 9.7×, 11.1×, 12.5×).
+///
+/// The share's recovery ([`Tuning::share_recovery_s`]): an arm just let go catches up at its
+/// controller's rate and lags any command that accelerates hard; taking back its share the
+/// moment it is inside the band made its command accelerate under [`DEVIATION_LIMITS`], it
+/// fell behind, lost the share, and so on every 0.15 s, which kept the plan slowed for 8 s
+/// after a 0.6 s hold. 1 s is many such periods and the time the plan needs to get back to
+/// speed, and short against a skill; the share still falls at once.
 pub const FEEDBACK_TUNING: Tuning = Tuning {
     rot_scale_m: 0.1,
     lag_s: 0.0,
@@ -197,7 +215,8 @@ pub const FEEDBACK_TUNING: Tuning = Tuning {
     relative_band_m: 1e-3,
     max_offset_m: 0.05,
     max_offset_rad: 0.3,
-    clock_filter_rad_s: 20.0,
+    clock_filter_rad_s: 40.0,
+    share_recovery_s: 1.0,
 };
 
 /// The library's options for the request's gains, with the executor's tuning.
@@ -436,6 +455,10 @@ struct ClosedRun {
     /// Per arm: the planner's Cartesian check, the world-to-base transform, the start
     /// tolerance, and the pose the first command is judged against.
     checks: Vec<(CartesianChecker, Udq, StartTolerance, Udq)>,
+    /// Per arm, the planner's full check (the arm's controller, IK and joint limits, from the
+    /// arm's configuration at the start) given each command as it goes out: a corrected
+    /// stream passes exactly when the planner's check would have passed it whole.
+    joints: Vec<RolloutChecker>,
     /// Commands sent, per arm, by sequence (world).
     sent: Vec<Vec<Udq>>,
     /// Plan time (slowed clock) per sequence, s (0 through the approach).
@@ -462,10 +485,18 @@ impl ClosedRun {
     fn new(c: ClosedPlan, job: &Job, link: &dyn ArmLink) -> Result<Self, String> {
         let n_arms = job.arms.len();
         let mut checks = Vec::with_capacity(n_arms);
+        let mut joints = Vec::with_capacity(n_arms);
         for (a, arm) in job.arms.iter().enumerate() {
             let m = link
                 .model(arm)
                 .ok_or_else(|| format!("no model of arm {arm} for the limit check"))?;
+            let (state, _) = link
+                .latest(arm)
+                .ok_or_else(|| format!("no state of arm {arm} for the limit check"))?;
+            joints.push(
+                RolloutChecker::new(&m.config, &state.q, &m.base)
+                    .map_err(|e| format!("limit check of arm {arm}: {e}"))?,
+            );
             let first = job.plan.streams[a]
                 .first()
                 .copied()
@@ -488,6 +519,7 @@ impl ClosedRun {
             closed: c.closed,
             frames: c.frames,
             checks,
+            joints,
             sent: (0..n_arms).map(|_| Vec::with_capacity(cap)).collect(),
             raw: job
                 .plan
@@ -582,10 +614,18 @@ impl ClosedRun {
                 *next = self.smooth[a].apply(next, &base);
             }
         }
-        for (a, ((checker, base_inv, tol, first), next)) in
-            self.checks.iter_mut().zip(&self.next).enumerate()
+        for (a, (((checker, base_inv, tol, first), joints), next)) in self
+            .checks
+            .iter_mut()
+            .zip(&mut self.joints)
+            .zip(&self.next)
+            .enumerate()
         {
-            if let Err(v) = checker.check(&(*base_inv * *next), &(*base_inv * *first), DT, tol) {
+            // The cheap Cartesian check first, then the replay through the IK.
+            let checked = checker
+                .check(&(*base_inv * *next), &(*base_inv * *first), DT, tol)
+                .and_then(|_| joints.check(next));
+            if let Err(v) = checked {
                 self.report.limit_refusals += 1;
                 tracing::warn!(arm = %arms[a], sequence = k, error = %v, "corrected command refused by the limit check");
                 return Err(format!(
