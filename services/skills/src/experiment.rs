@@ -212,6 +212,34 @@ pub(crate) fn learn(
     Ok((Skill::learn(&demos, &config)?, vec![l, r]))
 }
 
+/// The planner's input for `skill` from where the simulated arms stand, at the skill's own
+/// placement.
+pub(crate) fn plan_input(link: &SimArms, skill: &Skill) -> Result<PlanInput, ExperimentError> {
+    let mut states = Vec::with_capacity(ARMS.len());
+    let mut models = Vec::with_capacity(ARMS.len());
+    for a in ARMS {
+        states.push(
+            link.latest(a)
+                .map(|(s, _)| s)
+                .ok_or_else(|| ExperimentError::Setup(format!("no state of arm {a}")))?,
+        );
+        models.push(
+            link.model(a)
+                .ok_or_else(|| ExperimentError::Setup(format!("no model of arm {a}")))?,
+        );
+    }
+    Ok(PlanInput {
+        skill: skill.clone(),
+        arms: ARMS.iter().map(|a| (*a).to_owned()).collect(),
+        current: states.iter().map(|s| s.pose).collect(),
+        q: states.iter().map(|s| s.q).collect(),
+        models,
+        placement: Placement::Current,
+        goals: vec![None, None],
+        approach: ApproachLimits::default(),
+    })
+}
+
 /// Runs one execution on fresh simulated arms.
 fn run_one(
     cfg: &DisturbanceConfig,
@@ -222,31 +250,7 @@ fn run_one(
     terms: Terms,
 ) -> Result<Run, ExperimentError> {
     let link = Arc::new(fresh_arms()?);
-    let states = ARMS
-        .iter()
-        .map(|a| {
-            link.latest(a)
-                .map(|(s, _)| s)
-                .ok_or_else(|| ExperimentError::Setup(format!("no state of arm {a}")))
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    let models = ARMS
-        .iter()
-        .map(|a| {
-            link.model(a)
-                .ok_or_else(|| ExperimentError::Setup(format!("no model of arm {a}")))
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    let input = PlanInput {
-        skill: skill.clone(),
-        arms: ARMS.iter().map(|a| (*a).to_owned()).collect(),
-        current: states.iter().map(|s| s.pose).collect(),
-        q: states.iter().map(|s| s.q).collect(),
-        models,
-        placement: Placement::Current,
-        goals: vec![None, None],
-        approach: ApproachLimits::default(),
-    };
+    let input = plan_input(link.as_ref(), skill)?;
     let plan = input.plan(Some(1.0))?;
     let (phase_stop, relative) = match terms {
         Terms::None => (None, None),

@@ -8,8 +8,7 @@
 
 use crate::arms::{ArmLink, ArmLinkError, ArmModel, SimArms};
 use crate::exec::{self, ExecHandle, Job};
-use crate::experiment::{ARMS, DisturbanceConfig, ExperimentError, fresh_arms, learn};
-use crate::plan::{ApproachLimits, Placement, PlanInput};
+use crate::experiment::{ARMS, DisturbanceConfig, ExperimentError, fresh_arms, learn, plan_input};
 use crate::stop::{StopMode, StopReport};
 use dqdmp_dmp::skill::Method;
 use dqdmp_dq::Udq;
@@ -133,29 +132,7 @@ pub fn run(
     let mut rows = Vec::with_capacity(cases.len());
     for (i, (ending, at, mode)) in cases.iter().copied().enumerate() {
         let arms = fresh_arms()?;
-        let mut states = Vec::new();
-        let mut models = Vec::new();
-        for a in ARMS {
-            states.push(
-                arms.latest(a)
-                    .map(|(s, _)| s)
-                    .ok_or_else(|| ExperimentError::Setup(format!("no state of arm {a}")))?,
-            );
-            models.push(
-                arms.model(a)
-                    .ok_or_else(|| ExperimentError::Setup(format!("no model of arm {a}")))?,
-            );
-        }
-        let input = PlanInput {
-            skill: skill.clone(),
-            arms: ARMS.iter().map(|a| (*a).to_owned()).collect(),
-            current: states.iter().map(|s| s.pose).collect(),
-            q: states.iter().map(|s| s.q).collect(),
-            models,
-            placement: Placement::Current,
-            goals: vec![None, None],
-            approach: ApproachLimits::default(),
-        };
+        let input = plan_input(&arms, &skill)?;
         let plan = input.plan(Some(1.0))?;
         let seq = plan.approach_len as u64 + (at * plan.rollout_len as f64).round() as u64;
         let id = format!("stop-{i}");
