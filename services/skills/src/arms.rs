@@ -9,9 +9,10 @@
 //! deterministically and faster than real time.
 //!
 //! An execution takes each arm's lease first ([`ArmLink::lease`]: a secret token every
-//! command carries). A cancelled or failed execution ends its streams with [`ArmLink::stop`]:
-//! the arm drops what it buffered and brakes at once, instead of running out the lead and its
-//! watchdog; a finished one releases the lease ([`ArmLink::release`]).
+//! command carries). A cancelled or failed execution replaces what the arms buffered
+//! ([`ArmLink::brake`]) with commands that brake along the paths, or ends its streams with
+//! [`ArmLink::stop`] (the arm drops what it buffered and brakes at once), instead of running
+//! out the lead and its watchdog; a finished one releases the lease ([`ArmLink::release`]).
 //!
 //! Only the bench's arm names (`left`, `right`) are followed: a state for any other name is
 //! dropped and counted, so made-up names cannot grow memory. [`SimArms`] is the arm service's

@@ -8,9 +8,12 @@
 //! the tick its sequence names). Streaming ahead is what makes a precomputed plan immune to a
 //! late wake-up of this thread on a loaded machine: the arm still has the next samples. It
 //! must not make a cancel late, so an execution that ends early (cancelled, or failed while
-//! arms still hold buffered plan) stops every arm explicitly ([`ArmLink::stop`]): each drops
-//! its buffer and brakes from the current tick, the healthy arm too when the other one failed,
-//! so two arms that hold one object stop together instead of one running out its buffer.
+//! arms still hold buffered plan) stops its arms explicitly ([`crate::stop`]): two arms that
+//! can both follow replace their buffered plan from a sequence just ahead ([`ArmLink::brake`])
+//! and brake along their paths under one time scaling, so the object they hold keeps its
+//! relative pose; otherwise (an arm latched an error, lost its lease) every arm drops its
+//! buffer and brakes from the current tick on its own ([`ArmLink::stop`]), the healthy arm
+//! too, instead of one running out its buffer.
 //!
 //! Before the first command the execution takes every arm's lease ([`ArmLink::lease`]); its
 //! commands carry the lease's secret token, and the end of the execution stops or releases
@@ -35,12 +38,12 @@
 //! deviation from what it was told, carried to the latest command: a Smith predictor). The
 //! loop then sees its own corrections at once and only the arms' deviations late, by the
 //! lead, so a disturbance is corrected only a lead after it set in (measured here on the
-//! in-process arms, which have no lead; not yet over Zenoh). Every
+//! in-process arms, which have no lead; over Zenoh undisturbed, the loop stays in its dead
+//! bands and streams the open loop's commands). Every
 //! command passes the planner's checks first, per command: the Cartesian check, then the
 //! planner's full check (the arm's controller, IK and joint limits, [`RolloutChecker`],
 //! replayed from the arm's configuration at the start), both from the arm's own model; a
-//! refusal is counted and fails the execution with the stop that keeps the path (every arm
-//! brakes from its current tick).
+//! refusal is counted and fails the execution with the stop along the paths.
 
 use crate::arms::ArmLink;
 use crate::plan::{DT, Plan};
