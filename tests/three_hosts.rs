@@ -443,6 +443,16 @@ fn braking(samples: &[Sample], arm: &str, after_ns: u64) -> (f64, u64, Vec<Strin
     (worst, stop[rest].sequence - stop[0].sequence, statuses)
 }
 
+/// The largest joint speed of `arm` in its first `stopping` state after `after_ns`: near zero
+/// when it braked along its path and its stream ended at rest, the plan's speed when its own
+/// stop began mid-motion.
+fn speed_when_stopping(samples: &[Sample], arm: &str, after_ns: u64) -> Option<f64> {
+    samples
+        .iter()
+        .find(|s| s.arm == arm && s.time_ns >= after_ns && s.status == "stopping")
+        .map(|s| s.dq.iter().fold(0.0f64, |m, v| m.max(v.abs())))
+}
+
 /// How much a counter grew over a series, across resets (a stream's statistics start again
 /// with each lease).
 fn grown(values: impl Iterator<Item = u64>) -> u64 {
@@ -841,8 +851,15 @@ fn three_hosts_skills_and_filter_kill() {
             !statuses.iter().any(|s| s == "error"),
             "{arm}: {statuses:?}"
         );
+        // Nobody streams the braked commands: the arm service brakes both arms along the
+        // paths they buffered, so each is at rest on its path when its stream ends.
+        let speed = speed_when_stopping(&samples, arm, killed_ns);
+        assert!(
+            speed.is_none_or(|v| v < 0.02),
+            "{arm}: {speed:?} rad/s when its stream ended"
+        );
         println!(
-            "skills kill -9, {arm}: at rest {ticks} ticks after the kill, largest per-tick joint velocity change {step:.5} rad/s; statuses {statuses:?}"
+            "skills kill -9, {arm}: at rest {ticks} ticks after the kill, largest per-tick joint velocity change {step:.5} rad/s; joint speed when the stream ended {speed:?} rad/s (braked along the buffered path); statuses {statuses:?}"
         );
     }
     for e in arm_errors(&net) {
