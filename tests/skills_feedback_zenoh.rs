@@ -135,12 +135,11 @@ async fn the_closed_loop_over_zenoh_leaves_an_undisturbed_execution_as_it_was() 
     let err = |v: &Value, k: &str| v["relative_pose"][k].as_f64().unwrap();
     // Against the skill's own relative pose at each executed sample (the demonstration's
     // comparison depends on where each run started: the second starts where the first ended).
-    for k in ["skill_max_position_error_m"] {
-        let (o, c) = (err(&open, k), err(&closed, k));
-        // The arms ran the same commands; their tracking differs only by the transport's
-        // timing (a bridged or late command), far below the relative band of 1 mm.
-        assert!((o - c).abs() <= 1e-5, "{k}: open {o}, closed {c}");
-    }
+    let k = "skill_max_position_error_m";
+    let (o, c) = (err(&open, k), err(&closed, k));
+    // The arms ran the same commands; their tracking differs only by the transport's timing
+    // (a bridged or late command), far below the relative band of 1 mm.
+    assert!((o - c).abs() <= 1e-5, "{k}: open {o}, closed {c}");
     for r in [&open, &closed] {
         for arm in ["left", "right"] {
             let s = &r["arms"][arm]["stream"];
