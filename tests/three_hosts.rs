@@ -197,7 +197,12 @@ impl Net {
         let mut cmd = Command::new("ip");
         cmd.args(["netns", "exec", &self.ns(host), BIN])
             .args(args)
-            .env("RUST_LOG", "warn")
+            // DQDMP_THREE_HOSTS_LOG: the services' log filter (default `warn`), to look into
+            // a failure through the log tails the test prints.
+            .env(
+                "RUST_LOG",
+                std::env::var("DQDMP_THREE_HOSTS_LOG").unwrap_or_else(|_| "warn".into()),
+            )
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(
@@ -752,8 +757,8 @@ fn three_hosts_bimanual_skill_over_http_and_teleoperation() {
 fn three_hosts_secure_layout() {
     if std::env::var_os("DQDMP_THREE_HOSTS_SECURE").is_none() {
         println!(
-            "skipped three_hosts_secure_layout: opt-in (DQDMP_THREE_HOSTS_SECURE=1) until its \
-             first execution's jerk error over TLS is understood"
+            "skipped three_hosts_secure_layout: opt-in (DQDMP_THREE_HOSTS_SECURE=1) until the \
+             commands its first execution loses over TLS are understood"
         );
         return;
     }
