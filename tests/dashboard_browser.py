@@ -132,6 +132,9 @@ def main() -> int:
         click("exec-cancel")
         until("the cancel", f"{text('exec-state')} === 'cancelled'", 120)
         cancel_disabled = js("document.getElementById('exec-cancel').disabled")
+        until("the stop in the cancelled execution's report",
+              f"{text('report')}.includes('How the arms stopped')", 120)
+        stop_report = js(text("report"))
         listed = js(text("exec-list"))
         shot("cancelled")
         js("window.scrollTo(0, 0)")
@@ -146,6 +149,7 @@ def main() -> int:
         "demonstration": demo_id, "upload_msg": upload_msg, "learn_msg": learn_msg,
         "skills_row": skills_row, "first": first, "pct": pct, "progress": progress,
         "report": report, "points": points, "second": second, "cancel_disabled": cancel_disabled,
+        "stop_report": stop_report,
         "listed": listed, "page_errors": page_errors, "console_errors": console, "shots": shots,
     }))
     return 0

@@ -214,6 +214,13 @@ fn dashboard_uploads_learns_executes_and_cancels_in_a_real_browser() {
     assert_eq!(st2["state"], "cancelled", "{st2}");
     assert!(st2["progress"].as_f64().unwrap() < 1.0);
     assert_eq!(seen["cancel_disabled"], true);
+    // The cancelled execution's report says how the arms stopped, as the API's report does.
+    let stop_report = seen["stop_report"].as_str().unwrap();
+    let kind = st2["report"]["stop"]["kind"].as_str().unwrap_or_default();
+    assert!(!kind.is_empty(), "{st2}");
+    for want in ["How the arms stopped", "ticks to rest", "travel"] {
+        assert!(stop_report.contains(want), "{want}: {stop_report}");
+    }
     let listed = seen["listed"].as_str().unwrap();
     assert!(
         listed.contains(&format!("{first} xyz: succeeded 100 %")),

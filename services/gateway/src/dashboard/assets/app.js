@@ -801,6 +801,29 @@
         parts.push(table([''].concat(withStream), keys.map((k) => [k.replace(/_/g, ' '), ...withStream.map((n) => fmtValue(r.arms[n].stream[k]))])));
       }
     }
+    if (r.stop) {
+      const s = r.stop;
+      const sa = Object.keys(s.arms || {});
+      const kind = s.kind === 'path' ? 'along the paths, one time scaling' : s.kind;
+      parts.push(el('h3', {}, 'How the arms stopped: ' + kind));
+      const rows = [
+        ['from sequence', fmtValue(s.from_sequence)],
+        ['ramp', s.brake_ticks == null ? '–' : fmtValue(s.brake_ticks) + ' ticks'],
+      ];
+      if (s.why_independent) rows.push(['why not along the path', s.why_independent]);
+      if (s.max_relative_deviation_m != null) {
+        rows.push(['relative pose off the plan (max)', mm(s.max_relative_deviation_m) + ', ' + num(s.max_relative_deviation_rad, 5) + ' rad']);
+      }
+      parts.push(table(['', ''], rows));
+      if (sa.length) {
+        const a = (f) => sa.map((n) => f(s.arms[n]));
+        parts.push(table([''].concat(sa), [
+          ['ticks to rest', ...a((v) => fmtValue(v.ticks_to_rest) + (v.rested ? '' : ' (not seen at rest)'))],
+          ['travel', ...a((v) => mm(v.travel_m))],
+          ['max joint acceleration', ...a((v) => num(v.max_joint_acceleration_rad_s2, 2) + ' rad/s²')],
+        ]));
+      }
+    }
     if (r.arm_errors && r.arm_errors.length) {
       parts.push(el('h3', { class: 'error' }, 'Arm errors'), el('ul', {}, ...r.arm_errors.map((e) => el('li', { class: 'error' }, e))));
     }
