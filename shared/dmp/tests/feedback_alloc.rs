@@ -3,8 +3,9 @@
 //! arm is measured off its command, so the phase is slowed and the coupling acts), with fixed
 //! and varying step sizes, and a one-arm skill with phase stopping.
 //!
-//! One test per binary: the allocator is process-wide, so a second test running in parallel
-//! would be counted too.
+//! A binary of its own without the test harness (`harness = false`): the allocator is
+//! process-wide, so anything else running in the process would be counted too, a second test
+//! or the harness's own threads (the note it prints when a test runs long on a busy machine).
 
 use dqdmp_dmp::feedback::{ClosedLoop, Feedback, Tuning};
 use dqdmp_dmp::skill::{LearnConfig, Method, Skill};
@@ -27,7 +28,11 @@ fn demo(offset: f64) -> Demonstration {
     .expect("valid demonstration")
 }
 
-#[test]
+fn main() {
+    closed_loop_steps_do_not_allocate();
+    println!("feedback_alloc: closed_loop_steps_do_not_allocate ... ok");
+}
+
 fn closed_loop_steps_do_not_allocate() {
     let demos = [demo(0.0), demo(0.2)];
     let fb = Feedback {

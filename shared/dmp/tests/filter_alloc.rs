@@ -1,8 +1,9 @@
 //! The filter's control loop allocates nothing: a counting global allocator watches 20 s of
 //! 1 kHz steps with 100 Hz samples pushed in between, for both methods.
 //!
-//! One test per binary: the allocator is process-wide, so a second test running in parallel
-//! would be counted too.
+//! A binary of its own without the test harness (`harness = false`): the allocator is
+//! process-wide, so anything else running in the process would be counted too, a second test
+//! or the harness's own threads (the note it prints when a test runs long on a busy machine).
 
 use dqdmp_dmp::filter::{Filter, FilterConfig, Method};
 use dqdmp_dq::Udq;
@@ -13,7 +14,11 @@ use std::alloc::System;
 #[global_allocator]
 static GLOBAL: &StatsAlloc<System> = &INSTRUMENTED_SYSTEM;
 
-#[test]
+fn main() {
+    push_and_step_do_not_allocate();
+    println!("filter_alloc: push_and_step_do_not_allocate ... ok");
+}
+
 fn push_and_step_do_not_allocate() {
     let cfg = FilterConfig {
         sample_rate_hz: Some(100.0),

@@ -1,8 +1,9 @@
 //! `Runner::step` allocates nothing: a counting global allocator watches whole movements of
 //! one- and two-arm skills of both methods, with fixed and varying step sizes.
 //!
-//! One test per binary: the allocator is process-wide, so a second test running in parallel
-//! would be counted too.
+//! A binary of its own without the test harness (`harness = false`): the allocator is
+//! process-wide, so anything else running in the process would be counted too, a second test
+//! or the harness's own threads (the note it prints when a test runs long on a busy machine).
 
 use dqdmp_dmp::Demonstration;
 use dqdmp_dmp::skill::{LearnConfig, Method, Skill};
@@ -25,7 +26,11 @@ fn demo(offset: f64) -> Demonstration {
     .expect("valid demonstration")
 }
 
-#[test]
+fn main() {
+    runner_steps_do_not_allocate();
+    println!("skill_alloc: runner_steps_do_not_allocate ... ok");
+}
+
 fn runner_steps_do_not_allocate() {
     let demos = [demo(0.0), demo(0.2)];
     let mut runners = Vec::new();
