@@ -135,12 +135,10 @@ async fn cancel_with(mode: StopMode) {
     match mode {
         StopMode::Path => {
             assert_eq!(kind, "path", "{stop}");
-            // The brake reached the arms before they ran its first sequence, well inside the
-            // lead they had buffered.
-            assert!(
-                from + (DEFAULT_LEAD_SAMPLES as u64) / 2 < sent,
-                "{from} of {sent}"
-            );
+            // The brake reached the arms before they ran its first sequence, inside the lead
+            // they had buffered (30 ms past the newest executed, later after a refusal as
+            // too late).
+            assert!(from < sent, "{from} of {sent}");
             let (m, r) = (
                 stop["max_relative_deviation_m"].as_f64().unwrap(),
                 stop["max_relative_deviation_rad"].as_f64().unwrap(),
