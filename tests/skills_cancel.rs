@@ -8,25 +8,21 @@
 
 #![allow(clippy::unwrap_used)]
 
+#[path = "common/cell.rs"]
+mod cell;
 #[path = "../services/skills/tests/common/mod.rs"]
 mod common;
 
-use dqdmp_arm::{ArmServiceConfig, DualArmConfig};
+use cell::{Cell, within};
 use dqdmp_msgs::{ArmState, ArmStatus, ExecuteRequest, ExecutionState, Start, Tau, decode};
-use dqdmp_runtime::{CommonArgs, Node};
-use dqdmp_skills::arms::{ArmLink, DEFAULT_LEAD_SAMPLES, ZenohArms};
+use dqdmp_runtime::Node;
+use dqdmp_skills::SkillsConfig;
+use dqdmp_skills::arms::{ArmLink, DEFAULT_LEAD_SAMPLES};
 use dqdmp_skills::stop::StopMode;
-use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
 use dqdmp_skills_api::api::SkillsApi;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use zenoh::Wait;
-
-const T: Duration = Duration::from_secs(60);
-
-async fn within<F: std::future::IntoFuture>(f: F) -> F::Output {
-    tokio::time::timeout(T, f).await.expect("timed out")
-}
 
 type Seen = Arc<Mutex<Vec<ArmState>>>;
 
@@ -56,44 +52,19 @@ async fn a_cancelled_execution_stops_both_arms_without_running_out_the_lead() {
 }
 
 async fn cancel_with(mode: StopMode) {
-    let node = within(Node::open(&CommonArgs::default())).await.unwrap();
-    let ctx = within(node.service("arm")).await.unwrap();
-    let arm_service = tokio::spawn(dqdmp_arm::run(ArmServiceConfig::default(), ctx));
-    let link = within(ZenohArms::new(
-        &node.session,
-        &node.keys,
-        DualArmConfig::default(),
-    ))
-    .await
-    .unwrap();
+    let cell = Cell::start().await;
+    let (node, link) = (&cell.node, &cell.link);
     assert_eq!(link.lead_samples(), DEFAULT_LEAD_SAMPLES);
-    let link = Arc::new(link);
-    for _ in 0..500 {
-        if link.latest("left").is_some() && link.latest("right").is_some() {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-    let (l, r) = (
-        link.latest("left").expect("left state").0.pose,
-        link.latest("right").expect("right state").0.pose,
-    );
+    let (l, r) = cell.poses();
     let dir = tempfile::tempdir().unwrap();
-    let api = LocalSkills(
-        Skills::open(
-            SkillsConfig {
-                data_dir: dir.path().to_owned(),
-                bimanual_stop: mode,
-                ..SkillsConfig::default()
-            },
-            link.clone(),
-            None,
-        )
-        .unwrap(),
-    );
+    let api = cell.skills(SkillsConfig {
+        data_dir: dir.path().to_owned(),
+        bimanual_stop: mode,
+        ..SkillsConfig::default()
+    });
     common::learn_foam(&api, &l, &r, 3.0).await;
 
-    let recorders = [record(&node, "left"), record(&node, "right")];
+    let recorders = [record(node, "left"), record(node, "right")];
     let id = within(api.execute(
         "foam",
         ExecuteRequest {
@@ -201,7 +172,6 @@ async fn cancel_with(mode: StopMode) {
         );
     }
     drop(recorders);
-    node.shutdown.cancel();
-    within(arm_service).await.unwrap().unwrap();
-    within(node.close()).await.unwrap();
+    drop(api);
+    cell.stop().await;
 }

@@ -9,26 +9,19 @@
 
 #![allow(clippy::unwrap_used)]
 
+#[path = "common/cell.rs"]
+mod cell;
 #[path = "../services/skills/tests/common/mod.rs"]
 mod common;
 
-use dqdmp_arm::{ArmServiceConfig, DualArmConfig};
+use cell::{Cell, within};
 use dqdmp_msgs::{ExecuteFeedback, ExecuteRequest, ExecutionState, Start, Tau};
-use dqdmp_runtime::{CommonArgs, Node};
-use dqdmp_skills::arms::{ArmLink, ZenohArms};
 use dqdmp_skills::exec::FEEDBACK_LEAD_SAMPLES;
-use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
+use dqdmp_skills::{LocalSkills, SkillsConfig};
 use dqdmp_skills_api::ErrorCode;
 use dqdmp_skills_api::api::SkillsApi;
 use serde_json::Value;
-use std::sync::Arc;
 use std::time::Duration;
-
-const T: Duration = Duration::from_secs(60);
-
-async fn within<F: std::future::IntoFuture>(f: F) -> F::Output {
-    tokio::time::timeout(T, f).await.expect("timed out")
-}
 
 async fn run(api: &LocalSkills, feedback: ExecuteFeedback) -> Value {
     // The previous execution's lease ends on the arm's next tick, and its state says so a
@@ -68,40 +61,13 @@ async fn run(api: &LocalSkills, feedback: ExecuteFeedback) -> Value {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_closed_loop_over_zenoh_leaves_an_undisturbed_execution_as_it_was() {
-    let node = within(Node::open(&CommonArgs::default())).await.unwrap();
-    let ctx = within(node.service("arm")).await.unwrap();
-    let arm_service = tokio::spawn(dqdmp_arm::run(ArmServiceConfig::default(), ctx));
-    let link = Arc::new(
-        within(ZenohArms::new(
-            &node.session,
-            &node.keys,
-            DualArmConfig::default(),
-        ))
-        .await
-        .unwrap(),
-    );
-    for _ in 0..500 {
-        if link.latest("left").is_some() && link.latest("right").is_some() {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-    let (l, r) = (
-        link.latest("left").expect("left state").0.pose,
-        link.latest("right").expect("right state").0.pose,
-    );
+    let cell = Cell::start().await;
+    let (l, r) = cell.poses();
     let dir = tempfile::tempdir().unwrap();
-    let api = LocalSkills(
-        Skills::open(
-            SkillsConfig {
-                data_dir: dir.path().to_owned(),
-                ..SkillsConfig::default()
-            },
-            link.clone(),
-            None,
-        )
-        .unwrap(),
-    );
+    let api = cell.skills(SkillsConfig {
+        data_dir: dir.path().to_owned(),
+        ..SkillsConfig::default()
+    });
     common::learn_foam(&api, &l, &r, 3.0).await;
     let open = run(&api, ExecuteFeedback::default()).await;
     let closed = run(
@@ -159,7 +125,5 @@ async fn the_closed_loop_over_zenoh_leaves_an_undisturbed_execution_as_it_was() 
         // 1 kHz loop, far below the relative band of 1 mm.
         assert!((o - c).abs() <= 1e-5, "{k}: open {o}, closed {c}");
     }
-    node.shutdown.cancel();
-    within(arm_service).await.unwrap().unwrap();
-    within(node.close()).await.unwrap();
+    cell.stop().await;
 }

@@ -5,15 +5,17 @@
 
 #![allow(clippy::unwrap_used)]
 
+#[path = "common/cell.rs"]
+mod cell;
 #[path = "../services/skills/tests/common/mod.rs"]
 mod common;
 
-use dqdmp_arm::{ArmServiceConfig, DualArmConfig};
+use dqdmp_arm::DualArmConfig;
 use dqdmp_msgs::{
     ArmState, ExecuteRequest, ExecutionState, SkillsError, Start, Tau, decode, encode, encoding,
 };
 use dqdmp_runtime::{CommonArgs, Health, Node};
-use dqdmp_skills::arms::{ArmLink, ZenohArms};
+use dqdmp_skills::arms::ArmLink;
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
 use dqdmp_skills_api::api::SkillsApi;
 use std::sync::Arc;
@@ -21,11 +23,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 use zenoh::Wait;
 
-const T: Duration = Duration::from_secs(60);
-
-async fn within<F: std::future::IntoFuture>(f: F) -> F::Output {
-    tokio::time::timeout(T, f).await.expect("timed out")
-}
+use cell::{Cell, within};
 
 fn rss_kib() -> u64 {
     std::fs::read_to_string("/proc/self/status")
@@ -48,26 +46,10 @@ fn counter(h: &Health, name: &str) -> u64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn forged_states_and_made_up_arms_neither_grow_memory_nor_fail_an_execution() {
-    let node = within(Node::open(&CommonArgs::default())).await.unwrap();
-    let ctx = within(node.service("arm")).await.unwrap();
-    let arm_service = tokio::spawn(dqdmp_arm::run(ArmServiceConfig::default(), ctx));
-    let link = Arc::new(
-        within(ZenohArms::new(
-            &node.session,
-            &node.keys,
-            DualArmConfig::default(),
-        ))
-        .await
-        .unwrap(),
-    );
+    let cell = Cell::start().await;
+    let (node, link) = (&cell.node, &cell.link);
     let health = Health::new("skills", "hostile").unwrap();
     link.count_in(&health);
-    for _ in 0..500 {
-        if link.latest("left").is_some() && link.latest("right").is_some() {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
     let left = link.latest("left").expect("left state").0;
     let right = link.latest("right").expect("right state").0;
     let rss0 = rss_kib();
@@ -96,17 +78,10 @@ async fn forged_states_and_made_up_arms_neither_grow_memory_nor_fail_an_executio
     assert_eq!(counter(&health, "arm_states_undecodable"), 4);
 
     let dir = tempfile::tempdir().unwrap();
-    let api = LocalSkills(
-        Skills::open(
-            SkillsConfig {
-                data_dir: dir.path().to_owned(),
-                ..SkillsConfig::default()
-            },
-            link.clone(),
-            None,
-        )
-        .unwrap(),
-    );
+    let api = cell.skills(SkillsConfig {
+        data_dir: dir.path().to_owned(),
+        ..SkillsConfig::default()
+    });
     common::learn_foam(&api, &left.pose, &right.pose, 2.0).await;
     let id = within(api.execute(
         "foam",
@@ -173,9 +148,8 @@ async fn forged_states_and_made_up_arms_neither_grow_memory_nor_fail_an_executio
     let grown = rss_kib().saturating_sub(rss0);
     println!("{forged} forged state pairs during the execution; RSS grew {grown} KiB");
     assert!(grown < 100 * 1024, "RSS grew {grown} KiB");
-    node.shutdown.cancel();
-    within(arm_service).await.unwrap().unwrap();
-    within(node.close()).await.unwrap();
+    drop(api);
+    cell.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
