@@ -173,6 +173,29 @@ fn independent(input: &StopInput<'_>, link: &dyn ArmLink, why: Option<String>) -
     rec.report("independent", why, None, messages, &|_| reference)
 }
 
+/// One stop duration from `from` for every arm: the longest any of them needs within its own
+/// limits.
+fn common_ticks(input: &StopInput<'_>, link: &dyn ArmLink, from: u64) -> Result<u64, String> {
+    let mut ticks = 0;
+    for (a, arm) in input.arms.iter().enumerate() {
+        let m = link
+            .model(arm)
+            .ok_or_else(|| format!("no model of arm {arm}"))?;
+        let dq = input.last[a].as_ref().map_or([0.0; 7], |s| s.dq);
+        let t = brake::brake_ticks(
+            &[input.paths[a].as_ref()],
+            &[dq],
+            from,
+            &m.config.cartesian_limits,
+            &m.config.joint_limits,
+            m.config.stop_limit_fraction,
+        )
+        .map_err(|e| format!("arm {arm}: {e}"))?;
+        ticks = ticks.max(t);
+    }
+    Ok(ticks)
+}
+
 /// The stop along the paths under one time scaling.
 fn path_stop(input: &StopInput<'_>, link: &dyn ArmLink, newest: u64) -> Result<StopReport, String> {
     let margin = link.brake_margin();
@@ -192,6 +215,9 @@ fn path_stop(input: &StopInput<'_>, link: &dyn ArmLink, newest: u64) -> Result<S
     // Per arm: the first sequence it dropped (it needs commands from there on again).
     let mut dropped: Vec<Option<u64>> = vec![None; input.arms.len()];
     let mut messages = vec![String::new(); input.arms.len()];
+    // Worked out before the arms are asked to drop their buffers: from then on they run
+    // towards `from` with nothing after it.
+    let mut ticks = common_ticks(input, link, from)?;
     let mut tries = 0;
     'retry: loop {
         tries += 1;
@@ -207,6 +233,7 @@ fn path_stop(input: &StopInput<'_>, link: &dyn ArmLink, newest: u64) -> Result<S
                 Err(e) if e.to_string().contains("too_late") && tries < 4 => {
                     tracing::info!(id = %input.id, arm = %arm, from, error = %e, "brake too late; further on");
                     from += margin.max(10) * 2;
+                    ticks = common_ticks(input, link, from)?;
                     continue 'retry;
                 }
                 Err(e) => return Err(format!("arm {arm} refused to brake: {e}")),
@@ -214,33 +241,7 @@ fn path_stop(input: &StopInput<'_>, link: &dyn ArmLink, newest: u64) -> Result<S
         }
         break;
     }
-    let mut models = Vec::with_capacity(input.arms.len());
-    for arm in input.arms {
-        models.push(
-            link.model(arm)
-                .ok_or_else(|| format!("no model of arm {arm}"))?,
-        );
-    }
-    let dq: Vec<[f64; 7]> = input
-        .last
-        .iter()
-        .map(|s| s.as_ref().map_or([0.0; 7], |s| s.dq))
-        .collect();
     let paths: Vec<&dyn Fn(u64) -> Option<Udq>> = input.paths.iter().map(|p| p.as_ref()).collect();
-    // One duration for every arm: the longest any of them needs within its own limits.
-    let mut ticks = 0;
-    for (a, m) in models.iter().enumerate() {
-        let t = brake::brake_ticks(
-            &paths[a..=a],
-            &dq[a..=a],
-            from,
-            &m.config.cartesian_limits,
-            &m.config.joint_limits,
-            m.config.stop_limit_fraction,
-        )
-        .map_err(|e| format!("arm {}: {e}", input.arms[a]))?;
-        ticks = ticks.max(t);
-    }
     let b = PathBrake::new(from, ticks);
     tracing::info!(id = %input.id, from, ticks, "stopping along the path");
     let mut rec = Recorder::new(input, link, from, true);
