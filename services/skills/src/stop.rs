@@ -18,8 +18,10 @@
 //! ([`StopReport`]): ticks and travel to rest, the largest joint acceleration while braking,
 //! and for two arms the deviation of their measured relative pose from the plan's (at the
 //! common path position along the path; at the sequence the stop began for independent
-//! stops). States are paired across the arms by their per-arm counters, which the arm
-//! service and the in-process arms advance once per tick for every arm.
+//! stops). Along the path the arms' states are paired by the command sequence each tick ran
+//! (the stream lasts until they rest); independent stops end the streams at once, so their
+//! states are paired by the count since the stop (the arm service and the in-process arms
+//! publish one state a tick for every arm).
 
 use crate::arms::ArmLink;
 use crate::exec::relative;
