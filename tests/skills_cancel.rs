@@ -13,8 +13,8 @@ mod cell;
 #[path = "../services/skills/tests/common/mod.rs"]
 mod common;
 
-use cell::{Cell, within};
-use dqdmp_msgs::{ArmState, ArmStatus, ExecuteRequest, ExecutionState, Start, Tau, decode};
+use cell::{Cell, ended, execute_request, within};
+use dqdmp_msgs::{ArmState, ArmStatus, ExecutionState, decode};
 use dqdmp_runtime::Node;
 use dqdmp_skills::SkillsConfig;
 use dqdmp_skills::arms::{ArmLink, DEFAULT_LEAD_SAMPLES};
@@ -65,19 +65,10 @@ async fn cancel_with(mode: StopMode) {
     common::learn_foam(&api, &l, &r, 3.0).await;
 
     let recorders = [record(node, "left"), record(node, "right")];
-    let id = within(api.execute(
-        "foam",
-        ExecuteRequest {
-            version: None,
-            tau: Tau::Default,
-            start: Start::Current,
-            goals: vec![],
-            feedback: Default::default(),
-        },
-    ))
-    .await
-    .unwrap()
-    .id;
+    let id = within(api.execute("foam", execute_request(Default::default())))
+        .await
+        .unwrap()
+        .id;
     // Cancel in the middle of the motion, with the lead buffered in both arms.
     for _ in 0..1000 {
         let st = within(api.execution(&id)).await.unwrap();
@@ -88,13 +79,7 @@ async fn cancel_with(mode: StopMode) {
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
     within(api.cancel_execution(&id)).await.unwrap();
-    let done = loop {
-        let st = within(api.execution(&id)).await.unwrap();
-        if st.state.is_final() {
-            break st;
-        }
-        tokio::time::sleep(Duration::from_millis(2)).await;
-    };
+    let done = ended(&api, &id, Duration::from_millis(2)).await;
     assert_eq!(done.state, ExecutionState::Cancelled, "{}", done.message);
     let report: serde_json::Value =
         serde_json::from_str(done.report_json.as_deref().unwrap()).unwrap();

@@ -14,8 +14,8 @@ mod cell;
 #[path = "../services/skills/tests/common/mod.rs"]
 mod common;
 
-use cell::{Cell, within};
-use dqdmp_msgs::{ExecuteFeedback, ExecuteRequest, ExecutionState, Start, Tau};
+use cell::{Cell, ended, execute_request, within};
+use dqdmp_msgs::{ExecuteFeedback, ExecutionState};
 use dqdmp_skills::exec::FEEDBACK_LEAD_SAMPLES;
 use dqdmp_skills::{LocalSkills, SkillsConfig};
 use dqdmp_skills_api::ErrorCode;
@@ -28,17 +28,7 @@ async fn run(api: &LocalSkills, feedback: ExecuteFeedback) -> Value {
     // moment later: a refusal as leased is retried, as a client would.
     let mut tries = 0;
     let id = loop {
-        let r = within(api.execute(
-            "foam",
-            ExecuteRequest {
-                version: None,
-                tau: Tau::Default,
-                start: Start::Current,
-                goals: vec![],
-                feedback,
-            },
-        ))
-        .await;
+        let r = within(api.execute("foam", execute_request(feedback))).await;
         match r {
             Ok(st) => break st.id,
             Err(e) if e.code == ErrorCode::ArmLeased && tries < 100 => {
@@ -48,13 +38,7 @@ async fn run(api: &LocalSkills, feedback: ExecuteFeedback) -> Value {
             Err(e) => panic!("{e:?}"),
         }
     };
-    let done = loop {
-        let st = within(api.execution(&id)).await.unwrap();
-        if st.state.is_final() {
-            break st;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    };
+    let done = ended(api, &id, Duration::from_millis(20)).await;
     assert_eq!(done.state, ExecutionState::Succeeded, "{}", done.message);
     serde_json::from_str(done.report_json.as_deref().unwrap()).unwrap()
 }

@@ -11,9 +11,7 @@ mod cell;
 mod common;
 
 use dqdmp_arm::DualArmConfig;
-use dqdmp_msgs::{
-    ArmState, ExecuteRequest, ExecutionState, SkillsError, Start, Tau, decode, encode, encoding,
-};
+use dqdmp_msgs::{ArmState, ExecutionState, SkillsError, decode, encode, encoding};
 use dqdmp_runtime::{CommonArgs, Health, Node};
 use dqdmp_skills::arms::ArmLink;
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
@@ -23,7 +21,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 use zenoh::Wait;
 
-use cell::{Cell, within};
+use cell::{Cell, execute_request, within};
 
 fn rss_kib() -> u64 {
     std::fs::read_to_string("/proc/self/status")
@@ -83,19 +81,10 @@ async fn forged_states_and_made_up_arms_neither_grow_memory_nor_fail_an_executio
         ..SkillsConfig::default()
     });
     common::learn_foam(&api, &left.pose, &right.pose, 2.0).await;
-    let id = within(api.execute(
-        "foam",
-        ExecuteRequest {
-            version: None,
-            tau: Tau::Default,
-            start: Start::Current,
-            goals: vec![],
-            feedback: Default::default(),
-        },
-    ))
-    .await
-    .unwrap()
-    .id;
+    let id = within(api.execute("foam", execute_request(Default::default())))
+        .await
+        .unwrap()
+        .id;
     // While it runs: forged states that would each end the execution if believed (a latched
     // error, another owner, the execution's own label with its stream stopped or far ahead).
     let stop = Arc::new(AtomicBool::new(false));

@@ -6,9 +6,11 @@
 
 use dqdmp_arm::{ArmServiceConfig, DualArmConfig};
 use dqdmp_dq::Udq;
+use dqdmp_msgs::{ExecuteFeedback, ExecuteRequest, ExecutionStatus, Start, Tau};
 use dqdmp_runtime::{CommonArgs, Node};
 use dqdmp_skills::arms::{ArmLink, ZenohArms};
 use dqdmp_skills::{LocalSkills, Skills, SkillsConfig};
+use dqdmp_skills_api::api::SkillsApi;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -73,5 +75,27 @@ impl Cell {
         self.node.shutdown.cancel();
         within(self.arm_service).await.unwrap().unwrap();
         within(self.node.close()).await.unwrap();
+    }
+}
+
+/// Executing the learned skill at its own τ from where the arms stand, with `feedback`.
+pub fn execute_request(feedback: ExecuteFeedback) -> ExecuteRequest {
+    ExecuteRequest {
+        version: None,
+        tau: Tau::Default,
+        start: Start::Current,
+        goals: vec![],
+        feedback,
+    }
+}
+
+/// Polls execution `id` every `every` until it has ended.
+pub async fn ended(api: &LocalSkills, id: &str, every: Duration) -> ExecutionStatus {
+    loop {
+        let st = within(api.execution(id)).await.unwrap();
+        if st.state.is_final() {
+            return st;
+        }
+        tokio::time::sleep(every).await;
     }
 }

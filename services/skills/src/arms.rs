@@ -107,6 +107,14 @@ pub enum ArmLinkError {
     Health(String),
 }
 
+impl ArmLinkError {
+    /// A [`ArmLink::brake`] the arm refused because its stream had already run the sequence
+    /// (the error reply's code `too_late`): a later sequence may still be braked from.
+    pub fn is_too_late(&self) -> bool {
+        matches!(self, Self::Refused { op: ArmControlOp::Brake, message, .. } if message.starts_with("too_late"))
+    }
+}
+
 fn zerr(e: impl std::fmt::Display) -> ArmLinkError {
     ArmLinkError::Zenoh(e.to_string())
 }

@@ -240,6 +240,27 @@ pub(crate) fn plan_input(link: &SimArms, skill: &Skill) -> Result<PlanInput, Exp
     })
 }
 
+/// An open-loop execution `id` of the foam skill (version 1) from the arms' current poses.
+pub(crate) fn foam_job(
+    id: &str,
+    plan: crate::plan::Plan,
+    demo: &[Vec<Sample>],
+    stop: crate::stop::StopMode,
+) -> Job {
+    Job {
+        id: id.to_owned(),
+        skill: "foam".into(),
+        version: 1,
+        start: "current".into(),
+        arms: ARMS.iter().map(|a| (*a).to_owned()).collect(),
+        plan,
+        demo: demo.to_vec(),
+        closed: None,
+        trace: false,
+        stop,
+    }
+}
+
 /// Runs one execution on fresh simulated arms.
 fn run_one(
     cfg: &DisturbanceConfig,
@@ -295,18 +316,9 @@ fn run_one(
         link.disturb("left", d, ap + ticks(from), ticks(len))?;
     }
     let id = format!("{}-{}-{}", method, disturbance.as_str(), terms.as_str());
-    let job = Job {
-        id: id.clone(),
-        skill: "foam".into(),
-        version: 1,
-        start: "current".into(),
-        arms: ARMS.iter().map(|a| (*a).to_owned()).collect(),
-        plan,
-        demo: demo.to_vec(),
-        closed,
-        trace: true,
-        stop: crate::stop::StopMode::Path,
-    };
+    let mut job = foam_job(&id, plan, demo, crate::stop::StopMode::Path);
+    job.closed = closed;
+    job.trace = true;
     let handle = ExecHandle::new(&id, "foam", 1);
     let dyn_link: Arc<dyn ArmLink> = link.clone();
     let report = exec::run(job, dyn_link, handle.clone(), &|_| {});

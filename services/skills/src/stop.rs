@@ -98,7 +98,7 @@ pub(crate) struct StopInput<'a> {
     pub paths: Vec<Box<dyn Fn(u64) -> Option<Udq> + 'a>>,
     /// Per arm, the commands it took (`0..accepted`).
     pub accepted: Vec<u64>,
-    /// Per arm, the newest state of ours seen, and its newest executed sequence.
+    /// Per arm, the newest state of ours seen.
     pub last: Vec<Option<ArmState>>,
     /// Per arm, the newest executed sequence.
     pub position: Vec<Option<u64>>,
@@ -232,7 +232,7 @@ fn path_stop(input: &StopInput<'_>, link: &dyn ArmLink, newest: u64) -> Result<S
                     messages[a] = m;
                     dropped[a] = Some(dropped[a].map_or(from, |d| d.min(from)));
                 }
-                Err(e) if e.to_string().contains("too_late") && tries < 4 => {
+                Err(e) if e.is_too_late() && tries < 4 => {
                     tracing::info!(id = %input.id, arm = %arm, from, error = %e, "brake too late; further on");
                     from += margin.max(10) * 2;
                     ticks = common_ticks(input, link, from)?;

@@ -7,8 +7,10 @@
 //! row is the execution's own [`StopReport`].
 
 use crate::arms::{ArmLink, ArmLinkError, ArmModel, SimArms};
-use crate::exec::{self, ExecHandle, Job};
-use crate::experiment::{ARMS, DisturbanceConfig, ExperimentError, fresh_arms, learn, plan_input};
+use crate::exec::{self, ExecHandle};
+use crate::experiment::{
+    DisturbanceConfig, ExperimentError, foam_job, fresh_arms, learn, plan_input,
+};
 use crate::stop::{StopMode, StopReport};
 use dqdmp_dmp::skill::Method;
 use dqdmp_dq::Udq;
@@ -144,18 +146,7 @@ pub fn run(
             handle: handle.clone(),
             done: AtomicBool::new(false),
         });
-        let job = Job {
-            id: id.clone(),
-            skill: "foam".into(),
-            version: 1,
-            start: "current".into(),
-            arms: ARMS.iter().map(|a| (*a).to_owned()).collect(),
-            plan,
-            demo: demo.to_vec(),
-            closed: None,
-            trace: false,
-            stop: mode,
-        };
+        let job = foam_job(&id, plan, &demo, mode);
         let dyn_link: Arc<dyn ArmLink> = link;
         let report = exec::run(job, dyn_link, handle, &|_| {});
         let stop = report
