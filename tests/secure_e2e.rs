@@ -1,14 +1,17 @@
 //! End to end: the secure layout of `deploy/secure/`. `make-certs.sh` writes a CA, one
 //! certificate per role and the Zenoh files into a temporary directory; `dqdmp router` runs
-//! from `router.json5` (TLS only, mutual TLS, access control) and `dqdmp arm` (robot),
+//! from `router.json5` (QUIC only, mutual TLS 1.3, access control) and `dqdmp arm` (robot),
 //! `dqdmp mocap` (mocap), `dqdmp skills` and `dqdmp gateway` (server) each from their role's
 //! file. Sessions opened here with a role's file (`zenoh::Config::from_file`) check that
 //! every role does its job, that a viewer reaches nothing it may not (the arm's counters show
 //! nothing arrived; its queries get no reply), and that a client without a certificate of the
 //! CA cannot connect at all. A second router with the optional anonymous plain-TCP listener
 //! gives a client without a certificate the viewer's read-only rights and nothing more.
+//! The main job runs over it: a two-arm skill uploaded, learned and executed over HTTP several
+//! times in a row, then teleoperation mocap → filter → arm.
 
-#![allow(clippy::unwrap_used)]
+// The serialising guard is held across awaits on purpose: one test's system at a time.
+#![allow(clippy::unwrap_used, clippy::await_holding_lock)]
 
 use dqdmp_msgs::{
     ArmCommand, ArmControlReply, ArmFile, ArmState, CreateDemonstration, DemonstrationInfo,
@@ -22,6 +25,14 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 const LONG: Duration = Duration::from_secs(60);
+/// One system at a time: each test starts an arm service with its 1 kHz loop, and the main
+/// job's executions need the machine's two cores for their streams.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 /// How long a query that the router drops is given to (not) answer.
 const DENIED_WAIT: Duration = Duration::from_millis(1500);
 
@@ -101,6 +112,46 @@ fn wait_listening(port: u16) {
         assert!(t0.elapsed() < LONG, "the router did not listen on {port}");
         std::thread::sleep(Duration::from_millis(50));
     }
+}
+
+/// Waits until the router's QUIC socket is bound (UDP: nothing to connect to, but the port is
+/// then taken).
+fn wait_listening_quic(port: u16) {
+    let t0 = Instant::now();
+    while std::net::UdpSocket::bind(("127.0.0.1", port)).is_ok() {
+        assert!(
+            t0.elapsed() < LONG,
+            "the router did not listen on {port}/udp"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The server role's services with its file: skills (its data under `dir`) and the gateway on
+/// a free loopback port; `suffix` names their instances (`skills1`, ...) when not empty.
+fn server_role(dir: &Path, file: &str, suffix: &str) -> (Proc, Proc, SocketAddr) {
+    let data = dir.join("data");
+    let http: SocketAddr = format!("127.0.0.1:{}", free_port()).parse().unwrap();
+    let instance = |name: &str| {
+        if suffix.is_empty() {
+            Vec::new()
+        } else {
+            vec!["--instance".to_owned(), format!("{name}{suffix}")]
+        }
+    };
+    let args = |name: &str, extra: [&str; 2]| {
+        let mut v: Vec<String> = vec![name.into(), "--zenoh-config".into(), file.into()];
+        v.extend(instance(name));
+        v.extend(extra.iter().map(|s| (*s).to_owned()));
+        v
+    };
+    let run = |name: &str, extra: [&str; 2]| {
+        let v = args(name, extra);
+        spawn(dir, name, &v.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let skills = run("skills", ["--data-dir", data.to_str().unwrap()]);
+    let gateway = run("gateway", ["--http-addr", &http.to_string()]);
+    (skills, gateway, http)
 }
 
 fn role_config(dir: &Path, role: &str) -> zenoh::Config {
@@ -267,11 +318,12 @@ async fn secure_layout_roles_do_their_jobs_and_nothing_else() {
         println!("skipped secure_layout_roles_do_their_jobs_and_nothing_else: openssl not found");
         return;
     }
+    let _one = serial();
     let mut tmp = tempfile::tempdir().unwrap();
     tmp.disable_cleanup(std::env::var_os("DQDMP_SECURE_KEEP").is_some());
     let dir = tmp.path().join("certs");
     let port = free_port();
-    let listen = format!("tls/127.0.0.1:{port}");
+    let listen = format!("quic/127.0.0.1:{port}");
     make_certs(&dir, &["--listen", &listen]);
     let z = |role: &str| dir.join(format!("{role}.json5")).display().to_string();
 
@@ -280,7 +332,7 @@ async fn secure_layout_roles_do_their_jobs_and_nothing_else() {
         "router",
         &["router", "--zenoh-config", &z("router")],
     );
-    wait_listening(port);
+    wait_listening_quic(port);
     let _arm = spawn(
         tmp.path(),
         "arm",
@@ -297,34 +349,7 @@ async fn secure_layout_roles_do_their_jobs_and_nothing_else() {
             "mocap1",
         ],
     );
-    let data = tmp.path().join("data");
-    let _skills = spawn(
-        tmp.path(),
-        "skills",
-        &[
-            "skills",
-            "--zenoh-config",
-            &z("server"),
-            "--instance",
-            "skills1",
-            "--data-dir",
-            data.to_str().unwrap(),
-        ],
-    );
-    let http: SocketAddr = format!("127.0.0.1:{}", free_port()).parse().unwrap();
-    let _gateway = spawn(
-        tmp.path(),
-        "gateway",
-        &[
-            "gateway",
-            "--zenoh-config",
-            &z("server"),
-            "--instance",
-            "gateway1",
-            "--http-addr",
-            &http.to_string(),
-        ],
-    );
+    let (_skills, _gateway, http) = server_role(tmp.path(), &z("server"), "1");
 
     let server = open(role_config(&dir, "server")).await.unwrap();
     let viewer = open(role_config(&dir, "viewer")).await.unwrap();
@@ -536,8 +561,8 @@ async fn secure_layout_roles_do_their_jobs_and_nothing_else() {
     // ... and the viewer may not even listen to commands.
     assert!(snoop.try_recv().unwrap().is_none());
 
-    // No certificate of this CA, no connection: TLS without a client certificate, plain TCP
-    // to the TLS port, and a certificate of another CA.
+    // No certificate of this CA, no connection: QUIC without a client certificate, plain TCP
+    // to the QUIC port, and a certificate of another CA.
     let mut no_cert = role_config(&dir, "viewer");
     no_cert
         .insert_json5("transport/link/tls/enable_mtls", "false")
@@ -550,7 +575,7 @@ async fn secure_layout_roles_do_their_jobs_and_nothing_else() {
         .unwrap();
     assert!(
         open(no_cert).await.is_err(),
-        "TLS without a client certificate"
+        "QUIC without a client certificate"
     );
     let mut plain = zenoh::Config::default();
     plain.insert_json5("mode", r#""client""#).unwrap();
@@ -594,14 +619,15 @@ async fn anonymous_tcp_clients_get_the_viewers_rights_only() {
         println!("skipped anonymous_tcp_clients_get_the_viewers_rights_only: openssl not found");
         return;
     }
+    let _one = serial();
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("certs");
-    let (tls, tcp) = (free_port(), free_port());
+    let (quic, tcp) = (free_port(), free_port());
     make_certs(
         &dir,
         &[
             "--listen",
-            &format!("tls/127.0.0.1:{tls}"),
+            &format!("quic/127.0.0.1:{quic}"),
             "--anonymous",
             &format!("tcp/127.0.0.1:{tcp}"),
         ],
@@ -612,7 +638,7 @@ async fn anonymous_tcp_clients_get_the_viewers_rights_only() {
         "router",
         &["router", "--zenoh-config", router_cfg.to_str().unwrap()],
     );
-    wait_listening(tls);
+    wait_listening_quic(quic);
     wait_listening(tcp);
     let mocap = open(role_config(&dir, "mocap")).await.unwrap();
     let robot = open(role_config(&dir, "robot")).await.unwrap();
@@ -692,25 +718,14 @@ async fn anonymous_tcp_clients_get_the_viewers_rights_only() {
 /// queries (its lease), which another robot-role session serves.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn teleop_resume_is_for_the_server_role_not_the_viewer() {
-    if openssl_missing() {
-        println!("skipped teleop_resume_is_for_the_server_role_not_the_viewer: openssl not found");
+    let Some(net) = Secure::start("teleop_resume_is_for_the_server_role_not_the_viewer") else {
         return;
-    }
-    let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path().join("certs");
-    let port = free_port();
-    make_certs(&dir, &["--listen", &format!("tls/127.0.0.1:{port}")]);
-    let router_cfg = dir.join("router.json5");
-    let _router = spawn(
-        tmp.path(),
-        "router",
-        &["router", "--zenoh-config", router_cfg.to_str().unwrap()],
-    );
-    wait_listening(port);
-    let filter = open(role_config(&dir, "robot")).await.unwrap();
-    let arm = open(role_config(&dir, "robot")).await.unwrap();
-    let server = open(role_config(&dir, "server")).await.unwrap();
-    let viewer = open(role_config(&dir, "viewer")).await.unwrap();
+    };
+    let dir = &net.dir;
+    let filter = open(role_config(dir, "robot")).await.unwrap();
+    let arm = open(role_config(dir, "robot")).await.unwrap();
+    let server = open(role_config(dir, "server")).await.unwrap();
+    let viewer = open(role_config(dir, "viewer")).await.unwrap();
     let resume_key = dqdmp_msgs::Keys::default().teleop_resume("left").unwrap();
     let lease_key = dqdmp_msgs::Keys::default()
         .arm_control("left", dqdmp_msgs::ArmControlOp::Lease)
@@ -761,5 +776,289 @@ async fn teleop_resume_is_for_the_server_role_not_the_viewer() {
     );
     for s in [viewer, server, arm, filter] {
         s.close().await.unwrap();
+    }
+}
+
+/// The secure layout on loopback (QUIC on a free port) with its router running, one at a time.
+struct Secure {
+    _one: std::sync::MutexGuard<'static, ()>,
+    tmp: tempfile::TempDir,
+    dir: PathBuf,
+    _router: Proc,
+}
+
+impl Secure {
+    /// `None` (after one line saying so) where openssl is missing.
+    fn start(test: &str) -> Option<Self> {
+        if openssl_missing() {
+            println!("skipped {test}: openssl not found");
+            return None;
+        }
+        let one = serial();
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("certs");
+        let port = free_port();
+        make_certs(&dir, &["--listen", &format!("quic/127.0.0.1:{port}")]);
+        let cfg = dir.join("router.json5");
+        let router = spawn(
+            tmp.path(),
+            "router",
+            &["router", "--zenoh-config", cfg.to_str().unwrap()],
+        );
+        wait_listening_quic(port);
+        Some(Self {
+            _one: one,
+            tmp,
+            dir,
+            _router: router,
+        })
+    }
+
+    /// The path of a role's file.
+    fn file(&self, role: &str) -> String {
+        self.dir.join(format!("{role}.json5")).display().to_string()
+    }
+}
+
+/// A host file of `deploy/hosts/` for a service beside its role's Zenoh file: its sections
+/// without `[session]` (the role file says how to reach the router), with `replace` applied.
+fn host_file(out: &Path, name: &str, replace: &[(&str, &str)]) -> PathBuf {
+    let src = concat!(env!("CARGO_MANIFEST_DIR"), "/../../deploy/hosts/");
+    let text = std::fs::read_to_string(format!("{src}{name}")).unwrap();
+    let mut kept = String::new();
+    let mut in_session = false;
+    for l in text.lines() {
+        if l.starts_with('[') {
+            in_session = l.trim() == "[session]";
+        }
+        if !in_session {
+            kept.push_str(l);
+            kept.push('\n');
+        }
+    }
+    for (from, to) in replace {
+        let line = kept
+            .lines()
+            .find(|l| l.starts_with(from))
+            .map(str::to_owned)
+            .unwrap_or_else(|| (*from).to_owned());
+        kept = kept.replace(&line, to);
+    }
+    let path = out.join(name);
+    std::fs::write(&path, kept).unwrap();
+    path
+}
+
+/// Polls `f` every 200 ms until it gives a value, failing after [`LONG`].
+fn poll<R>(what: &str, mut f: impl FnMut() -> Option<R>) -> R {
+    let t0 = Instant::now();
+    loop {
+        if let Some(r) = f() {
+            return r;
+        }
+        assert!(t0.elapsed() < LONG, "{what}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+/// The arms as the gateway shows them, once both have a state.
+fn arms_of(http: &dqdmp_testkit::Http) -> serde_json::Value {
+    poll("the arms through the gateway", || {
+        let (s, v) = http.get("/v1/arms").ok()?;
+        let both = v["arms"]
+            .as_array()
+            .is_some_and(|a| a.len() == 2 && a.iter().all(|x| !x["state"].is_null()));
+        (s == 200 && both).then_some(v)
+    })
+}
+
+fn arm_field<'a>(arms: &'a serde_json::Value, arm: &str) -> &'a serde_json::Value {
+    arms["arms"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|a| a["arm"] == arm)
+        .map(|a| &a["state"])
+        .unwrap()
+}
+
+/// The main job over the secure layout on one host: every service from its role's file
+/// through the QUIC router, a two-arm skill uploaded, learned and executed over HTTP three
+/// times in a row, each to `succeeded` with its commands delivered; then teleoperation
+/// mocap → filter → arm.
+#[test]
+fn secure_layout_runs_skills_and_teleoperation() {
+    let Some(net) = Secure::start("secure_layout_runs_skills_and_teleoperation") else {
+        return;
+    };
+    let (tmp, z) = (&net.tmp, |role: &str| net.file(role));
+    let robot = host_file(tmp.path(), "robot.toml", &[]);
+    let tracker = host_file(
+        tmp.path(),
+        "tracker.toml",
+        &[
+            (
+                "source = ",
+                r#"source = { kind = "synthetic", motion = "scissors" }"#,
+            ),
+            (r#"[mocap.bodies."Right Wrist"]"#, "[mocap.bodies.right]"),
+            (r#"[mocap.bodies."Left Wrist"]"#, "[mocap.bodies.left]"),
+        ],
+    );
+    let robot = robot.to_str().unwrap();
+    let _arm = spawn(tmp.path(), "arm", &["arm", "--zenoh-config", &z("robot")]);
+    let filter = spawn(
+        tmp.path(),
+        "filter",
+        &["filter", "--zenoh-config", &z("robot"), "--config", robot],
+    );
+    let _mocap = spawn(
+        tmp.path(),
+        "mocap",
+        &[
+            "mocap",
+            "--zenoh-config",
+            &z("mocap"),
+            "--config",
+            tracker.to_str().unwrap(),
+        ],
+    );
+    let (_skills, _gateway, addr) = server_role(tmp.path(), &z("server"), "");
+    let http = dqdmp_testkit::Http::new(addr);
+    poll("every service in the gateway's health", || {
+        let (s, v) = http.get("/v1/health").ok()?;
+        let seen: Vec<&str> = v["services"]
+            .as_array()?
+            .iter()
+            .filter_map(|x| x["service"].as_str())
+            .collect();
+        let all = ["mocap", "arm", "filter", "skills", "gateway"]
+            .iter()
+            .all(|w| seen.contains(w));
+        (s == 200 && all).then_some(())
+    });
+
+    // A bimanual foam demonstration between the arms' TCPs, learned coupled.
+    let arms = arms_of(&http);
+    let at = |arm: &str| {
+        let t: Vec<f64> =
+            serde_json::from_value(arm_field(&arms, arm)["pose"]["translation"].clone()).unwrap();
+        dqdmp_dq::nalgebra::Vector3::new(t[0], t[1], t[2])
+    };
+    let (l, r) = (at("left"), at("right"));
+    let foam = dqdmp_skills::synthetic::Foam {
+        centre: 0.5 * (l + r),
+        width: (l - r).norm(),
+        duration: 3.0,
+        ..Default::default()
+    };
+    let (left, right) = foam.sample(100.0, 0.0, 0.0, 1);
+    let csv = |s: &[dqdmp_dmp::io::Sample]| {
+        let mut buf = Vec::new();
+        dqdmp_dmp::io::write_csv(&mut buf, s).unwrap();
+        String::from_utf8(buf).unwrap()
+    };
+    let body = serde_json::json!({"name": "foam", "arms": {
+        "left": {"format": "csv", "data": csv(&left)},
+        "right": {"format": "csv", "data": csv(&right)}}});
+    let (s, d) = http.post("/v1/demonstrations", &body).unwrap();
+    assert_eq!(s, 201, "{d}");
+    let (s, k) = http
+        .post(
+            "/v1/skills",
+            &serde_json::json!({"name": "foam", "demonstration": d["id"], "method": "coupled", "basis": 40}),
+        )
+        .unwrap();
+    assert_eq!(s, 201, "{k}");
+
+    for run in 1..=3 {
+        let (s, e) = http
+            .post(
+                "/v1/skills/foam/executions",
+                &serde_json::json!({"tau": "auto", "start": "current"}),
+            )
+            .unwrap();
+        assert_eq!(s, 202, "execution {run}: {e}");
+        let id = e["id"].as_str().unwrap().to_owned();
+        let done = poll(&format!("execution {run} ({id}) to finish"), || {
+            let (_, v) = http.get(&format!("/v1/executions/{id}")).ok()?;
+            let st = v["state"].as_str()?;
+            (st != "pending" && st != "running").then_some(v)
+        });
+        assert_eq!(done["state"], "succeeded", "execution {run}: {done}");
+        let report = &done["report"];
+        let n = report["commands"].as_u64().unwrap();
+        let mut figures = Vec::new();
+        for arm in ["left", "right"] {
+            let stream = &report["arms"][arm]["stream"];
+            let count = |k: &str| stream[k].as_u64().unwrap();
+            assert!(report["arms"][arm]["error"].is_null(), "{report}");
+            // Every planned command reached the arm in time (the arm bridges at most a few).
+            assert!(20 * count("received") >= 19 * n, "{arm}: {stream}");
+            figures.push(format!(
+                "{arm}: {} of {n} received, {} late, {} bridged, min margin {:.1} ms",
+                count("received"),
+                count("late"),
+                count("bridged_ticks"),
+                stream["min_margin_ms"].as_f64().unwrap_or(f64::NAN)
+            ));
+        }
+        println!(
+            "secure layout, execution {run} succeeded; {}",
+            figures.join("; ")
+        );
+        // The next starts where this one ended, once both arms rest.
+        poll("the arms to rest", || {
+            let arms = arms_of(&http);
+            let rest = ["left", "right"].iter().all(|a| {
+                let st = arm_field(&arms, a);
+                st["status"] == "idle" && st["owner"].is_null()
+            });
+            rest.then_some(())
+        });
+    }
+
+    // Teleoperation: a filter that takes both leases and streams the tracker's motion.
+    drop(filter);
+    let _teleop = spawn(
+        tmp.path(),
+        "filter-teleop",
+        &[
+            "filter",
+            "--zenoh-config",
+            &z("robot"),
+            "--config",
+            robot,
+            "--teleop",
+        ],
+    );
+    let received = |arms: &serde_json::Value, arm: &str| {
+        arm_field(arms, arm)["stream"]["received"]
+            .as_u64()
+            .unwrap_or(0)
+    };
+    let start = poll("teleoperation to take both leases", || {
+        let arms = arms_of(&http);
+        let leased = ["left", "right"].iter().all(|a| {
+            arm_field(&arms, a)["owner"]
+                .as_str()
+                .is_some_and(|o| o.starts_with("teleop/"))
+        });
+        leased.then_some(arms)
+    });
+    std::thread::sleep(Duration::from_secs(3));
+    let end = arms_of(&http);
+    for arm in ["left", "right"] {
+        let st = arm_field(&end, arm);
+        assert!(st["error"].is_null(), "{arm} under teleoperation: {st}");
+        let grew = received(&end, arm).saturating_sub(received(&start, arm));
+        assert!(
+            grew > 100,
+            "{arm}: {grew} teleoperation commands in 3 s: {st}"
+        );
+        println!(
+            "secure layout, teleoperation {arm}: {grew} commands accepted in 3 s, status {}",
+            st["status"]
+        );
     }
 }

@@ -15,10 +15,14 @@
 //! namespace, see [`netns_probe`]) records every arm state the arm publishes, straight from
 //! the arm's own listener so the router's death does not blind it.
 //!
-//! Needs root (namespaces); where `ip netns add` is not permitted every test here prints one
-//! line saying so and passes. `three_hosts_secure_layout` runs the skill and teleoperation
-//! part over the TLS + access control files of `deploy/secure/make-certs.sh` (`Layout::Secure`:
-//! the one parameter that switches the hosts' Zenoh flags to their roles' files).
+//! Every scenario runs over the secure layout of `deploy/secure/make-certs.sh` (QUIC with
+//! client certificates and access control by role; `Layout::Secure`: the one parameter that
+//! switches the hosts' Zenoh flags to their roles' files). Plain TCP keeps one run of the
+//! skill and the router kill beside it, where the probe also reads the arm at its own
+//! listener while the router is down.
+//!
+//! Needs root (namespaces) and openssl (the certificates); where either is missing every test
+//! here prints one line saying so and passes.
 
 #![allow(clippy::unwrap_used)]
 
@@ -43,7 +47,7 @@ const PREFIX: &str = "dqdmp-h";
 enum Layout {
     /// Plain TCP endpoints, no authentication.
     Plain,
-    /// `deploy/secure/`: mutual TLS and access control by certificate.
+    /// `deploy/secure/`: QUIC with mutual TLS 1.3 and access control by certificate.
     Secure,
 }
 
@@ -93,6 +97,15 @@ impl Drop for Net {
 impl Net {
     /// Makes the bridge and the three hosts, or `Ok(None)` where namespaces are not permitted.
     fn create(test: &str, layout: Layout) -> Result<Option<Net>, String> {
+        if layout == Layout::Secure
+            && !Command::new("openssl")
+                .arg("version")
+                .output()
+                .is_ok_and(|o| o.status.success())
+        {
+            println!("skipped {test}: openssl not found (make-certs.sh needs it)");
+            return Ok(None);
+        }
         // Namespaces of earlier runs that were killed (no Drop ran): their pid is gone.
         if let Ok(list) = ip(&["netns", "list"]) {
             for name in list.lines().filter_map(|l| l.split_whitespace().next()) {
@@ -147,13 +160,13 @@ impl Net {
                 env!("CARGO_MANIFEST_DIR"),
                 "/../../deploy/secure/make-certs.sh"
             );
-            let ep = format!("tls/{}:{ROUTER_PORT}", addr("server"));
-            run(Command::new("bash").arg(script).arg(net.certs()).args([
-                "--listen",
-                &ep,
-                "--connect",
-                &ep,
-            ]))?;
+            // As an operator would: on the router's host, which checks that it has the
+            // address the router is to listen on.
+            let ep = format!("quic/{}:{ROUTER_PORT}", addr("server"));
+            run(Command::new("ip")
+                .args(["netns", "exec", &net.ns("server"), "bash", script])
+                .arg(net.certs())
+                .args(["--listen", &ep, "--connect", &ep]))?;
         }
         Ok(Some(net))
     }
@@ -184,7 +197,7 @@ impl Net {
                 let file = self.certs().join(format!("{role}.json5"));
                 let mut v = vec!["--zenoh-config".into(), file.display().to_string()];
                 if role != "router" {
-                    v.extend(["--connect".into(), format!("tls/{router}")]);
+                    v.extend(["--connect".into(), format!("quic/{router}")]);
                 }
                 v
             }
@@ -515,21 +528,28 @@ fn tracker_config(net: &Net) -> PathBuf {
 }
 
 /// Starts the system on the three hosts with the files of `deploy/hosts/` (in the secure
-/// layout, the role's Zenoh file and its `tls/` endpoint override their `[session]`).
+/// layout, the role's Zenoh file and its `quic/` endpoint override their `[session]`).
 fn start(net: &Net) -> System {
     let mut router_args = vec!["router".to_owned()];
     router_args.extend(net.zenoh_args("router"));
     let router = net.spawn("server", "router", &router_args);
     let t0 = Instant::now();
-    // Services that find no router at start give up on it; wait until it listens.
-    while Command::new("ip")
-        .args(["netns", "exec", &net.ns("server"), "bash", "-c"])
-        .arg(format!("exec 3<>/dev/tcp/{}/{ROUTER_PORT}", addr("server")))
-        .stderr(Stdio::null())
-        .status()
-        .map(|s| !s.success())
-        .unwrap_or(true)
-    {
+    // Services that find no router at start give up on it; wait until it listens (a TCP
+    // connection for plain TCP; QUIC is UDP, so its bound socket).
+    let listening = || match net.layout {
+        Layout::Plain => Command::new("ip")
+            .args(["netns", "exec", &net.ns("server"), "bash", "-c"])
+            .arg(format!("exec 3<>/dev/tcp/{}/{ROUTER_PORT}", addr("server")))
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success()),
+        Layout::Secure => Command::new("ip")
+            .args(["netns", "exec", &net.ns("server"), "ss", "-Hlun"])
+            .arg(format!("sport = :{ROUTER_PORT}"))
+            .output()
+            .is_ok_and(|o| o.status.success() && !o.stdout.is_empty()),
+    };
+    while !listening() {
         assert!(t0.elapsed() < LONG, "router did not listen");
         std::thread::sleep(Duration::from_millis(100));
     }
@@ -745,35 +765,29 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 #[test]
 fn three_hosts_bimanual_skill_over_http_and_teleoperation() {
     let _one = serial();
-    if let Some(net) = Net::create("plain", Layout::Plain).unwrap() {
+    if let Some(net) = Net::create("secure", Layout::Secure).unwrap() {
         skill_and_teleoperation(&net);
     }
 }
 
-/// The same over the secure layout (`make-certs.sh` needs openssl). Opt-in: in the one run
-/// here the first execution latched `cartesian_motion_generator_joint_acceleration_discontinuity`
-/// on its first commands over TLS (over plain TCP it succeeds), not yet understood.
+/// Plain TCP beside the secure layout: the skill, then the router's kill, with the probe at
+/// the arm's own listener showing how the arms came to rest while the router was down.
 #[test]
-fn three_hosts_secure_layout() {
-    if std::env::var_os("DQDMP_THREE_HOSTS_SECURE").is_none() {
-        println!(
-            "skipped three_hosts_secure_layout: opt-in (DQDMP_THREE_HOSTS_SECURE=1) until the \
-             commands its first execution loses over TLS are understood"
-        );
-        return;
-    }
-    if !Command::new("openssl")
-        .arg("version")
-        .output()
-        .is_ok_and(|o| o.status.success())
-    {
-        println!("skipped three_hosts_secure_layout: openssl not found (make-certs.sh needs it)");
-        return;
-    }
+fn three_hosts_plain_tcp_skill_and_router_kill() {
     let _one = serial();
-    if let Some(net) = Net::create("tls", Layout::Secure).unwrap() {
-        skill_and_teleoperation(&net);
-    }
+    let Some(net) = Net::create("plain", Layout::Plain).unwrap() else {
+        return;
+    };
+    let mut sys = start(&net);
+    learn_foam(&net, 6.0);
+    let id = execute(&net).unwrap();
+    let (n, arms) = assert_delivered(&wait_done(&net, &id));
+    println!(
+        "three hosts (Plain): bimanual execution {id} succeeded, {n} commands per arm over the router; \
+         (arm, received, late, bridged ticks): {arms:?}"
+    );
+    arms_rest(&net);
+    router_kill(&net, &mut sys);
 }
 
 /// Waits until both arms rest with no lease (an execution's plan has run out).
@@ -832,7 +846,7 @@ fn arm_errors(net: &Net) -> Vec<Value> {
 #[test]
 fn three_hosts_skills_and_filter_kill() {
     let _one = serial();
-    let Some(net) = Net::create("kill", Layout::Plain).unwrap() else {
+    let Some(net) = Net::create("kill", Layout::Secure).unwrap() else {
         return;
     };
     let mut sys = start(&net);
@@ -968,7 +982,7 @@ enum Acked {
 #[test]
 fn three_hosts_skills_kill_during_a_write_burst() {
     let _one = serial();
-    let Some(net) = Net::create("burst", Layout::Plain).unwrap() else {
+    let Some(net) = Net::create("burst", Layout::Secure).unwrap() else {
         return;
     };
     let mut sys = start(&net);
@@ -1167,66 +1181,83 @@ fn skill_and_teleoperation(net: &Net) {
     }
 }
 
-#[test]
-fn three_hosts_router_kill_and_link_cut() {
-    let _one = serial();
-    // Plain TCP: the probe reads the arm at its own listener while the router is down.
-    let Some(net) = Net::create("fault", Layout::Plain).unwrap() else {
+/// The probe over the layout's own path: at the arm's listener (plain TCP), which outlives
+/// the router, or through the router (secure: the arm has no listener of its own), which a
+/// router kill or a cut link blinds, so then there is nothing to record.
+fn fault_probe(net: &Net, seconds: f64) -> Option<Probe> {
+    (net.layout == Layout::Plain).then(|| net.probe(seconds))
+}
+
+/// How both arms came to rest after a fault at `at_ns`, as the probe saw it.
+fn print_braking(probe: Option<Probe>, at_ns: u64, fault: &str) {
+    let Some(probe) = probe else {
+        println!(
+            "{fault}: no arm states while the router path is down (secure layout: the arm listens nowhere else)"
+        );
         return;
     };
-    let mut sys = start(&net);
-    learn_foam(&net, 6.0);
+    let samples = probe.finish();
+    for arm in ["left", "right"] {
+        let (step, ticks, statuses) = braking(&samples, arm, at_ns);
+        println!(
+            "{fault}, {arm}: at rest {ticks} ticks after it, largest per-tick joint velocity change {step:.5} rad/s; statuses {statuses:?}"
+        );
+    }
+}
 
-    // kill -9 of the router mid-execution, restart after 1 s.
-    let id = execute(&net).unwrap();
-    wait_running(&net, &id, 0.2);
-    let probe = net.probe(4.0);
+/// kill -9 of the router mid-execution, restart after 1 s: the execution fails with a reason,
+/// the next one is accepted and succeeds with no manual step between.
+fn router_kill(net: &Net, sys: &mut System) {
+    let id = execute(net).unwrap();
+    wait_running(net, &id, 0.2);
+    let probe = fault_probe(net, 4.0);
     let killed_ns = unix_ns();
     sys.router.kill9();
     std::thread::sleep(Duration::from_secs(1));
     sys.router.restart();
     let restarted = Instant::now();
-    let (next, reconnect, refused) = accepted_after(&net, restarted);
-    let samples = probe.finish();
-    let old = wait_done(&net, &id);
+    let (next, reconnect, refused) = accepted_after(net, restarted);
+    print_braking(probe, killed_ns, "router kill -9");
+    let old = wait_done(net, &id);
     assert_eq!(old["state"], "failed", "{old}");
     let reason = old["message"].as_str().unwrap_or("");
     assert!(!reason.is_empty(), "{old}");
-    for arm in ["left", "right"] {
-        let (step, ticks, statuses) = braking(&samples, arm, killed_ns);
-        println!(
-            "router kill -9, {arm}: at rest {ticks} ticks after the kill, largest per-tick joint velocity change {step:.5} rad/s; statuses {statuses:?}"
-        );
-    }
     println!(
-        "router kill -9: restart -> next execution accepted {:.0} ms ({refused} refused); the interrupted one failed: {reason}",
+        "router kill -9 ({:?}): restart -> next execution accepted {:.0} ms ({refused} refused); the interrupted one failed: {reason}",
+        net.layout,
         reconnect.as_secs_f64() * 1e3
     );
-    settles(&net, &next, "router kill -9");
+    settles(net, &next, "router kill -9");
+}
+
+#[test]
+fn three_hosts_router_kill_and_link_cut() {
+    let _one = serial();
+    let Some(net) = Net::create("fault", Layout::Secure).unwrap() else {
+        return;
+    };
+    let mut sys = start(&net);
+    learn_foam(&net, 6.0);
+    router_kill(&net, &mut sys);
 
     // The robot host cut off for 2 s mid-execution.
     let id = execute(&net).unwrap();
     wait_running(&net, &id, 0.2);
-    let probe = net.probe(4.0);
+    let probe = fault_probe(&net, 4.0);
     let cut_ns = unix_ns();
     net.link("robot", false);
     std::thread::sleep(Duration::from_secs(2));
     net.link("robot", true);
     let up = Instant::now();
     let (next, reconnect, refused) = accepted_after(&net, up);
-    let samples = probe.finish();
+    print_braking(probe, cut_ns, "robot link down 2 s");
     let old = wait_done(&net, &id);
     assert_eq!(old["state"], "failed", "{old}");
     let reason = old["message"].as_str().unwrap_or("");
     assert!(!reason.is_empty(), "{old}");
-    for arm in ["left", "right"] {
-        let (step, ticks, statuses) = braking(&samples, arm, cut_ns);
-        println!(
-            "robot link down 2 s, {arm}: at rest {ticks} ticks after the cut, largest per-tick joint velocity change {step:.5} rad/s; statuses {statuses:?}"
-        );
-    }
     println!(
-        "robot link down 2 s: link up -> next execution accepted {:.0} ms ({refused} refused); the interrupted one failed: {reason}",
+        "robot link down 2 s ({:?}): link up -> next execution accepted {:.0} ms ({refused} refused); the interrupted one failed: {reason}",
+        net.layout,
         reconnect.as_secs_f64() * 1e3
     );
     settles(&net, &next, "robot link down 2 s");

@@ -2,17 +2,21 @@
 # Makes the secure dqdmp layout in OUTDIR: a development CA, one certificate and key per role
 # (router mocap robot server viewer; the role is the certificate's common name) and, beside
 # them, the native Zenoh configurations router.json5, mocap.json5, robot.json5, server.json5
-# and viewer.json5 with absolute paths filled in. The router listens on TLS only, requires a
-# client certificate signed by the CA (mutual TLS) and enforces Zenoh access control: every
-# message is denied unless the client's role allows it (see deploy/README.md).
+# and viewer.json5 with absolute paths filled in. The router listens on QUIC (TLS 1.3) only,
+# requires a client certificate signed by the CA (mutual TLS) and enforces Zenoh access
+# control: every message is denied unless the client's role allows it (see deploy/README.md).
 #
 # usage: make-certs.sh OUTDIR [options]
-#   --listen tls/HOST:PORT   where the router listens (default tls/127.0.0.1:7447)
-#   --connect tls/HOST:PORT  where the clients connect (default: the listen address, with
-#                            0.0.0.0 or [::] replaced by 127.0.0.1)
+#   --listen quic/HOST:PORT  where the router listens (default quic/127.0.0.1:7447); tls/ is
+#                            accepted too, but Zenoh 1.10's TLS link delays the arm's 1 kHz
+#                            command streams (deploy/README.md): use it for viewers only
+#   --connect quic/HOST:PORT where the clients connect (default: the listen address, with
+#                            0.0.0.0 or [::] replaced by 127.0.0.1); same scheme as --listen
 #   --san DNS:NAME|IP:ADDR   another name clients may use for the router (repeatable); the
 #                            connect host, localhost and 127.0.0.1 are always in the router's
 #                            certificate
+#   --router-elsewhere       the router runs on another machine: do not check that this one
+#                            has the --listen address
 #   --anonymous tcp/HOST:PORT  also a plain-TCP listener on the router whose clients, with no
 #                            certificate, get exactly the viewer's read-only rights (off by
 #                            default)
@@ -29,16 +33,24 @@ die() {
     exit 2
 }
 
-[ $# -ge 1 ] || die "usage: make-certs.sh OUTDIR [--listen tls/HOST:PORT] [--connect tls/HOST:PORT] [--san DNS:NAME|IP:ADDR]... [--anonymous tcp/HOST:PORT] [--namespace ROOT] [--days N]"
+[ $# -ge 1 ] || die "usage: make-certs.sh OUTDIR [--listen quic/HOST:PORT] [--connect quic/HOST:PORT] [--san DNS:NAME|IP:ADDR]... [--router-elsewhere] [--anonymous tcp/HOST:PORT] [--namespace ROOT] [--days N]"
 OUT=$1
 shift
-LISTEN=tls/127.0.0.1:7447
+LISTEN=quic/127.0.0.1:7447
 CONNECT=
 ANON=
 ROOT=dqdmp
 DAYS=365
 EXTRA_SANS=
+LOCAL_ROUTER=1
 while [ $# -gt 0 ]; do
+    case $1 in
+    --router-elsewhere)
+        LOCAL_ROUTER=
+        shift
+        continue
+        ;;
+    esac
     [ $# -ge 2 ] || die "$1 needs a value"
     case $1 in
     --listen) LISTEN=$2 ;;
@@ -53,23 +65,72 @@ while [ $# -gt 0 ]; do
 done
 
 command -v openssl >/dev/null 2>&1 || die "openssl not found (apt-get install openssl)"
-case $LISTEN in tls/*:*) ;; *) die "--listen wants tls/HOST:PORT, got $LISTEN" ;; esac
-case $ANON in "" | tcp/*:*) ;; *) die "--anonymous wants tcp/HOST:PORT, got $ANON" ;; esac
+
+# Endpoint parts: SCHEME/HOST:PORT with HOST a name, an IPv4 address or [IPv6].
+scheme_of() { echo "${1%%/*}"; }
+host_of() {
+    local h=${1#*/}
+    h=${h%:*}
+    h=${h#[}
+    echo "${h%]}"
+}
+port_of() { echo "${1##*:}"; }
+is_ipv4() { echo "$1" | grep -Eq '^([0-9]{1,3}\.){3}[0-9]{1,3}$'; }
+is_ip() { is_ipv4 "$1" || case $1 in *:*) true ;; *) false ;; esac; }
+is_wildcard() { [ "$1" = 0.0.0.0 ] || [ "$1" = :: ]; }
+# Checks one endpoint's syntax; $1 the option, $2 the endpoint, $3 the schemes allowed.
+check_endpoint() {
+    local s h p
+    case $2 in */*:*) ;; *) die "$1 wants SCHEME/HOST:PORT (e.g. quic/198.51.100.13:7447), got '$2'" ;; esac
+    s=$(scheme_of "$2")
+    h=$(host_of "$2")
+    p=$(port_of "$2")
+    echo " $3 " | grep -q " $s " || die "$1: scheme '$s' in '$2' is not one of: $3"
+    case $p in '' | *[!0-9]*) die "$1: port '$p' in '$2' is not a number" ;; esac
+    [ "$p" -ge 1 ] && [ "$p" -le 65535 ] || die "$1: port $p in '$2' is outside 1-65535"
+    [ -n "$h" ] || die "$1: no host in '$2'"
+    if is_ipv4 "$h"; then
+        for o in $(echo "$h" | tr . ' '); do
+            [ "$o" -le 255 ] || die "$1: '$h' in '$2' is not an IPv4 address"
+        done
+    elif ! is_ip "$h"; then
+        echo "$h" | grep -Eq '^[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$' ||
+            die "$1: '$h' in '$2' is neither an IP address nor a host name"
+    fi
+}
+
+check_endpoint --listen "$LISTEN" "quic tls"
+[ -z "$ANON" ] || check_endpoint --anonymous "$ANON" "tcp"
 case $DAYS in '' | *[!0-9]*) die "--days wants a number, got $DAYS" ;; esac
 # The root is one or more '/'-separated names, as dqdmp's --namespace.
 echo "$ROOT" | grep -Eq '^[A-Za-z0-9_.-]{1,64}(/[A-Za-z0-9_.-]{1,64})*$' ||
     die "--namespace wants names of [A-Za-z0-9_.-] separated by '/', got $ROOT"
+SCHEME=$(scheme_of "$LISTEN")
+LHOST=$(host_of "$LISTEN")
 if [ -z "$CONNECT" ]; then
-    CONNECT=$(echo "$LISTEN" | sed -e 's#^tls/0\.0\.0\.0:#tls/127.0.0.1:#' -e 's#^tls/\[::\]:#tls/127.0.0.1:#')
+    if is_wildcard "$LHOST"; then
+        CONNECT="$SCHEME/127.0.0.1:$(port_of "$LISTEN")"
+    else
+        CONNECT=$LISTEN
+    fi
 fi
-case $CONNECT in tls/*:*) ;; *) die "--connect wants tls/HOST:PORT, got $CONNECT" ;; esac
+check_endpoint --connect "$CONNECT" "$SCHEME"
+HOST=$(host_of "$CONNECT")
+is_wildcard "$HOST" && die "--connect: clients cannot connect to the wildcard address $HOST; give the router's address or name"
+[ "$(port_of "$CONNECT")" = "$(port_of "$LISTEN")" ] ||
+    die "--connect port $(port_of "$CONNECT") is not the --listen port $(port_of "$LISTEN")"
+# A router bound to one address is reached only there.
+if is_ip "$LHOST" && ! is_wildcard "$LHOST" && is_ip "$HOST" && [ "$HOST" != "$LHOST" ]; then
+    die "--connect $CONNECT: the router listens on $LHOST only, so clients cannot reach it at $HOST"
+fi
+# The router can only bind an address this machine has (checked where it can be).
+if [ -n "$LOCAL_ROUTER" ] && is_ip "$LHOST" && ! is_wildcard "$LHOST" && command -v ip >/dev/null 2>&1; then
+    ip -o addr show 2>/dev/null | awk '{print $4}' | sed 's#/.*##' | grep -qxF "$LHOST" ||
+        die "--listen $LISTEN: this machine has no address $LHOST, so a router here cannot listen on it (run this on the router host, listen on 0.0.0.0, or add --router-elsewhere)"
+fi
 
 # The router certificate names every host a client may connect to (clients check it).
-HOST=${CONNECT#tls/}
-HOST=${HOST%:*}
-HOST=${HOST#[}
-HOST=${HOST%]}
-if echo "$HOST" | grep -Eq '^[0-9.]+$|:'; then
+if is_ip "$HOST"; then
     SANS="IP:$HOST"
 else
     SANS="DNS:$HOST"
@@ -115,6 +176,10 @@ issue() { # role, extended key usage, subjectAltName (may be empty)
 }
 
 issue router serverAuth,clientAuth "$SANS"
+# Clients verify the router's name: its certificate must name the host they connect to.
+if is_ip "$HOST"; then check="-checkip"; else check="-checkhost"; fi
+openssl x509 -in router.pem -noout "$check" "$HOST" 2>/dev/null | grep -q "does match" ||
+    die "the router certificate does not name the --connect host $HOST (--san $SANS)"
 for role in mocap robot server viewer; do
     issue "$role" clientAuth ""
 done
@@ -236,7 +301,7 @@ cat >router.json5 <<EOF
 // The dqdmp router of the secure layout (written by deploy/secure/make-certs.sh).
 // Zenoh's own configuration schema: \`dqdmp router --zenoh-config $OUT/router.json5\`,
 // or an existing zenohd 1.10: \`zenohd -c $OUT/router.json5\`.
-// TLS only, client certificates signed by the CA required (mutual TLS), and access control:
+// $SCHEME only (TLS 1.3), client certificates signed by the CA required (mutual TLS), and access control:
 // every message is denied unless the sender's certificate common name (its role) allows it.
 $ANON_NOTE
 {
@@ -246,6 +311,11 @@ $ANON_NOTE
   scouting: { multicast: { enabled: false } },
   transport: {
     link: {
+      // A peer that dies over QUIC sends nothing (no TCP reset), so the other side learns it
+      // only when the lease it announced runs out: 3 s instead of Zenoh's 10 s, so a
+      // restarted router is back in use seconds sooner (a keep-alive every 750 ms).
+      tx: { lease: 3000, keep_alive: 4 },
+      // Zenoh's QUIC and TLS links both read their certificates from this section.
       tls: {
         root_ca_certificate: "$OUT/ca.pem",
         listen_certificate: "$OUT/router.pem",
@@ -297,11 +367,22 @@ for role in mocap robot server viewer; do
 // (Python: zenoh.Config.from_file) works with it too.
 {
   mode: "client",
-  connect: { endpoints: ["$CONNECT"] },
+  // Retry often: over QUIC a router that is down does not refuse the connection (UDP), so
+  // each attempt waits for its timeout, and Zenoh's default back-off (up to 4 s between
+  // attempts) would add seconds to every router restart.
+  connect: {
+    endpoints: ["$CONNECT"],
+    retry: { period_init_ms: 250, period_max_ms: 1000, period_increase_factor: 2 },
+  },
   listen: { endpoints: [] },
   scouting: { multicast: { enabled: false } },
   transport: {
     link: {
+      // A peer that dies over QUIC sends nothing (no TCP reset), so the other side learns it
+      // only when the lease it announced runs out: 3 s instead of Zenoh's 10 s, so a
+      // restarted router is back in use seconds sooner (a keep-alive every 750 ms).
+      tx: { lease: 3000, keep_alive: 4 },
+      // Zenoh's QUIC and TLS links both read their certificates from this section.
       tls: {
         root_ca_certificate: "$OUT/ca.pem",
         enable_mtls: true,

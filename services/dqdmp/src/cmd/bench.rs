@@ -8,6 +8,11 @@
 //! jitter of the slot-scheduled set-points and how far ahead of its slot each set-point
 //! published on a sample's arrival went out; lost set-points (sequence gaps); CPU and RSS of
 //! each process.
+//!
+//! `--zenoh-config DIR` runs mocap and filter over the secure layout of
+//! `deploy/secure/make-certs.sh DIR` instead (a router from its file, each with its role's
+//! file, this process as the viewer), so each sample crosses the router twice; Zenoh's own
+//! figures stay the plain-TCP anchors.
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
@@ -20,7 +25,10 @@ use std::process::{Child, Command, ExitCode, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+mod layout;
 mod soak;
+
+use layout::Layout;
 
 /// `dqdmp bench ...`.
 #[derive(Debug, Subcommand)]
@@ -58,6 +66,11 @@ pub struct PipelineArgs {
     /// JSON output.
     #[arg(long)]
     json: bool,
+    /// The secure layout's directory (`deploy/secure/make-certs.sh DIR`): a router from its
+    /// `router.json5`, mocap and filter with their roles' files (default: plain TCP on
+    /// loopback, peer to peer).
+    #[arg(long, value_name = "DIR")]
+    zenoh_config: Option<std::path::PathBuf>,
 }
 
 /// Entry point.
@@ -112,6 +125,7 @@ struct ArmReport {
 
 #[derive(Debug, Serialize)]
 struct Report {
+    layout: String,
     duration_s: f64,
     /// Half the round trip of 64-byte pings at the mocap rate (every 10 ms) to an echo in
     /// another process: the same hops and the same idle-then-wake pattern as a pose sample.
@@ -200,7 +214,8 @@ fn pipeline(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
         bail!("--duration must be > 0");
     }
     let exe = std::env::current_exe().context("locating the dqdmp binary")?;
-    let ns = format!("bench{}", std::process::id());
+    let layout = Layout::from_arg(a.zenoh_config.as_deref())?;
+    let ns = layout.namespace(format!("bench{}", std::process::id()))?;
     let (p_mocap, p_filter, p_pong) = (free_local_port()?, free_local_port()?, free_local_port()?);
     let spawn = |args: &[String]| -> anyhow::Result<Child> {
         Command::new(&exe)
@@ -212,22 +227,36 @@ fn pipeline(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
             .context("spawning dqdmp")
     };
     let s = |x: &str| x.to_owned();
-    let mocap = spawn(&[
-        s("mocap"),
-        s("--namespace"),
-        ns.clone(),
-        s("--listen"),
-        format!("tcp/127.0.0.1:{p_mocap}"),
-    ])?;
-    let filter = spawn(&[
-        s("filter"),
-        s("--namespace"),
-        ns.clone(),
-        s("--listen"),
-        format!("tcp/127.0.0.1:{p_filter}"),
-        s("--connect"),
-        format!("tcp/127.0.0.1:{p_mocap}"),
-    ])?;
+    let router = layout.start_router(&exe)?;
+    let (mocap_args, filter_args) = match &layout {
+        Layout::Plain => (
+            vec![
+                s("mocap"),
+                s("--namespace"),
+                ns.clone(),
+                s("--listen"),
+                format!("tcp/127.0.0.1:{p_mocap}"),
+            ],
+            vec![
+                s("filter"),
+                s("--namespace"),
+                ns.clone(),
+                s("--listen"),
+                format!("tcp/127.0.0.1:{p_filter}"),
+                s("--connect"),
+                format!("tcp/127.0.0.1:{p_mocap}"),
+            ],
+        ),
+        Layout::Secure(_) => {
+            let mut m = vec![s("mocap")];
+            m.extend(layout.role("mocap"));
+            let mut f = vec![s("filter")];
+            f.extend(layout.role("robot"));
+            (m, f)
+        }
+    };
+    let mocap = spawn(&mocap_args)?;
+    let filter = spawn(&filter_args)?;
     let echo = spawn(&[
         s("bench"),
         s("pong"),
@@ -237,16 +266,22 @@ fn pipeline(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
         ns.clone(),
     ])?;
     let (mocap_pid, filter_pid) = (mocap.id(), filter.id());
-    let _guard = Kill(vec![mocap, filter, echo]);
+    let mut children = vec![mocap, filter, echo];
+    children.extend(router);
+    let _guard = Kill(children);
 
     let rt = tokio::runtime::Runtime::new()?;
     let report = rt.block_on(async {
-        let node = Node::open_settings(
-            loopback_settings(0, &[p_mocap, p_filter], &ns),
-            ConfigFile::default(),
-            CancellationToken::new(),
-        )
-        .await?;
+        let node = layout
+            .open_viewer(&ns, async || {
+                Ok(Node::open_settings(
+                    loopback_settings(0, &[p_mocap, p_filter], &ns),
+                    ConfigFile::default(),
+                    CancellationToken::new(),
+                )
+                .await?)
+            })
+            .await?;
         let keys = Keys::new(&ns)?;
         let acc = Arc::new(Mutex::new(Acc::default()));
         let recording = Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -369,6 +404,7 @@ fn pipeline(a: &PipelineArgs) -> anyhow::Result<ExitCode> {
             })
             .collect();
         let report = Report {
+            layout: layout.name(),
             duration_s: window,
             zenoh_one_way: dist(one_way),
             zenoh_one_way_in_process: dist(in_process),
@@ -396,7 +432,7 @@ fn print_report(r: &Report) {
             d.n, d.p50_us, d.p99_us, d.max_us
         );
     };
-    println!("window {:.1} s", r.duration_s);
+    println!("{}: window {:.1} s", r.layout, r.duration_s);
     row(
         "zenoh one-way, in process, back to back",
         &r.zenoh_one_way_in_process,

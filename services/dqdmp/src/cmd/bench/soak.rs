@@ -5,8 +5,15 @@
 //!
 //! Figures: poses and set-points lost (sequence gaps seen by this process's subscriber),
 //! mocap publish → set-point latency, CPU and RSS of each process over the first and the last
-//! 10 s of the window, executions succeeded.
+//! 10 s of the window, executions succeeded, and the executions' commands as the arms saw them
+//! (late, bridged, the smallest margin before a command's tick).
+//!
+//! `--zenoh-config DIR` runs it over the secure layout of `deploy/secure/make-certs.sh DIR`
+//! instead: a router from its file, the arm service (robot role), skills and gateway (server
+//! role), mocap and filter each as its own process with its role's file, so every command
+//! crosses the router as it does between hosts.
 
+use super::layout::Layout;
 use super::{Dist, Kill, clock_ticks, cpu_ticks, dist, rss_mb, setpoint_of};
 use anyhow::{Context, bail};
 use clap::Args;
@@ -18,6 +25,7 @@ use serde_json::{Value, json};
 use std::collections::BTreeMap;
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
+use std::path::PathBuf;
 use std::process::{Child, Command, ExitCode, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -39,6 +47,20 @@ pub struct SoakArgs {
     /// JSON output.
     #[arg(long)]
     json: bool,
+    /// The secure layout's directory (`deploy/secure/make-certs.sh DIR`): a router from its
+    /// `router.json5`, every service with its role's file (default: plain TCP on loopback).
+    #[arg(long, value_name = "DIR")]
+    zenoh_config: Option<PathBuf>,
+}
+
+/// The executions' command streams as the arms counted them (their reports), over every arm.
+#[derive(Debug, Default, Serialize)]
+struct Commands {
+    received: u64,
+    late: u64,
+    bridged_ticks: u64,
+    /// The smallest margin any command arrived with before its tick [ms].
+    min_margin_ms: f64,
 }
 
 #[derive(Debug, Default, Serialize)]
@@ -62,6 +84,7 @@ struct ProcSoak {
 
 #[derive(Debug, Serialize)]
 struct SoakReport {
+    layout: String,
     duration_s: f64,
     poses: Stream,
     bodies: usize,
@@ -70,6 +93,7 @@ struct SoakReport {
     executions: u64,
     executions_succeeded: u64,
     executions_other: Vec<String>,
+    commands: Commands,
     processes: BTreeMap<String, ProcSoak>,
 }
 
@@ -246,7 +270,8 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
         bail!("--skill-every must be > 0");
     }
     let exe = std::env::current_exe().context("locating the dqdmp binary")?;
-    let ns = format!("soak{}", std::process::id());
+    let layout = Layout::from_arg(a.zenoh_config.as_deref())?;
+    let ns = layout.namespace(format!("soak{}", std::process::id()))?;
     let dir = std::env::temp_dir().join(format!("dqdmp-soak-{}", std::process::id()));
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let rt = tokio::runtime::Runtime::new()?;
@@ -283,53 +308,92 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
     let ep = |p: u16| format!("tcp/127.0.0.1:{p}");
     let s = |x: &str| x.to_owned();
     let cfg = config.display().to_string();
-    let up = spawn(vec![
-        s("up"),
-        s("--namespace"),
-        ns.clone(),
-        s("--data-dir"),
-        dir.join("data").display().to_string(),
-        s("--http-addr"),
-        http_addr.to_string(),
-        s("--listen"),
-        ep(p_up),
-    ])?;
-    let mocap = spawn(vec![
-        s("mocap"),
-        s("--config"),
-        cfg.clone(),
-        s("--namespace"),
-        ns.clone(),
-        s("--listen"),
-        ep(p_mocap),
-        s("--connect"),
-        ep(p_up),
-    ])?;
-    let filter = spawn(vec![
-        s("filter"),
-        s("--config"),
-        cfg,
-        s("--namespace"),
-        ns.clone(),
-        s("--listen"),
-        ep(p_filter),
-        s("--connect"),
-        format!("{},{}", ep(p_up), ep(p_mocap)),
-    ])?;
-    let pids = [
-        ("up", up.id()),
-        ("mocap", mocap.id()),
-        ("filter", filter.id()),
-    ];
-    let guard = Kill(vec![up, mocap, filter]);
+    let data = dir.join("data").display().to_string();
+    let mut procs: Vec<(&str, Child)> = Vec::new();
+    if let Some(router) = layout.start_router(&exe)? {
+        procs.push(("router", router));
+    }
+    let with = |mut v: Vec<String>, role: &str| {
+        v.extend(layout.role(role));
+        v
+    };
+    match layout {
+        Layout::Plain => {
+            let up = spawn(vec![
+                s("up"),
+                s("--namespace"),
+                ns.clone(),
+                s("--data-dir"),
+                data,
+                s("--http-addr"),
+                http_addr.to_string(),
+                s("--listen"),
+                ep(p_up),
+            ])?;
+            procs.push(("up", up));
+            let mocap = spawn(vec![
+                s("mocap"),
+                s("--config"),
+                cfg.clone(),
+                s("--namespace"),
+                ns.clone(),
+                s("--listen"),
+                ep(p_mocap),
+                s("--connect"),
+                ep(p_up),
+            ])?;
+            procs.push(("mocap", mocap));
+            let filter = spawn(vec![
+                s("filter"),
+                s("--config"),
+                cfg,
+                s("--namespace"),
+                ns.clone(),
+                s("--listen"),
+                ep(p_filter),
+                s("--connect"),
+                format!("{},{}", ep(p_up), ep(p_mocap)),
+            ])?;
+            procs.push(("filter", filter));
+        }
+        Layout::Secure(_) => {
+            procs.push(("arm", spawn(with(vec![s("arm")], "robot"))?));
+            procs.push((
+                "skills",
+                spawn(with(vec![s("skills"), s("--data-dir"), data], "server"))?,
+            ));
+            procs.push((
+                "gateway",
+                spawn(with(
+                    vec![s("gateway"), s("--http-addr"), http_addr.to_string()],
+                    "server",
+                ))?,
+            ));
+            procs.push((
+                "mocap",
+                spawn(with(vec![s("mocap"), s("--config"), cfg.clone()], "mocap"))?,
+            ));
+            procs.push((
+                "filter",
+                spawn(with(vec![s("filter"), s("--config"), cfg], "robot"))?,
+            ));
+        }
+    }
+    let pids: Vec<(&str, u32)> = procs.iter().map(|(n, c)| (*n, c.id())).collect();
+    // Killed in reverse: the services before the router they talk through.
+    let guard = Kill(procs.into_iter().rev().map(|(_, c)| c).collect());
 
     let report = rt.block_on(async {
-        let node = Node::open_settings(
-            loopback_settings(0, &[p_up, p_mocap, p_filter], &ns),
-            ConfigFile::default(),
-            CancellationToken::new(),
-        )
-        .await?;
+        let node = layout
+            .open_viewer(&ns, async || {
+                Ok(Node::open_settings(
+                    loopback_settings(0, &[p_up, p_mocap, p_filter], &ns),
+                    ConfigFile::default(),
+                    CancellationToken::new(),
+                )
+                .await?)
+            })
+            .await?;
         let keys = Keys::new(&ns)?;
         let acc = Arc::new(Mutex::new(Acc::default()));
         let (acc_p, keys_p) = (acc.clone(), keys.clone());
@@ -473,6 +537,10 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
         // The last execution may still run: wait for every one to end.
         let mut succeeded = 0;
         let mut other = refused;
+        let mut commands = Commands {
+            min_margin_ms: f64::INFINITY,
+            ..Commands::default()
+        };
         for id in &executions {
             let path = format!("/v1/executions/{id}");
             let t0 = Instant::now();
@@ -481,6 +549,18 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
                 let (_, st) =
                     tokio::task::spawn_blocking(move || http(http_addr, "GET", &p, None)).await??;
                 let state = st["state"].as_str().unwrap_or("").to_owned();
+                if !["pending", "running"].contains(&state.as_str()) {
+                    for arm in st["report"]["arms"].as_object().into_iter().flatten() {
+                        let stream = &arm.1["stream"];
+                        let n = |k: &str| stream[k].as_u64().unwrap_or(0);
+                        commands.received += n("received");
+                        commands.late += n("late");
+                        commands.bridged_ticks += n("bridged_ticks");
+                        if let Some(m) = stream["min_margin_ms"].as_f64() {
+                            commands.min_margin_ms = commands.min_margin_ms.min(m);
+                        }
+                    }
+                }
                 if state == "succeeded" {
                     succeeded += 1;
                     break;
@@ -501,6 +581,7 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
             poses.lost += x.lost;
         }
         let report = SoakReport {
+            layout: layout.name(),
             duration_s: window_s,
             bodies: g.poses.len(),
             poses,
@@ -513,6 +594,7 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
             executions: executions.len() as u64,
             executions_succeeded: succeeded,
             executions_other: other,
+            commands,
             processes,
         };
         node.close().await?;
@@ -532,7 +614,7 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn print_soak(r: &SoakReport) {
-    println!("window {:.1} s", r.duration_s);
+    println!("{}: window {:.1} s", r.layout, r.duration_s);
     println!(
         "poses ({} bodies at {MOCAP_HZ} Hz): received {}, lost {}",
         r.bodies, r.poses.received, r.poses.lost
@@ -555,6 +637,11 @@ fn print_soak(r: &SoakReport) {
     for o in &r.executions_other {
         println!("  {o}");
     }
+    let c = &r.commands;
+    println!(
+        "executions' commands at the arms: {} received, {} late, {} ticks bridged, smallest margin {:.1} ms",
+        c.received, c.late, c.bridged_ticks, c.min_margin_ms
+    );
     for (name, p) in &r.processes {
         println!(
             "{name:<7} CPU {:>5.1} % -> {:>5.1} %  RSS {:>6.1} MB -> {:>6.1} MB  peak RSS {:>6.1} MB",
