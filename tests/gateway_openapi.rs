@@ -10,7 +10,7 @@
 
 use axum::body::Body;
 use axum::http::{Request, header};
-use dqdmp_gateway::{AppState, GatewayConfig, ROUTES, app, openapi};
+use dqdmp_gateway::{AppState, GatewayConfig, ROUTES, TokenDigest, app, openapi};
 use dqdmp_panda::DualArmConfig;
 use dqdmp_skills::arms::{ArmLink, SimArms};
 use dqdmp_skills::synthetic::Foam;
@@ -370,6 +370,8 @@ async fn every_documented_response_validates_what_the_router_answers() {
     );
     f.check("GET", arms, "/v1/arms/events?count=x", None, 400)
         .await;
+    f.check("GET", arms, "/v1/arms/events?count=0", None, 400)
+        .await;
     f.check("GET", p, "/v1/executions/nope/events", None, 404)
         .await;
     let open = f.send("GET", &events, None).await;
@@ -468,6 +470,11 @@ async fn every_documented_response_validates_what_the_router_answers() {
     assert_eq!(e["error"]["code"], "unavailable", "{e}");
     f.check("POST", p, "/v1/teleop/%40x/resume", None, 404)
         .await;
+    // A name the system has no arm of: no filter answers, and the arms say why.
+    let e = f
+        .check("POST", p, "/v1/teleop/nope/resume", None, 404)
+        .await;
+    assert_eq!(e["error"]["code"], "not_found", "{e}");
     let resumed = serde_json::to_value(dqdmp_gateway::json::TeleopResumedJson::from(
         &dqdmp_msgs::TeleopResumed {
             arm: "right".into(),
@@ -481,6 +488,47 @@ async fn every_documented_response_validates_what_the_router_answers() {
     .unwrap();
     f.check_value("post", p, 200, resumed);
     f.check_value("post", p, 409, error("arm_error"));
+
+    // The layers in front of every handler. The token: every route but the public ones
+    // answers 401 without it, before reading a body.
+    f.state.token = Some(TokenDigest::of("t"));
+    for (method, path) in ROUTES {
+        let op = &f.doc["paths"][*path][*method];
+        let public = op["security"]
+            .as_array()
+            .is_some_and(|s| s.contains(&json!({})));
+        if public {
+            continue;
+        }
+        let uri = path
+            .replace("{id}", "x")
+            .replace("{name}", "x")
+            .replace("{arm}", "x");
+        let e = f.check(&method.to_uppercase(), path, &uri, None, 401).await;
+        assert_eq!(e["error"]["code"], "unauthorized", "{method} {path}: {e}");
+    }
+    f.state.token = None;
+    // The body limit, on every route that takes a body.
+    for (method, path) in ROUTES {
+        if f.doc["paths"][*path][*method]["requestBody"].is_object() {
+            let uri = path.replace("{name}", "x");
+            let big = json!({"name": "1".repeat(2 << 20)});
+            f.check(
+                &method.to_uppercase(),
+                path,
+                &uri,
+                Some(big.to_string().into_bytes()),
+                413,
+            )
+            .await;
+        }
+    }
+    // The request timeout and the concurrency limit, on every route: a router that times out
+    // or sheds load on purpose would test tower, so their answers are validated as values.
+    for (method, path) in ROUTES {
+        f.check_value(method, path, 408, error("timeout"));
+        f.check_value(method, path, 503, error("overloaded"));
+    }
 
     // Every documented (route, status) was checked, and every route is documented.
     let mut documented = BTreeSet::new();
@@ -543,4 +591,71 @@ fn the_error_schema_names_every_code_and_the_limits_are_the_constants() {
     for k in ["refused_commands", "time_ns", "stream_sequence", "stream"] {
         assert!(arm[k].is_object(), "{k}: {arm}");
     }
+}
+
+/// The schema of `component.property` in the served document, ready to validate.
+fn property_validator(doc: &Value, component: &str, property: &str) -> jsonschema::Validator {
+    let schema = &doc["components"]["schemas"][component]["properties"][property];
+    assert!(schema.is_object(), "{component}.{property}: {schema}");
+    jsonschema::validator_for(&json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "components": doc["components"],
+        "allOf": [schema],
+    }))
+    .unwrap()
+}
+
+#[test]
+fn the_documented_name_rules_are_the_checks() {
+    let doc = openapi::document();
+    // A name (skill, arm, body): every ASCII character alone, and the longest.
+    let learn = property_validator(&doc, "Learn", "name");
+    let mut names: Vec<String> = (0u8..128).map(|b| char::from(b).to_string()).collect();
+    names.extend(["", "é", "left", "a.b-c_9"].map(String::from));
+    names.push("a".repeat(dqdmp_msgs::MAX_NAME_LEN));
+    names.push("a".repeat(dqdmp_msgs::MAX_NAME_LEN + 1));
+    for n in &names {
+        let code = dqdmp_msgs::validate_name(n).is_ok();
+        assert_eq!(learn.is_valid(&json!(n)), code, "name {n:?}");
+    }
+    assert!(
+        names
+            .iter()
+            .filter(|n| dqdmp_msgs::validate_name(n).is_ok())
+            .count()
+            >= 60
+    );
+    // A demonstration name: free text, not only blanks, counted in characters.
+    for (component, property) in [("CreateDemonstration", "name"), ("StartRecording", "name")] {
+        let v = property_validator(&doc, component, property);
+        let mut texts: Vec<String> = (0u8..128).map(|b| char::from(b).to_string()).collect();
+        texts.extend(["", " \t\n\r", "\u{a0}", "Foam demo 1", " x "].map(String::from));
+        texts.push("é".repeat(dqdmp_msgs::MAX_DEMO_NAME_CHARS));
+        texts.push("é".repeat(dqdmp_msgs::MAX_DEMO_NAME_CHARS + 1));
+        for t in &texts {
+            let code = dqdmp_msgs::validate_demo_name(t).is_ok();
+            assert_eq!(v.is_valid(&json!(t)), code, "{component}.{property} {t:?}");
+        }
+    }
+    // The arms of an upload or a recording.
+    let arms = property_validator(&doc, "StartRecording", "arms");
+    for list in [
+        json!([]),
+        json!(["left"]),
+        json!(["left", "right"]),
+        json!(["left", "left"]),
+        json!(["left", "right", "third"]),
+        json!(["a b"]),
+    ] {
+        let names: Vec<&str> = list
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_str().unwrap())
+            .collect();
+        let code = dqdmp_msgs::validate_demo_arms(names.into_iter()).is_ok();
+        assert_eq!(arms.is_valid(&list), code, "arms {list}");
+    }
+    let formats = &doc["components"]["schemas"]["ArmFile"]["properties"]["format"]["enum"];
+    assert_eq!(formats, &json!(dqdmp_msgs::ArmFile::FORMATS));
 }

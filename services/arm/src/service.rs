@@ -908,7 +908,10 @@ fn control_loop(
                     let lost = due - done - 1;
                     tracing::warn!(
                         ticks = lost,
-                        "command stream starved while catching up; clock slips"
+                        "command stream starved while catching up; clock slips: the machine is \
+                         too loaded for its 1 kHz sender. Stop other load (a build) or run the \
+                         sender on another core or host; raise [arm] jitter_buffer_ms to ride \
+                         out longer stalls"
                     );
                     c.slip += lost;
                     done += lost;

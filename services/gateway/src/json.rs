@@ -33,6 +33,7 @@ fn pose_udq(p: &PoseJson, what: &str) -> Result<Udq, ApiError> {
 #[serde(deny_unknown_fields)]
 pub struct LearnBody {
     /// Skill name.
+    #[schema(schema_with = dqdmp_msgs::openapi::name)]
     pub name: String,
     /// Demonstration id.
     pub demonstration: String,
@@ -194,8 +195,8 @@ pub struct ExecuteBody {
     #[schema(nullable = false)]
     pub goal: Option<GoalJson>,
     /// Skill version (default latest).
-    #[serde(default)]
-    #[schema(nullable = false, minimum = 1)]
+    #[serde(default, deserialize_with = "dqdmp_msgs::whole_u32")]
+    #[schema(nullable = false, minimum = 1, maximum = 4294967295_u32)]
     pub version: Option<u32>,
     /// Closed-loop options (default: none, open loop).
     #[serde(default)]

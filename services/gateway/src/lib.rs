@@ -584,7 +584,7 @@ fn version_query(
 
 #[utoipa::path(get, path = "/v1/skills/{name}", tag = "skills",
     summary = "A skill, latest version (?version=n)",
-    params(("name" = String, Path), ("version" = Option<u32>, Query, minimum = 1)),
+    params(("name" = String, Path), ("version" = Option<u32>, Query, minimum = 1, maximum = 4294967295_u32)),
     responses((status = 200, description = "found", body = SkillSummary),
         (status = 400, response = openapi::ErrorResponse), (status = 404, response = openapi::ErrorResponse)))]
 async fn get_skill(
@@ -608,7 +608,7 @@ async fn delete_skill(State(s): State<AppState>, Path(name): Path<String>) -> Ht
 
 #[utoipa::path(get, path = "/v1/skills/{name}/plot.svg", tag = "skills",
     summary = "Demonstration vs learned rollout per arm, SVG (?version=n)",
-    params(("name" = String, Path), ("version" = Option<u32>, Query, minimum = 1)),
+    params(("name" = String, Path), ("version" = Option<u32>, Query, minimum = 1, maximum = 4294967295_u32)),
     responses((status = 200, description = "plot", body = String, content_type = "image/svg+xml"),
         (status = 400, response = openapi::ErrorResponse), (status = 404, response = openapi::ErrorResponse),
         (status = 422, response = openapi::ErrorResponse)))]
@@ -759,7 +759,7 @@ async fn arms(State(s): State<AppState>) -> HttpResult<Response> {
 /// The operator's resume of an arm's teleoperation (the filter's `<root>/teleop/<arm>/resume`).
 #[utoipa::path(post, path = "/v1/teleop/{arm}/resume", tag = "teleop",
     summary = "Resume teleoperation of an arm after it stopped, re-anchored at the arm's measured pose",
-    description = "After an arm stopped (its watchdog after a stall, a latched error, a lost lease) the filter sends it no command until this resume. It waits for the arm to rest, takes its lease and anchors teleoperation at the arm's measured pose. 409 arm_error while an error is latched (reset the arm first), arm_leased while another client holds it, arm_not_ready while it does not come to rest; 503 when no filter drives the arm.",
+    description = "After an arm stopped (its watchdog after a stall, a latched error, a lost lease) the filter sends it no command until this resume. It waits for the arm to rest, takes its lease and anchors teleoperation at the arm's measured pose. 409 arm_error while an error is latched (reset the arm first), arm_leased while another client holds it, arm_not_ready while it does not come to rest; 404 for an arm the system does not have; 503 when no filter drives the arm.",
     params(("arm" = String, Path)),
     responses((status = 200, description = "teleoperation runs from the arm's pose", body = TeleopResumedJson),
         (status = 404, response = openapi::ErrorResponse), (status = 409, response = openapi::ErrorResponse),
@@ -772,7 +772,22 @@ async fn resume_teleop(State(s): State<AppState>, Path(arm): Path<String>) -> Ht
             format!("no arm {arm:?}"),
         ));
     }
-    let r = s.api.resume_teleop(&arm, "gateway").await?;
+    let r = match s.api.resume_teleop(&arm, "gateway").await {
+        Ok(r) => r,
+        // No filter answered: an arm the system does not have is a 404, not a missing filter.
+        Err(e) if e.code == ErrorCode::Unavailable => {
+            let known = s.api.arms().await?;
+            if !known.iter().any(|a| a.arm == arm) {
+                return Err(HttpError::new(
+                    StatusCode::NOT_FOUND,
+                    "not_found",
+                    format!("no arm {arm:?}"),
+                ));
+            }
+            return Err(e.into());
+        }
+        Err(e) => return Err(e.into()),
+    };
     Ok(axum::Json(TeleopResumedJson::from(&r)).into_response())
 }
 

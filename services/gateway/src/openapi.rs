@@ -91,7 +91,95 @@ pub fn document() -> Value {
         json!({"openapi": "3.1.0", "info": {"title": "dqdmp", "version": env!("CARGO_PKG_VERSION"), "description": format!("document error: {e}")}, "paths": {}})
     });
     with_limits(&mut doc);
+    with_common_statuses(&mut doc);
+    with_event_streams(&mut doc);
     doc
+}
+
+/// The answers every route can give besides its own, from the layers in front of every
+/// handler ([`crate::app`]): 401 from the token check (every route but the ones declaring
+/// `security: [{}]`), 413 from the body limit (every route with a body), 408 from the request
+/// timeout and 503 from the concurrency limit (every route).
+fn with_common_statuses(doc: &mut Value) {
+    let Some(paths) = doc["paths"].as_object_mut() else {
+        return;
+    };
+    let error = json!({"$ref": "#/components/responses/ErrorResponse"});
+    for op in paths.values_mut().filter_map(Value::as_object_mut) {
+        for op in op.values_mut().filter_map(Value::as_object_mut) {
+            let public = op
+                .get("security")
+                .and_then(Value::as_array)
+                .is_some_and(|s| {
+                    s.iter()
+                        .any(|r| r.as_object().is_some_and(|r| r.is_empty()))
+                });
+            let body = op.contains_key("requestBody");
+            let Some(responses) = op.get_mut("responses").and_then(Value::as_object_mut) else {
+                continue;
+            };
+            for (status, when) in [
+                ("401", !public),
+                ("413", body),
+                ("408", true),
+                ("503", true),
+            ] {
+                if when && !responses.contains_key(status) {
+                    responses.insert(status.to_owned(), error.clone());
+                }
+            }
+        }
+    }
+}
+
+/// The events of the two Server-Sent Event streams. In OpenAPI 3.1 the `schema` of
+/// `text/event-stream` describes one event (`event`, `data`, ...); each event's `data` is JSON
+/// of the component it names (`contentSchema`).
+const EVENT_STREAMS: &[(&str, &[(&str, &str)])] = &[
+    (
+        "/v1/arms/events",
+        &[("arms", "Arms"), ("error", "ErrorDetail")],
+    ),
+    (
+        "/v1/executions/{id}/events",
+        &[
+            ("progress", "Execution"),
+            ("done", "Execution"),
+            ("error", "ErrorDetail"),
+        ],
+    ),
+];
+
+fn with_event_streams(doc: &mut Value) {
+    for (path, events) in EVENT_STREAMS {
+        let content = &mut doc["paths"][*path]["get"]["responses"]["200"]["content"];
+        if !content.is_object() {
+            continue;
+        }
+        let one_of: Vec<Value> = events
+            .iter()
+            .map(|(event, schema)| {
+                json!({
+                    "type": "object",
+                    "required": ["event", "data"],
+                    "properties": {
+                        "event": {"const": event},
+                        "data": {
+                            "type": "string",
+                            "contentMediaType": "application/json",
+                            "contentSchema": {"$ref": format!("#/components/schemas/{schema}")}
+                        },
+                        "id": {"type": "string"},
+                        "retry": {"type": "integer"}
+                    }
+                })
+            })
+            .collect();
+        content["text/event-stream"] = json!({"schema": {
+            "description": "one event: its name and its data, JSON of the schema the name gives",
+            "oneOf": one_of
+        }});
+    }
 }
 
 /// Writes the request limits (constants of `dqdmp_skills::limits`) into the schemas, and the
@@ -109,10 +197,15 @@ fn with_limits(doc: &mut Value) {
             learn[field]["maximum"] = json!(hi);
         }
     }
+    // An explicit τ is positive (`ExecuteBody::to_request`).
+    if let Some(number) = schemas["TauJson"]["oneOf"]
+        .as_array_mut()
+        .and_then(|v| v.iter_mut().find(|s| s["type"] == "number"))
+    {
+        number["exclusiveMinimum"] = json!(0);
+    }
     let arms = &mut schemas["CreateDemonstration"]["properties"]["arms"];
     if arms.is_object() {
-        arms["minProperties"] = json!(1);
-        arms["maxProperties"] = json!(2);
         arms["description"] = json!(format!(
             "arm name (left, right) -> file; per arm at most max_demo_samples = {} samples spanning {} to {} s",
             limits::MAX_DEMO_SAMPLES,

@@ -113,6 +113,17 @@ fn invalid_demo(msg: impl Into<String>) -> ApiError {
     ApiError::new(ErrorCode::InvalidDemonstration, msg)
 }
 
+/// A demonstration's name and arms ([`dqdmp_msgs::validate_demo_name`],
+/// [`dqdmp_msgs::validate_demo_arms`]: the rules the OpenAPI document states).
+fn check_demo<'a>(
+    name: &str,
+    arms: impl ExactSizeIterator<Item = &'a str>,
+) -> Result<(), ApiError> {
+    dqdmp_msgs::validate_demo_name(name)
+        .and_then(|()| dqdmp_msgs::validate_demo_arms(arms))
+        .map_err(|e| ApiError::invalid(e.to_string()))
+}
+
 fn check_name(what: &str, name: &str) -> Result<(), ApiError> {
     validate_name(name).map_err(|_| {
         ApiError::invalid(format!(
@@ -245,17 +256,8 @@ impl Skills {
         &self,
         demo: NewDemonstration,
     ) -> Result<DemonstrationInfo, ApiError> {
-        if demo.name.trim().is_empty() || demo.name.len() > 128 {
-            return Err(ApiError::invalid("name must be 1 to 128 characters"));
-        }
-        if demo.arms.is_empty() || demo.arms.len() > 2 {
-            return Err(ApiError::invalid(format!(
-                "a demonstration has one or two arms, not {}",
-                demo.arms.len()
-            )));
-        }
+        check_demo(&demo.name, demo.arms.iter().map(|a| a.arm.as_str()))?;
         for a in &demo.arms {
-            check_name("arm", &a.arm)?;
             limits::check_samples(&a.arm, &a.samples)?;
             DmpDemo::new(a.samples.iter().map(|s| (s.t, s.pose)))
                 .map_err(|e| invalid_demo(format!("arm {}: {e}", a.arm)))?;
@@ -620,15 +622,9 @@ impl SkillsApi for LocalSkills {
     ) -> Result<DemonstrationInfo, ApiError> {
         let s = self.0.clone();
         blocking(move || {
-            if req.arms.is_empty() || req.arms.len() > 2 {
-                return Err(ApiError::invalid(format!(
-                    "a demonstration has one or two arms, not {}",
-                    req.arms.len()
-                )));
-            }
+            check_demo(&req.name, req.arms.keys().map(String::as_str))?;
             let mut arms = Vec::new();
             for (arm, file) in &req.arms {
-                check_name("arm", arm)?;
                 let format: Format = file.format.parse().map_err(|_| {
                     ApiError::invalid(format!(
                         "arm {arm}: format {:?}: expected tum, csv or qtm",
@@ -688,8 +684,20 @@ impl SkillsApi for LocalSkills {
                 "recording needs a Zenoh session",
             ));
         };
-        if req.name.trim().is_empty() {
-            return Err(ApiError::invalid("name must not be empty"));
+        dqdmp_msgs::validate_demo_name(&req.name).map_err(|e| ApiError::invalid(e.to_string()))?;
+        let decimate = req.decimate.unwrap_or(1).max(1) as u64;
+        let arms = req
+            .arms
+            .clone()
+            .unwrap_or_else(|| vec!["left".into(), "right".into()]);
+        dqdmp_msgs::validate_demo_arms(arms.iter().map(String::as_str))
+            .map_err(|e| ApiError::invalid(e.to_string()))?;
+        if let Some(bodies) = &req.bodies {
+            dqdmp_msgs::validate_demo_arms(bodies.keys().map(String::as_str))
+                .map_err(|e| ApiError::invalid(e.to_string()))?;
+            for body in bodies.values() {
+                check_name("body", body)?;
+            }
         }
         if lock(&s.recordings).len() >= limits::MAX_RECORDINGS {
             return Err(limits::exceeded(format!(
@@ -697,35 +705,21 @@ impl SkillsApi for LocalSkills {
                 limits::MAX_RECORDINGS
             )));
         }
-        let decimate = req.decimate.unwrap_or(1).max(1) as u64;
-        // Which key chunk (arm or body) records as which arm.
-        let map: BTreeMap<String, String> = match req.source {
-            RecordingSource::Setpoint => req
-                .arms
-                .clone()
-                .unwrap_or_else(|| vec!["left".into(), "right".into()])
-                .into_iter()
-                .map(|a| (a.clone(), a))
-                .collect(),
-            RecordingSource::Mocap => req
-                .bodies
-                .clone()
-                .ok_or_else(|| {
-                    ApiError::invalid("a mocap recording needs \"bodies\": {\"<arm>\": \"<body>\"}")
-                })?
-                .into_iter()
-                .map(|(arm, body)| (body, arm))
-                .collect(),
+        // Which key chunk (arm or body) records as which arms (one body may stand for both).
+        let pairs: Vec<(String, String)> = match (req.source, &req.bodies) {
+            (RecordingSource::Setpoint, _) | (RecordingSource::Mocap, None) => {
+                arms.into_iter().map(|a| (a.clone(), a)).collect()
+            }
+            (RecordingSource::Mocap, Some(bodies)) => {
+                bodies.iter().map(|(a, b)| (b.clone(), a.clone())).collect()
+            }
         };
-        for (chunk, arm) in &map {
-            check_name("arm", arm)?;
-            check_name("body", chunk)?;
-        }
-        if map.is_empty() || map.len() > 2 {
-            return Err(ApiError::invalid("record one or two arms"));
+        let mut map: BTreeMap<String, Vec<String>> = BTreeMap::new();
+        for (chunk, arm) in &pairs {
+            map.entry(chunk.clone()).or_default().push(arm.clone());
         }
         let samples: Arc<Mutex<BTreeMap<String, Vec<Sample>>>> = Arc::new(Mutex::new(
-            map.values().map(|a| (a.clone(), Vec::new())).collect(),
+            pairs.iter().map(|(_, a)| (a.clone(), Vec::new())).collect(),
         ));
         let sink = samples.clone();
         let k = keys.clone();
@@ -758,34 +752,36 @@ impl SkillsApi for LocalSkills {
                     }
                     _ => return,
                 };
-                let Some(arm) = map.get(&chunk) else { return };
+                let Some(arms) = map.get(&chunk) else { return };
                 let Some(pose) = pose else { return };
-                let mut c = lock(&counts);
-                let n = c.entry(arm.clone()).or_insert(0);
-                *n += 1;
-                if !(*n - 1).is_multiple_of(decimate) {
-                    return;
-                }
-                let mut g = lock(&sink);
-                let list = g.entry(arm.clone()).or_default();
-                if list.last().is_none_or(|l| t > l.t) {
-                    let full = list.len() >= limits::MAX_DEMO_SAMPLES
-                        || list
-                            .first()
-                            .is_some_and(|f| t - f.t > limits::MAX_RECORDING_S);
-                    if full {
-                        if !full_warned.swap(true, Ordering::Relaxed) {
-                            tracing::warn!(
-                                %arm,
-                                "recording reached max_recording_s = {} s or max_demo_samples = {}; \
-                                 later samples are not kept",
-                                limits::MAX_RECORDING_S,
-                                limits::MAX_DEMO_SAMPLES
-                            );
-                        }
-                        return;
+                for arm in arms {
+                    let mut c = lock(&counts);
+                    let n = c.entry(arm.clone()).or_insert(0);
+                    *n += 1;
+                    if !(*n - 1).is_multiple_of(decimate) {
+                        continue;
                     }
-                    list.push(Sample { t, pose });
+                    let mut g = lock(&sink);
+                    let list = g.entry(arm.clone()).or_default();
+                    if list.last().is_none_or(|l| t > l.t) {
+                        let full = list.len() >= limits::MAX_DEMO_SAMPLES
+                            || list
+                                .first()
+                                .is_some_and(|f| t - f.t > limits::MAX_RECORDING_S);
+                        if full {
+                            if !full_warned.swap(true, Ordering::Relaxed) {
+                                tracing::warn!(
+                                    %arm,
+                                    "recording reached max_recording_s = {} s or max_demo_samples = {}; \
+                                     later samples are not kept",
+                                    limits::MAX_RECORDING_S,
+                                    limits::MAX_DEMO_SAMPLES
+                                );
+                            }
+                            continue;
+                        }
+                        list.push(Sample { t, pose });
+                    }
                 }
             })
             .await

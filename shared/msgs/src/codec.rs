@@ -315,11 +315,15 @@ pub(crate) fn name(field: &'static str, s: &str) -> Result<(), ValidationError> 
     })
 }
 
+/// Whether `s` is an identifier ([`ident`]): what an id field of a payload may hold.
+pub fn is_ident(s: &str) -> bool {
+    !s.is_empty() && s.len() <= 128 && s.bytes().all(|b| b.is_ascii_graphic())
+}
+
 /// An identifier such as a command owner (`teleop/filter.host1`) or a libfranka error name:
 /// 1 to 128 bytes of printable ASCII without spaces.
 pub(crate) fn ident(field: &'static str, s: &str) -> Result<(), ValidationError> {
-    let ok = !s.is_empty() && s.len() <= 128 && s.bytes().all(|b| b.is_ascii_graphic());
-    if ok {
+    if is_ident(s) {
         Ok(())
     } else {
         Err(ValidationError::Invalid {

@@ -40,8 +40,18 @@ use zenoh::key_expr::KeyExpr;
 /// The root used when none is configured.
 pub const DEFAULT_ROOT: &str = "dqdmp";
 
-/// Longest accepted name chunk, in bytes.
+/// Longest accepted name chunk, in bytes (a name is ASCII: bytes are characters).
 pub const MAX_NAME_LEN: usize = 64;
+
+/// The characters of a name as a regular expression: the `pattern` the OpenAPI document gives
+/// every name (with `maxLength` [`MAX_NAME_LEN`]), and the set [`validate_name`] admits (a test
+/// of the gateway checks the two agree on every ASCII character).
+pub const NAME_PATTERN: &str = "^[A-Za-z0-9_.-]+$";
+
+/// Whether `b` may appear in a name ([`NAME_PATTERN`]).
+pub fn is_name_byte(b: u8) -> bool {
+    b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.')
+}
 
 /// A key or name that does not fit the scheme.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
@@ -71,11 +81,7 @@ pub enum KeyError {
 
 /// Checks that `name` is a valid single key chunk (see the module docs).
 pub fn validate_name(name: &str) -> Result<(), KeyError> {
-    let ok = !name.is_empty()
-        && name.len() <= MAX_NAME_LEN
-        && name
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'));
+    let ok = !name.is_empty() && name.len() <= MAX_NAME_LEN && name.bytes().all(is_name_byte);
     if ok {
         Ok(())
     } else {

@@ -19,14 +19,19 @@
 
 pub mod codec;
 pub mod keys;
+#[cfg(feature = "openapi")]
+pub mod openapi;
 pub mod types;
 
 pub use codec::{
     DecodeError, ENCODING_PREFIX, EncodeError, MAX_PAYLOAD_LEN, MAX_UPLOAD_LEN, Payload,
     ValidationError, decode, decode_reply, decode_sample, encode, encoding, encoding_matches,
-    schema,
+    is_ident, schema,
 };
-pub use keys::{ArmControlOp, DEFAULT_ROOT, Key, KeyError, Keys, validate_name};
+pub use keys::{
+    ArmControlOp, DEFAULT_ROOT, Key, KeyError, Keys, MAX_NAME_LEN, NAME_PATTERN, is_name_byte,
+    validate_name,
+};
 pub use types::*;
 
 /// The wall clock as UNIX nanoseconds (0 if the clock is before 1970), for the `*_ns` fields.

@@ -887,7 +887,8 @@ impl Payload for SkillsError {
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct ArmFile {
-    /// `tum`, `csv` or `qtm`.
+    /// `tum`, `csv` or `qtm` ([`ArmFile::FORMATS`]).
+    #[cfg_attr(feature = "openapi", schema(schema_with = crate::openapi::format))]
     pub format: String,
     /// The file's text.
     pub data: String,
@@ -896,15 +897,77 @@ pub struct ArmFile {
     pub body: Option<String>,
 }
 
+impl ArmFile {
+    /// The formats a file may be in, as `format` names them (the skills service's parsers).
+    pub const FORMATS: [&'static str; 3] = ["tum", "csv", "qtm"];
+}
+
+/// Most arms of one demonstration (or recording): a dual arm.
+pub const MAX_DEMO_ARMS: usize = 2;
+
+/// Longest demonstration name, in characters.
+pub const MAX_DEMO_NAME_CHARS: usize = 128;
+
+/// The characters that alone make a demonstration name blank. ASCII only, so that the
+/// OpenAPI `pattern` ([`DEMO_NAME_PATTERN`]) and [`validate_demo_name`] mean the same in
+/// every regular-expression dialect (their `\s` classes differ beyond ASCII).
+pub const BLANK: [char; 6] = [' ', '\t', '\n', '\u{b}', '\u{c}', '\r'];
+
+/// A demonstration name holds one character that is not [`BLANK`] (a search, unanchored).
+pub const DEMO_NAME_PATTERN: &str = "[^ \\t\\n\\x0B\\f\\r]";
+
+/// A demonstration (or recording) name: 1 to [`MAX_DEMO_NAME_CHARS`] characters, not all
+/// [`BLANK`]. Unlike a [`crate::keys::validate_name`] name it is free text: it never
+/// appears in a key.
+pub fn validate_demo_name(name: &str) -> Result<(), ValidationError> {
+    let chars = name.chars().count();
+    if chars == 0 || chars > MAX_DEMO_NAME_CHARS || name.chars().all(|c| BLANK.contains(&c)) {
+        return Err(ValidationError::Invalid {
+            field: "name",
+            reason: format!(
+                "a name is 1 to {MAX_DEMO_NAME_CHARS} characters, not all blank; got {chars}"
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// A demonstration's arms: 1 to [`MAX_DEMO_ARMS`] names, each once.
+pub fn validate_demo_arms<'a>(
+    arms: impl ExactSizeIterator<Item = &'a str>,
+) -> Result<(), ValidationError> {
+    let n = arms.len();
+    if n == 0 || n > MAX_DEMO_ARMS {
+        return Err(ValidationError::Invalid {
+            field: "arms",
+            reason: format!("a demonstration has 1 to {MAX_DEMO_ARMS} arms, not {n}"),
+        });
+    }
+    let mut seen = Vec::with_capacity(n);
+    for a in arms {
+        name("arms", a)?;
+        if seen.contains(&a) {
+            return Err(ValidationError::Invalid {
+                field: "arms",
+                reason: format!("arm {a:?} is named twice"),
+            });
+        }
+        seen.push(a);
+    }
+    Ok(())
+}
+
 /// Request payload of `<root>/demonstrations` (and the body of `POST /v1/demonstrations`):
 /// one file per arm.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct CreateDemonstration {
-    /// Name of the demonstration.
+    /// Name of the demonstration ([`validate_demo_name`]).
+    #[cfg_attr(feature = "openapi", schema(schema_with = crate::openapi::demo_name))]
     pub name: String,
-    /// One file per arm, keyed by arm name (`left`, `right`).
+    /// One file per arm, keyed by arm name (`left`, `right`; [`validate_demo_arms`]).
+    #[cfg_attr(feature = "openapi", schema(schema_with = crate::openapi::arm_files))]
     pub arms: BTreeMap<String, ArmFile>,
 }
 
@@ -931,24 +994,50 @@ pub enum RecordingSource {
     Mocap,
 }
 
+/// An optional `u32` that JSON may also spell as a whole float (`10.0`): JSON Schema's
+/// `integer`, which the OpenAPI document promises. Postcard, not human-readable, reads the
+/// plain `u32` it always wrote.
+pub fn whole_u32<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<u32>, D::Error> {
+    use serde::de::Error;
+    if !d.is_human_readable() {
+        return Option::<u32>::deserialize(d);
+    }
+    match Option::<f64>::deserialize(d)? {
+        None => Ok(None),
+        Some(x) if x.fract() == 0.0 && (0.0..=f64::from(u32::MAX)).contains(&x) => {
+            // Whole and in range: exact.
+            Ok(Some(x as u32))
+        }
+        Some(x) => Err(D::Error::custom(format!(
+            "{x} is not a whole number from 0 to {}",
+            u32::MAX
+        ))),
+    }
+}
+
 /// Request payload of `<root>/recordings` (and the body of `POST /v1/recordings`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct StartRecording {
-    /// Name of the demonstration it becomes.
+    /// Name of the demonstration it becomes ([`validate_demo_name`]).
+    #[cfg_attr(feature = "openapi", schema(schema_with = crate::openapi::demo_name))]
     pub name: String,
-    /// Arms to record (for `setpoint`), default `["left", "right"]`.
+    /// Arms to record, default `["left", "right"]` ([`validate_demo_arms`]).
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(schema_with = crate::openapi::arm_list))]
     pub arms: Option<Vec<String>>,
-    /// For `mocap`: the body recorded as each arm, e.g. `{"left": "wrist_l"}`.
+    /// For `mocap`: the body recorded as each arm, e.g. `{"left": "wrist_l"}`; default: each
+    /// arm of `arms` records the body of its own name.
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(schema_with = crate::openapi::bodies))]
     pub bodies: Option<BTreeMap<String, String>>,
     /// What to record.
     #[serde(default)]
     pub source: RecordingSource,
     /// Keep every n-th sample (default 1); 1 kHz set-points are usually decimated to 10.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "whole_u32")]
+    #[cfg_attr(feature = "openapi", schema(maximum = 4294967295_u32))]
     pub decimate: Option<u32>,
 }
 
@@ -1183,9 +1272,11 @@ impl Payload for SkillPlot {
 pub struct RigidTransform {
     /// Metres.
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(min_items = 3, max_items = 3))]
     pub translation: [f64; 3],
     /// `[w, x, y, z]`, unit within [`RigidTransform::UNIT_TOLERANCE`] (renormalised).
     #[serde(default = "identity_wxyz")]
+    #[cfg_attr(feature = "openapi", schema(min_items = 4, max_items = 4))]
     pub rotation: [f64; 4],
 }
 

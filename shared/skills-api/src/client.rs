@@ -171,6 +171,10 @@ impl SkillsApi for ZenohSkills {
         .await
     }
     async fn learn(&self, name: &str, req: LearnRequest) -> Result<SkillSummary, ApiError> {
+        // An id the wire cannot carry names no stored demonstration, as in process.
+        if !dqdmp_msgs::is_ident(&req.demonstration) {
+            return Err(not_found("demonstration", &req.demonstration));
+        }
         self.one(key(self.keys.skill_learn(name))?, body(&req)?)
             .await
     }

@@ -82,7 +82,7 @@ pub struct ArmEventsQuery {
 /// in it changed, an `error` event (and the end) when the skills service cannot answer.
 #[utoipa::path(get, path = "/v1/arms/events", tag = "arms",
     summary = "Both arms' latest state as Server-Sent Events: one `arms` event (the body of GET /v1/arms) at 20 Hz while a state changes, an `error` event and the end when the skills service stops answering (the dashboard draws from it)",
-    params(("count" = Option<u64>, Query, description = "end the stream after this many events", minimum = 1)),
+    params(("count" = Option<u64>, Query, description = "end the stream after this many events", minimum = 1, maximum = 18446744073709551615_u64)),
     responses((status = 200, description = "event stream", body = String, content_type = "text/event-stream"),
         (status = 400, response = crate::openapi::ErrorResponse), (status = 503, response = crate::openapi::ErrorResponse)))]
 pub async fn arm_events(
@@ -96,6 +96,13 @@ pub async fn arm_events(
             format!("invalid query: {}", e.body_text()),
         )
     })?;
+    if q.count == Some(0) {
+        return Err(HttpError::new(
+            StatusCode::BAD_REQUEST,
+            "invalid_request",
+            "count must be at least 1",
+        ));
+    }
     let permit = s.sse_streams.clone().try_acquire_owned().map_err(|_| {
         HttpError::new(
             StatusCode::SERVICE_UNAVAILABLE,

@@ -147,7 +147,8 @@ impl Core {
             Some(last) if !self.holding && t - last > self.timeout => {
                 self.holding = true;
                 self.stats.holds += 1;
-                tracing::warn!(
+                // The hand stopped or the recording ended: expected, and counted in `holds`.
+                tracing::info!(
                     t,
                     last_sample = last,
                     "no sample within the timeout: holding"

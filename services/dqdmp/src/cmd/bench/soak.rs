@@ -104,6 +104,20 @@ struct Acc {
     latency: Vec<f64>,
 }
 
+/// Waits until something listens on `127.0.0.1:port` (at most 60 s). The probe connects and
+/// closes before any handshake, which a Zenoh listener logs at debug level only.
+fn wait_listening(port: u16) -> anyhow::Result<()> {
+    let addr = SocketAddr::from(([127, 0, 0, 1], port));
+    let t0 = Instant::now();
+    while TcpStream::connect_timeout(&addr, Duration::from_millis(200)).is_err() {
+        if t0.elapsed() > Duration::from_secs(60) {
+            bail!("nothing listens on {addr} after 60 s");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Ok(())
+}
+
 /// One request, `Connection: close`: status and JSON body.
 fn http(
     addr: SocketAddr,
@@ -283,6 +297,9 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
     let ep = |p: u16| format!("tcp/127.0.0.1:{p}");
     let s = |x: &str| x.to_owned();
     let cfg = config.display().to_string();
+    // Each process starts once the ones it connects to listen, and the bench's own session
+    // once all three do: a Zenoh peer whose connect endpoints do not answer yet warns that its
+    // start conditions were not met.
     let up = spawn(vec![
         s("up"),
         s("--namespace"),
@@ -294,6 +311,8 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
         s("--listen"),
         ep(p_up),
     ])?;
+    let mut guard = Kill(vec![up]);
+    wait_listening(p_up)?;
     let mocap = spawn(vec![
         s("mocap"),
         s("--config"),
@@ -305,6 +324,8 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
         s("--connect"),
         ep(p_up),
     ])?;
+    guard.0.push(mocap);
+    wait_listening(p_mocap)?;
     let filter = spawn(vec![
         s("filter"),
         s("--config"),
@@ -316,12 +337,13 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
         s("--connect"),
         format!("{},{}", ep(p_up), ep(p_mocap)),
     ])?;
+    guard.0.push(filter);
+    wait_listening(p_filter)?;
     let pids = [
-        ("up", up.id()),
-        ("mocap", mocap.id()),
-        ("filter", filter.id()),
+        ("up", guard.0[0].id()),
+        ("mocap", guard.0[1].id()),
+        ("filter", guard.0[2].id()),
     ];
-    let guard = Kill(vec![up, mocap, filter]);
 
     let report = rt.block_on(async {
         let node = Node::open_settings(
@@ -333,7 +355,7 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
         let keys = Keys::new(&ns)?;
         let acc = Arc::new(Mutex::new(Acc::default()));
         let (acc_p, keys_p) = (acc.clone(), keys.clone());
-        let _poses = node
+        let poses_sub = node
             .session
             .declare_subscriber(keys.mocap_pose_any()?)
             .callback(move |sample| {
@@ -354,7 +376,7 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         let (acc_s, keys_s) = (acc.clone(), keys.clone());
-        let _setpoints = node
+        let setpoints_sub = node
             .session
             .declare_subscriber(keys.teleop_setpoint_any()?)
             .callback(move |sample| {
@@ -515,6 +537,10 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
             executions_other: other,
             processes,
         };
+        // Its subscribers go first and the streams to them stop, then the session: one closed
+        // while poses still arrive logs each sample it can no longer resolve as an error.
+        drop((poses_sub, setpoints_sub));
+        tokio::time::sleep(Duration::from_millis(200)).await;
         node.close().await?;
         Ok::<SoakReport, anyhow::Error>(report)
     });
