@@ -458,8 +458,8 @@ fn corpus(demo: &str) -> Vec<Case> {
     // Recordings.
     for (what, body, want) in [
         (
-            "mocap without bodies",
-            json!({"name": "r", "source": "mocap"}),
+            "mocap body no name",
+            json!({"name": "r", "source": "mocap", "bodies": {"left": "a/b"}}),
             &[400][..],
         ),
         (

@@ -195,7 +195,7 @@ async fn the_gateway_over_zenoh_answers_as_the_in_process_one() {
         (
             "POST",
             "/v1/recordings",
-            Some(json!({"name": "r", "source": "mocap"})),
+            Some(json!({"name": "r", "source": "mocap", "bodies": {"left": "a/b"}})),
             StatusCode::BAD_REQUEST,
         ),
         (

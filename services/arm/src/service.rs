@@ -859,6 +859,10 @@ fn publish_loop(
 /// Longest wall time late ticks wait for a starved stream's commands before they bridge.
 const STARVED_WAIT: Duration = Duration::from_millis(20);
 
+/// One stall starves the stream on tick after tick: one warning per this interval, the
+/// others at debug (the slip is counted all the same).
+const STARVED_WARN_EVERY: Duration = Duration::from_secs(10);
+
 fn control_loop(
     core: &Mutex<Core>,
     tx: &std::sync::mpsc::SyncSender<[ArmState; 2]>,
@@ -872,6 +876,7 @@ fn control_loop(
     // Tick slots passed: ticks run plus ticks dropped (the slip).
     let mut done: u64 = 0;
     let mut starved_since: Option<Instant> = None;
+    let mut starved_warned: Option<Instant> = None;
     while !stop.load(Ordering::Relaxed) {
         let due = u64::try_from(start.elapsed().as_millis()).unwrap_or(u64::MAX);
         if due <= done {
@@ -906,13 +911,18 @@ fn control_loop(
                         break;
                     }
                     let lost = due - done - 1;
-                    tracing::warn!(
-                        ticks = lost,
-                        "command stream starved while catching up; clock slips: the machine is \
-                         too loaded for its 1 kHz sender. Stop other load (a build) or run the \
-                         sender on another core or host; raise [arm] jitter_buffer_ms to ride \
-                         out longer stalls"
-                    );
+                    if starved_warned.is_some_and(|t| t.elapsed() < STARVED_WARN_EVERY) {
+                        tracing::debug!(ticks = lost, "command stream starved; clock slips");
+                    } else {
+                        starved_warned = Some(Instant::now());
+                        tracing::warn!(
+                            ticks = lost,
+                            "command stream starved while catching up; clock slips: the machine \
+                             is too loaded for its 1 kHz sender. Stop other load (a build) or run \
+                             the sender on another core or host; raise [arm] jitter_buffer_ms to \
+                             ride out longer stalls"
+                        );
+                    }
                     c.slip += lost;
                     done += lost;
                 }

@@ -357,7 +357,7 @@ async fn demonstrations_and_recordings_over_zenoh_match_in_process() {
     let bad_start = StartRecording {
         name: "live".into(),
         arms: None,
-        bodies: None,
+        bodies: Some([("left".to_owned(), "a/b".to_owned())].into()),
         source: RecordingSource::Mocap,
         decimate: None,
     };
