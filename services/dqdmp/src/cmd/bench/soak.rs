@@ -128,6 +128,20 @@ struct Acc {
     latency: Vec<f64>,
 }
 
+/// Waits until something listens on `127.0.0.1:port` (at most 60 s). The probe connects and
+/// closes before any handshake, which a Zenoh listener logs at debug level only.
+fn wait_listening(port: u16) -> anyhow::Result<()> {
+    let addr = SocketAddr::from(([127, 0, 0, 1], port));
+    let t0 = Instant::now();
+    while TcpStream::connect_timeout(&addr, Duration::from_millis(200)).is_err() {
+        if t0.elapsed() > Duration::from_secs(60) {
+            bail!("nothing listens on {addr} after 60 s");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Ok(())
+}
+
 /// One request, `Connection: close`: status and JSON body.
 fn http(
     addr: SocketAddr,
@@ -309,9 +323,18 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
     let s = |x: &str| x.to_owned();
     let cfg = config.display().to_string();
     let data = dir.join("data").display().to_string();
-    let mut procs: Vec<(&str, Child)> = Vec::new();
+    // Each process starts once the ones it connects to listen, and the bench's own session
+    // once all do: a Zenoh peer whose connect endpoints do not answer yet warns that its
+    // start conditions were not met. Killed in reverse when dropped: the services before the
+    // router they talk through.
+    let mut names: Vec<&str> = Vec::new();
+    let mut guard = Kill(Vec::new());
+    let mut procs = |name: &'static str, child: Child| {
+        names.push(name);
+        guard.0.push(child);
+    };
     if let Some(router) = layout.start_router(&exe)? {
-        procs.push(("router", router));
+        procs("router", router);
     }
     let with = |mut v: Vec<String>, role: &str| {
         v.extend(layout.role(role));
@@ -330,7 +353,8 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
                 s("--listen"),
                 ep(p_up),
             ])?;
-            procs.push(("up", up));
+            procs("up", up);
+            wait_listening(p_up)?;
             let mocap = spawn(vec![
                 s("mocap"),
                 s("--config"),
@@ -342,7 +366,8 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
                 s("--connect"),
                 ep(p_up),
             ])?;
-            procs.push(("mocap", mocap));
+            procs("mocap", mocap);
+            wait_listening(p_mocap)?;
             let filter = spawn(vec![
                 s("filter"),
                 s("--config"),
@@ -354,34 +379,34 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
                 s("--connect"),
                 format!("{},{}", ep(p_up), ep(p_mocap)),
             ])?;
-            procs.push(("filter", filter));
+            procs("filter", filter);
+            wait_listening(p_filter)?;
         }
         Layout::Secure(_) => {
-            procs.push(("arm", spawn(with(vec![s("arm")], "robot"))?));
-            procs.push((
-                "skills",
-                spawn(with(vec![s("skills"), s("--data-dir"), data], "server"))?,
-            ));
-            procs.push((
-                "gateway",
-                spawn(with(
-                    vec![s("gateway"), s("--http-addr"), http_addr.to_string()],
-                    "server",
-                ))?,
-            ));
-            procs.push((
+            procs("arm", spawn(with(vec![s("arm")], "robot"))?);
+            let skills = with(vec![s("skills"), s("--data-dir"), data], "server");
+            procs("skills", spawn(skills)?);
+            let gateway = with(
+                vec![s("gateway"), s("--http-addr"), http_addr.to_string()],
+                "server",
+            );
+            procs("gateway", spawn(gateway)?);
+            procs(
                 "mocap",
                 spawn(with(vec![s("mocap"), s("--config"), cfg.clone()], "mocap"))?,
-            ));
-            procs.push((
+            );
+            procs(
                 "filter",
                 spawn(with(vec![s("filter"), s("--config"), cfg], "robot"))?,
-            ));
+            );
         }
     }
-    let pids: Vec<(&str, u32)> = procs.iter().map(|(n, c)| (*n, c.id())).collect();
-    // Killed in reverse: the services before the router they talk through.
-    let guard = Kill(procs.into_iter().rev().map(|(_, c)| c).collect());
+    let pids: Vec<(&str, u32)> = names
+        .iter()
+        .zip(&guard.0)
+        .map(|(n, c)| (*n, c.id()))
+        .collect();
+    guard.0.reverse();
 
     let report = rt.block_on(async {
         let node = layout
@@ -397,7 +422,7 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
         let keys = Keys::new(&ns)?;
         let acc = Arc::new(Mutex::new(Acc::default()));
         let (acc_p, keys_p) = (acc.clone(), keys.clone());
-        let _poses = node
+        let poses_sub = node
             .session
             .declare_subscriber(keys.mocap_pose_any()?)
             .callback(move |sample| {
@@ -418,7 +443,7 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         let (acc_s, keys_s) = (acc.clone(), keys.clone());
-        let _setpoints = node
+        let setpoints_sub = node
             .session
             .declare_subscriber(keys.teleop_setpoint_any()?)
             .callback(move |sample| {
@@ -597,6 +622,10 @@ pub fn soak(a: &SoakArgs) -> anyhow::Result<ExitCode> {
             commands,
             processes,
         };
+        // Its subscribers go first and the streams to them stop, then the session: one closed
+        // while poses still arrive logs each sample it can no longer resolve as an error.
+        drop((poses_sub, setpoints_sub));
+        tokio::time::sleep(Duration::from_millis(200)).await;
         node.close().await?;
         Ok::<SoakReport, anyhow::Error>(report)
     });
