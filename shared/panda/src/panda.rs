@@ -112,6 +112,63 @@ pub const PANDA_CARTESIAN_LIMITS: CartesianLimits = CartesianLimits {
     j_rot: 12500.0,
 };
 
+/// The Franka Research 3's joint limits (Franka's FR3 "Robot and interface specifications").
+/// Same kinematics as the Panda; other ranges (joint 6 starts above 0.5 rad), faster wrist
+/// joints, lower acceleration and jerk limits.
+pub const FR3_JOINT_LIMITS: JointLimits = JointLimits {
+    q_min: [-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159],
+    q_max: [2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159],
+    dq_max: [2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26],
+    ddq_max: [10.0; DOF],
+    dddq_max: [5000.0; DOF],
+};
+
+/// The Franka Research 3's Cartesian limits (same source).
+pub const FR3_CARTESIAN_LIMITS: CartesianLimits = CartesianLimits {
+    v_trans: 3.0,
+    a_trans: 9.0,
+    j_trans: 4500.0,
+    v_rot: 2.5,
+    a_rot: 17.0,
+    j_rot: 8500.0,
+};
+
+/// Which Franka arm: the kinematics are the same, the limits are not.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ArmModel {
+    /// Franka Emika Panda.
+    Panda,
+    /// Franka Research 3.
+    Fr3,
+}
+
+impl ArmModel {
+    /// The model's joint limits.
+    pub fn joint_limits(self) -> JointLimits {
+        match self {
+            Self::Panda => PANDA_JOINT_LIMITS,
+            Self::Fr3 => FR3_JOINT_LIMITS,
+        }
+    }
+
+    /// The model's Cartesian limits.
+    pub fn cartesian_limits(self) -> CartesianLimits {
+        match self {
+            Self::Panda => PANDA_CARTESIAN_LIMITS,
+            Self::Fr3 => FR3_CARTESIAN_LIMITS,
+        }
+    }
+
+    /// `"panda"` or `"fr3"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Panda => "panda",
+            Self::Fr3 => "fr3",
+        }
+    }
+}
+
 /// The 1 kHz control period of the Panda [s].
 pub const CONTROL_PERIOD: f64 = 1e-3;
 
