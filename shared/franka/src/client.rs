@@ -455,7 +455,9 @@ impl Robot {
                 }
             }
             let s = self.read_state()?;
-            if s.motion_generator_mode == req.generator.state_mode()
+            // All three: a robot may switch its modes a tick before it reports the motion.
+            if s.robot_mode == RobotMode::Move
+                && s.motion_generator_mode == req.generator.state_mode()
                 && s.controller_mode == req.controller.state_mode()
             {
                 return Ok((id, s));
