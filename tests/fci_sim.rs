@@ -1,8 +1,10 @@
 //! dqdmp's FCI client (`dqdmp-franka`) against franka-sim, an independent server of the
 //! Franka robot's protocol (version 10, an FR3) with MuJoCo physics, its motion-limit and
 //! communication checks on: the version handshake (and a refused version, named), the robot
-//! model, states whose joint positions are the simulator's, and motions driven at the robot's
-//! rate by its own state packets.
+//! model (an FR3 whose URDF chain is dqdmp's MDH kinematics), states whose joint positions are
+//! the simulator's, motions driven at the robot's rate by its own state packets, a reflex the
+//! robot raises (named with dqdmp's error names) and recovered, a stalled sender stopped by the
+//! robot's communication reflex, and a robot that disappears (a clear error, no hang).
 //!
 //! Run: `cargo test -p dqdmp --test fci_sim` (skips with one line without franka-sim; `.ci/run`
 //! installs it and makes a missing one a failure).
@@ -40,14 +42,20 @@ fn apart(a: &Udq, b: &Udq) -> (f64, f64) {
     (dp.norm(), dr.norm())
 }
 
+/// A franka-sim server and the client connected to it, or `None` (skipped, said why).
+fn connected() -> Option<(SimServer, Robot)> {
+    let bin = franka_sim::available("fci_sim")?;
+    let sim = SimServer::start(&bin);
+    let robot = Robot::connect(sim.addr, ConnectOptions::default())
+        .unwrap_or_else(|e| panic!("{e}\n{}", sim.log_tail()));
+    Some((sim, robot))
+}
+
 #[test]
 fn connects_reads_the_model_and_the_simulators_joints() {
-    let Some(bin) = franka_sim::available("fci_sim") else {
+    let Some((_sim, mut robot)) = connected() else {
         return;
     };
-    let sim = SimServer::start(&bin);
-    let mut robot = Robot::connect(sim.addr, ConnectOptions::default())
-        .unwrap_or_else(|e| panic!("{e}\n{}", sim.log_tail()));
     assert_eq!(robot.server_version(), 10);
     let first = robot.read_state().unwrap();
     let urdf = robot.robot_model().unwrap();
@@ -166,11 +174,9 @@ fn blend(k: u64, n: u64) -> f64 {
 
 #[test]
 fn a_cartesian_pose_motion_runs_at_the_robots_rate() {
-    let Some(bin) = franka_sim::available("fci_sim") else {
+    let Some((sim, mut robot)) = connected() else {
         return;
     };
-    let sim = SimServer::start(&bin);
-    let mut robot = Robot::connect(sim.addr, ConnectOptions::default()).unwrap();
     let start = robot.read_state().unwrap();
     let x0 = start.o_t_ee_d;
     let ee0 = ee_on_flange(&start);
@@ -233,11 +239,9 @@ fn a_cartesian_pose_motion_runs_at_the_robots_rate() {
 
 #[test]
 fn a_command_jump_is_aborted_by_the_robot_with_its_error_name_and_recovered() {
-    let Some(bin) = franka_sim::available("fci_sim") else {
+    let Some((sim, mut robot)) = connected() else {
         return;
     };
-    let sim = SimServer::start(&bin);
-    let mut robot = Robot::connect(sim.addr, ConnectOptions::default()).unwrap();
     let x0 = robot.read_state().unwrap().o_t_ee_d;
     let mut k = 0u64;
     // 5 cm in one tick: 50 m/s, far over the Cartesian velocity limit.
@@ -283,4 +287,84 @@ fn a_command_jump_is_aborted_by_the_robot_with_its_error_name_and_recovered() {
     }
     assert_eq!(s.robot_mode, RobotMode::Idle);
     assert!(s.errors.is_empty());
+}
+
+/// A hold at the current pose, stalling once after `stall_after` ticks for `stall`.
+fn hold_with_stall(
+    robot: &mut Robot,
+    ticks: u64,
+    mut at_tick: impl FnMut(u64),
+) -> Result<RobotState, FciError> {
+    let x0 = robot.read_state()?.o_t_ee_d;
+    let mut first = None;
+    robot.control(&MoveRequest::new(MoveGenerator::CartesianPosition), |s| {
+        let k = s.message_id - *first.get_or_insert(s.message_id);
+        at_tick(k);
+        MotionCommand {
+            o_t_ee_c: x0,
+            motion_generation_finished: k >= ticks,
+            ..MotionCommand::default()
+        }
+    })
+}
+
+#[test]
+fn a_stalled_sender_is_stopped_by_the_robots_communication_reflex() {
+    let Some((sim, mut robot)) = connected() else {
+        return;
+    };
+    let mut stalled = false;
+    // 100 ms without an answer: five times the 20 lost cycles the robot tolerates.
+    let e = hold_with_stall(&mut robot, 2000, |k| {
+        if k >= 200 && !stalled {
+            stalled = true;
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+    })
+    .unwrap_err();
+    println!("a 100 ms stall on franka-sim: {e}");
+    let FciError::MotionAborted { errors, .. } = &e else {
+        panic!("{e:?}\n{}", sim.log_tail());
+    };
+    assert!(
+        errors.contains(&"communication_constraints_violation"),
+        "{errors:?}"
+    );
+    assert_eq!(
+        dqdmp_panda::FrankaError::from_name("communication_constraints_violation"),
+        Some(dqdmp_panda::FrankaError::CommunicationConstraintsViolation)
+    );
+    robot.automatic_error_recovery().unwrap();
+    // And the next motion runs.
+    hold_with_stall(&mut robot, 200, |_| {}).unwrap_or_else(|e| panic!("{e}\n{}", sim.log_tail()));
+}
+
+#[test]
+fn a_robot_that_disappears_is_a_clear_error_not_a_hang() {
+    let Some(bin) = franka_sim::available("fci_sim") else {
+        return;
+    };
+    let mut sim = SimServer::start(&bin);
+    let mut robot = Robot::connect(
+        sim.addr,
+        ConnectOptions {
+            udp_timeout: std::time::Duration::from_millis(300),
+            ..ConnectOptions::default()
+        },
+    )
+    .unwrap();
+    let e = hold_with_stall(&mut robot, 5000, |k| {
+        if k == 200 {
+            sim.kill();
+        }
+    })
+    .unwrap_err();
+    println!("franka-sim killed mid-motion: {e}");
+    assert!(
+        matches!(
+            e,
+            FciError::Timeout { what: "state", .. } | FciError::Closed | FciError::Io { .. }
+        ),
+        "{e:?}"
+    );
 }

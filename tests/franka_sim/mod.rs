@@ -163,6 +163,12 @@ impl SimServer {
         server
     }
 
+    /// Kills the server (a robot that disappears).
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
     /// The end of its log, for failure messages.
     pub fn log_tail(&self) -> String {
         let text = std::fs::read_to_string(&self.log).unwrap_or_default();

@@ -145,10 +145,17 @@ impl FrankaError {
         }
     }
 
-    /// The error with this libfranka name (either start-pose spelling).
+    /// The error with this libfranka name (either start-pose spelling, and the robot's own
+    /// flag name of the invalid frame, `..._invalid_frame_flag`).
     pub fn from_name(name: &str) -> Option<Self> {
-        if name == "cartesian_motion_generator_start_pose_invalid" {
-            return Some(Self::CartesianPositionMotionGeneratorStartPoseInvalid);
+        match name {
+            "cartesian_motion_generator_start_pose_invalid" => {
+                return Some(Self::CartesianPositionMotionGeneratorStartPoseInvalid);
+            }
+            "cartesian_position_motion_generator_invalid_frame_flag" => {
+                return Some(Self::CartesianPositionMotionGeneratorInvalidFrame);
+            }
+            _ => {}
         }
         Self::ALL.into_iter().find(|e| e.name() == name)
     }

@@ -219,6 +219,11 @@ fn first_command_away_from_the_pose_latches_start_pose_invalid() {
         FrankaError::from_name("cartesian_motion_generator_start_pose_invalid"),
         Some(FrankaError::CartesianPositionMotionGeneratorStartPoseInvalid)
     );
+    // The robot's error flag of an invalid frame carries a suffix of its own.
+    assert_eq!(
+        FrankaError::from_name("cartesian_position_motion_generator_invalid_frame_flag"),
+        Some(FrankaError::CartesianPositionMotionGeneratorInvalidFrame)
+    );
 }
 
 /// After a start at rest, one command displaced by `(dp, dθ about z)`.
