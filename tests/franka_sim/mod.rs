@@ -14,6 +14,12 @@ use std::io::Write;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::{Mutex, MutexGuard};
+
+/// One server at a time per test binary: each runs MuJoCo at 1 kHz and answers at 1 kHz, and
+/// several at once on a small machine would lose cycles to each other (which the
+/// communication checks then judge), not to what a test does.
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 /// The venv's `bin` directory holding franka-sim, or why there is none.
 fn venv_bin() -> Result<PathBuf, String> {
@@ -106,6 +112,7 @@ pub struct SimServer {
     /// Its log.
     pub log: PathBuf,
     _dir: tempfile::TempDir,
+    _turn: MutexGuard<'static, ()>,
 }
 
 impl Drop for SimServer {
@@ -119,6 +126,8 @@ impl SimServer {
     /// Starts a server with the motion-limit and communication checks on and waits until it
     /// serves (`franka-sim-check`).
     pub fn start(bin: &Path) -> Self {
+        // A test that failed while holding the turn leaves nothing behind: its server is gone.
+        let turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
         let dir = tempfile::tempdir().unwrap();
         let model = physics_model(bin, dir.path());
         let port = dqdmp_testkit::free_port();
@@ -142,6 +151,7 @@ impl SimServer {
             addr: SocketAddr::from(([127, 0, 0, 1], port)),
             log,
             _dir: dir,
+            _turn: turn,
         };
         let ok = Command::new(bin.join("franka-sim-check"))
             .args([
