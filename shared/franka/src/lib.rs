@@ -11,7 +11,7 @@
 //! limits ([`urdf`]).
 //!
 //! It *is not*: libfranka (no dynamics model, no rate limiter, no low-pass filter, no
-//! torque control helpers), a realtime loop (it runs on the caller's thread; the caller
+//! torque control utilities), a realtime loop (it runs on the caller's thread; the caller
 //! decides the scheduling), or the gripper's protocol. It never checks a command against the
 //! robot's limits: the arm rules in `dqdmp-panda` do that before a command gets here.
 //!
