@@ -289,7 +289,8 @@ fn a_command_jump_is_aborted_by_the_robot_with_its_error_name_and_recovered() {
     assert!(s.errors.is_empty());
 }
 
-/// A hold at the current pose, stalling once after `stall_after` ticks for `stall`.
+/// A Cartesian hold at the current pose for `ticks` robot ticks; `at_tick` runs before each
+/// answer (where a test stalls the sender or kills the robot).
 fn hold_with_stall(
     robot: &mut Robot,
     ticks: u64,
