@@ -42,7 +42,7 @@ impl Layout {
     pub fn name(&self) -> String {
         match self {
             Self::Plain => "plain TCP, loopback".into(),
-            Self::Secure(d) => format!("secure ({}, {})", self.scheme(), d.display()),
+            Self::Secure(d) => format!("{} through the router of {}", self.scheme(), d.display()),
         }
     }
 
