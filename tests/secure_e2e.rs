@@ -615,34 +615,14 @@ async fn futures_join(s: &zenoh::Session, keys: &[&str]) -> Vec<Vec<Result<Vec<u
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn anonymous_tcp_clients_get_the_viewers_rights_only() {
-    if openssl_missing() {
-        println!("skipped anonymous_tcp_clients_get_the_viewers_rights_only: openssl not found");
+    let Some(net) = Secure::with_anonymous("anonymous_tcp_clients_get_the_viewers_rights_only")
+    else {
         return;
-    }
-    let _one = serial();
-    let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path().join("certs");
-    let (quic, tcp) = (free_port(), free_port());
-    make_certs(
-        &dir,
-        &[
-            "--listen",
-            &format!("quic/127.0.0.1:{quic}"),
-            "--anonymous",
-            &format!("tcp/127.0.0.1:{tcp}"),
-        ],
-    );
-    let router_cfg = dir.join("router.json5");
-    let _router = spawn(
-        tmp.path(),
-        "router",
-        &["router", "--zenoh-config", router_cfg.to_str().unwrap()],
-    );
-    wait_listening_quic(quic);
-    wait_listening(tcp);
-    let mocap = open(role_config(&dir, "mocap")).await.unwrap();
-    let robot = open(role_config(&dir, "robot")).await.unwrap();
-    let server = open(role_config(&dir, "server")).await.unwrap();
+    };
+    let (dir, tcp) = (&net.dir, net.anonymous.unwrap());
+    let mocap = open(role_config(dir, "mocap")).await.unwrap();
+    let robot = open(role_config(dir, "robot")).await.unwrap();
+    let server = open(role_config(dir, "server")).await.unwrap();
     let mut anon_cfg = zenoh::Config::default();
     anon_cfg.insert_json5("mode", r#""client""#).unwrap();
     anon_cfg
@@ -784,12 +764,23 @@ struct Secure {
     _one: std::sync::MutexGuard<'static, ()>,
     tmp: tempfile::TempDir,
     dir: PathBuf,
+    /// The router's anonymous plain-TCP port, when asked for.
+    anonymous: Option<u16>,
     _router: Proc,
 }
 
 impl Secure {
     /// `None` (after one line saying so) where openssl is missing.
     fn start(test: &str) -> Option<Self> {
+        Self::open(test, false)
+    }
+
+    /// The same with the router's optional anonymous (viewer-only) plain-TCP listener.
+    fn with_anonymous(test: &str) -> Option<Self> {
+        Self::open(test, true)
+    }
+
+    fn open(test: &str, anonymous: bool) -> Option<Self> {
         if openssl_missing() {
             println!("skipped {test}: openssl not found");
             return None;
@@ -798,7 +789,12 @@ impl Secure {
         let tmp = tempfile::tempdir().unwrap();
         let dir = tmp.path().join("certs");
         let port = free_port();
-        make_certs(&dir, &["--listen", &format!("quic/127.0.0.1:{port}")]);
+        let anonymous = anonymous.then(free_port);
+        let mut args = vec!["--listen".to_owned(), format!("quic/127.0.0.1:{port}")];
+        if let Some(tcp) = anonymous {
+            args.extend(["--anonymous".to_owned(), format!("tcp/127.0.0.1:{tcp}")]);
+        }
+        make_certs(&dir, &args.iter().map(String::as_str).collect::<Vec<_>>());
         let cfg = dir.join("router.json5");
         let router = spawn(
             tmp.path(),
@@ -806,10 +802,14 @@ impl Secure {
             &["router", "--zenoh-config", cfg.to_str().unwrap()],
         );
         wait_listening_quic(port);
+        if let Some(tcp) = anonymous {
+            wait_listening(tcp);
+        }
         Some(Self {
             _one: one,
             tmp,
             dir,
+            anonymous,
             _router: router,
         })
     }
